@@ -1,0 +1,44 @@
+# assured-marl: `make figures` and `make test` are all the set-up a fresh machine needs.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+NOTEBOOKS := $(wildcard notebooks/*.ipynb)
+EXECUTED := $(patsubst notebooks/%.ipynb,build/notebooks/%.ipynb,$(NOTEBOOKS))
+export MPLBACKEND := Agg
+export PYTHONHASHSEED := 0
+
+.DEFAULT_GOAL := help
+.PHONY: help setup test figures lab bench clean
+
+help: ## list the targets
+	@grep -E '^[a-z%/._-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
+
+setup: $(STAMP) ## create .venv (Python 3.11) and install the project with all extras
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), f"Python 3.11 needed, found {sys.version.split()[0]}"'
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[all]'
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
+	touch $@
+
+test: $(STAMP) ## run the test suite (notebooks included, with quick=True)
+	$(BIN)/python -m pytest
+
+figures: $(EXECUTED) ## run every notebook with the paper's parameters and write figures/
+
+build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(wildcard lib/assured_marl/*.py) $(wildcard data/*.yaml)
+	@mkdir -p build/notebooks
+	$(BIN)/papermill --log-level WARNING --cwd notebooks $< $@.tmp && mv $@.tmp $@
+
+lab: $(STAMP) ## open JupyterLab in notebooks/
+	$(BIN)/jupyter lab --notebook-dir=notebooks
+
+bench: $(STAMP) ## benchmarks: stage 2 against Storm's multi, scaling, learning steps/s
+	$(BIN)/python benchmarks/run.py
+
+clean: ## remove build outputs (not the committed figures)
+	rm -rf build .pytest_cache .hypothesis

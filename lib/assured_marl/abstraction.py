@@ -1,0 +1,242 @@
+"""Stage 1: the abstract MDP (AMDP) of a patrol domain, as PRISM text.
+
+The AMDP's state is each robot's room ``r{i}``, a visit counter ``v{k}`` per room capped at the
+required visits, each robot's entry hallway ``e{i}`` while it is inside a radioactive room (so a
+pass is charged by its entry *and* exit hallway, as in Table 1), and a ``failed`` flag.
+
+Dynamics, and why:
+
+* Robots move one at a time (interleaving, as in the paper's fragment): in each state the
+  scheduler picks one robot and one of its moves.
+* A robot may move into an ordinary room only while it still needs visits (the fragment's
+  ``visits1<3``). A radioactive room can always be entered and left: it is also a junction
+  between hallways, and a robot must never be trapped in it. Passing through it again after its
+  visits are done is the shortcut that makes risk a real trade-off against battery. Such passes
+  can form cycles (3 -> 4 -> 3 -> ...), but every move costs battery, so no cycle is free.
+* ``finished`` means every counter is at the target *and* no robot is still inside a radioactive
+  room, because a patrol that leaves a robot in the reactor is not done.
+* Each move fails the mission with the probability of a navigation fault (``length x rate``);
+  leaving a radioactive room adds the probability of damage (``damage_per_risk x risk``). These are
+  two independent causes of failure, so C1 (P finished) and C3 (expected risk) differ.
+* If no robot can move and the mission is not finished, the ``stuck`` action fails the mission.
+
+All probabilities are written as exact fractions, because Storm's exploration checks reject
+decimal literals that do not sum to 1 in floating point. Every identifier in the text is
+generated from integer ids and validated hallway names, never from free text.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+from .domain import Domain, Move
+
+
+@dataclass(frozen=True)
+class Action:
+    """What one PRISM action label means.
+
+    Attributes:
+        label: The PRISM label, ``visit{src}_{dst}[{via}]_{robot}``.
+        robot: Robot number, from 1.
+        move: The move.
+    """
+
+    label: str
+    robot: int
+    move: Move
+
+    @property
+    def rin_rto_id(self) -> str:
+        """The paper's policy line for this action: ``{room in}_{room to}_{robot id}``."""
+        return f"{self.move.src}_{self.move.dst}_{self.robot}"
+
+
+def action_label(move: Move, robot: int) -> str:
+    return f"visit{move.stem}_{robot}"
+
+
+def actions(domain: Domain) -> dict[str, Action]:
+    """Every movement action of the AMDP, keyed by label."""
+    return {
+        action_label(m, i): Action(action_label(m, i), i, m)
+        for i in range(1, domain.robots + 1)
+        for m in domain.moves
+    }
+
+
+def _frac(p: Fraction) -> str:
+    return str(p.numerator) if p.denominator == 1 else f"{p.numerator}/{p.denominator}"
+
+
+def _num(x: float) -> str:
+    return repr(float(x)).rstrip("0").rstrip(".") if "." in repr(float(x)) else repr(float(x))
+
+
+def _hall_index(domain: Domain, via: str) -> int:
+    return domain.hallways.index(via) + 1
+
+
+def _commands(domain: Domain, robot: int) -> list[tuple[str, str, str, Fraction, Move, str | None]]:
+    """(label, guard without !done, updates on success, failure probability, move, entry)."""
+    V = domain.visits
+    rad = set(domain.radioactive)
+    out = []
+    for m in domain.moves:
+        label = action_label(m, robot)
+        upd = [f"(r{robot}'={m.dst})", f"(v{m.dst}'=min(v{m.dst}+1,{V}))"]
+        if m.dst in rad:
+            upd.append(f"(e{robot}'={_hall_index(domain, m.via)})")
+        elif m.src in rad:
+            upd.append(f"(e{robot}'=0)")
+        update = "&".join(upd)
+        fault = domain.fault_probability(m)
+        if m.src in rad:
+            for h in domain.hallways:
+                ex = [e for e in domain.exposures if (e.room, e.entry, e.exit) == (m.src, h, m.via)]
+                if not ex:
+                    continue
+                guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}"
+                out.append((label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
+        else:
+            guard = f"r{robot}={m.src}" if m.dst in rad else f"r{robot}={m.src} & v{m.dst}<{V}"
+            out.append((label, guard, update, fault, m, None))
+    return out
+
+
+def finished_expression(domain: Domain) -> str:
+    parts = [f"v{k}={domain.visits}" for k in domain.room_ids]
+    parts += [f"r{i}!={k}" for i in range(1, domain.robots + 1) for k in domain.radioactive]
+    return " & ".join(parts)
+
+
+def to_prism(domain: Domain) -> str:
+    """The AMDP as a PRISM program that both Storm and PRISM 4.x accept.
+
+    All state is module-local (PRISM refuses synchronising commands that modify globals).
+    """
+    n, V = domain.robots, domain.visits
+    top = max(domain.room_ids)
+    H = len(domain.hallways)
+    lines = [
+        f"// Abstract MDP of the patrol domain '{domain.name}', generated by assured-marl.",
+        f"// {n} robot(s), {len(domain.rooms)} rooms, {V} visit(s) per room; radioactive rooms: "
+        f"{', '.join(map(str, domain.radioactive)) or 'none'}.",
+        "// Regenerate with: assured-marl abstract <domain.yaml> -o <file.prism>",
+        "mdp",
+        "",
+        f"formula finished = {finished_expression(domain)};",
+        "formula done = finished | failed;",
+    ]
+    per_robot = {i: _commands(domain, i) for i in range(1, n + 1)}
+    for i, cmds in per_robot.items():
+        guards = sorted({g for _, g, *_ in cmds})
+        lines.append(f"formula can_move_{i} = " + " | ".join(f"({g})" for g in guards) + ";")
+    lines += ["", "module plant"]
+    for i in range(1, n + 1):
+        lines.append(f"  r{i} : [0..{top}] init {domain.start}; // room of robot {i}")
+    for k in domain.room_ids:
+        lines.append(f"  v{k} : [0..{V}] init 0; // visits to room {k} ({domain.room(k).name}), capped at {V}")
+    if domain.radioactive:
+        names = ", ".join(f"{j + 1}={h}" for j, h in enumerate(domain.hallways))
+        for i in range(1, n + 1):
+            lines.append(f"  e{i} : [0..{H}] init 0; // hallway robot {i} entered a radioactive room by ({names}), 0 outside")
+    lines.append("  failed : bool init false; // navigation fault, radiation damage or stuck")
+    lines.append("")
+    for i, cmds in per_robot.items():
+        lines.append(f"  // robot {i}")
+        for label, guard, update, p_fail, m, entry in cmds:
+            via = f" via {m.via}" + (f", entered by {entry}" if entry else "")
+            body = update if p_fail == 0 else f"{_frac(p_fail)}:(failed'=true) + {_frac(1 - p_fail)}:{update}"
+            lines.append(f"  [{label}] !done & {guard} -> {body}; // {m.src} -> {m.dst}{via}")
+    can = " | ".join(f"can_move_{i}" for i in range(1, n + 1))
+    lines += [
+        "",
+        "  // no robot can move and rooms still need visits: the plan cannot complete",
+        f"  [stuck] !done & !({can}) -> (failed'=true);",
+        "  // finished and failed are absorbing",
+        "  [] done -> true;",
+        "endmodule",
+        "",
+        'label "finished" = finished;',
+        'label "failed" = failed;',
+        'label "done" = done;',
+        "",
+    ]
+    lines += _rewards(domain, per_robot)
+    return "\n".join(lines)
+
+
+def _rewards(domain: Domain, per_robot: dict) -> list[str]:
+    out = []
+    all_moves = [(i, c) for i, cmds in per_robot.items() for c in cmds]
+    energy = {}
+    for i, (label, *_rest) in all_moves:
+        energy[label] = (i, _rest[3].energy)
+    out.append('rewards "energy" // battery used by all robots, worst case per move')
+    out += [f"  [{lab}] true : {_num(e)};" for lab, (_, e) in energy.items()]
+    out += ["endrewards", ""]
+    for r in range(1, domain.robots + 1):
+        out.append(f'rewards "energy_{r}" // battery used by robot {r}')
+        out += [f"  [{lab}] true : {_num(e)};" for lab, (i, e) in energy.items() if i == r]
+        out += ["endrewards", ""]
+    risky = [(i, c) for i, c in all_moves if c[5] is not None]
+    for name, who in [("risk", None)] + [(f"risk_{r}", r) for r in range(1, domain.robots + 1)]:
+        what = "joint risk of all robots" if who is None else f"risk of robot {who}"
+        out.append(f'rewards "{name}" // {what}: Table 1, charged on leaving a radioactive room')
+        if not risky:
+            out.append("  true : 0; // no radioactive room")
+        for i, (label, _g, _u, _p, m, entry) in risky:
+            if who is not None and i != who:
+                continue
+            ex = domain.exposure(m.src, entry, m.via)
+            out.append(f"  [{label}] e{i}={_hall_index(domain, entry)} : {_num(ex.risk)};")
+        out += ["endrewards", ""]
+    return out
+
+
+def properties(domain: Domain) -> dict[str, str]:
+    """PCTL properties of Table 2 in Storm's form (rewards accumulate until ``done``)."""
+    c = domain.constraints
+    budget = domain.energy_budget
+    props = {
+        "C1": f'P>={c.c1_finished} [F "finished"]',
+        "C3": f'R{{"risk"}}<={c.c3_risk} [F "done"]',
+    }
+    for i in range(1, domain.robots + 1):
+        props[f"C2_{i}"] = f'R{{"energy_{i}"}}<={budget} [F "done"]'
+    return props
+
+
+def multi_objective_query(domain: Domain, *, c1: bool = True, c2: bool = True, c3: bool = True) -> str:
+    """Storm's numerical multi-objective query: min energy subject to the chosen constraints."""
+    p = properties(domain)
+    parts = ['R{"energy"}min=? [F "done"]']
+    if c1:
+        parts.append(p["C1"])
+    if c2:
+        parts += [p[f"C2_{i}"] for i in range(1, domain.robots + 1)]
+    if c3:
+        parts.append(p["C3"])
+    return "multi(" + ", ".join(parts) + ")"
+
+
+def prism_properties_file(domain: Domain) -> str:
+    """A properties file in the form PRISM 4.x accepts: multi-objective queries take only
+    cumulative ``[C]`` reward operators (which equal ``[F "done"]`` here, since every reward is
+    earned before ``done`` and done states are absorbing)."""
+    c = domain.constraints
+    b = domain.energy_budget
+    c2 = ", ".join(f'R{{"energy_{i}"}}<={b} [C]' for i in range(1, domain.robots + 1))
+    return "\n".join(
+        [
+            "// Table 2 for PRISM 4.x (Storm accepts these too).",
+            'Pmax=? [ F "finished" ]',
+            'R{"energy"}min=? [ F "done" ]',
+            'R{"risk"}min=? [ F "done" ]',
+            f'multi(R{{"energy"}}min=? [C], P>={c.c1_finished} [ F "finished" ], {c2}, R{{"risk"}}<={c.c3_risk} [C])',
+            'multi(R{"energy"}min=? [C], R{"risk"}min=? [C])',
+            "",
+        ]
+    )

@@ -1,0 +1,481 @@
+"""The patrol domain as data: typed, validated records loaded from a YAML file.
+
+Every user error is raised as :class:`DomainError` with one line that names the file, the
+field and the offending value, e.g.::
+
+    data/bad.yaml: routes[2].to: unknown room id 9
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .paths import resolve
+
+IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+"""Domain and room names: a letter, then letters, digits or underscores."""
+HALLWAY = re.compile(r"^[A-Za-z][A-Za-z0-9]*$")
+"""Hallway names become part of PRISM action labels (``visit3_4A_1``), so no underscores."""
+
+
+class DomainError(ValueError):
+    """A domain file (or an override) that cannot be used; the message is one line."""
+
+
+@dataclass(frozen=True)
+class Room:
+    """A room of the plant.
+
+    Attributes:
+        id: Non-negative integer id; the PRISM model uses it as the robot position value.
+        name: A label for plots, letters and digits only.
+        x: Position in metres.
+        y: Position in metres.
+        radioactive: Whether passing through the room exposes a robot to radiation.
+    """
+
+    id: int
+    name: str
+    x: float
+    y: float
+    radioactive: bool = False
+
+
+@dataclass(frozen=True)
+class Route:
+    """An undirected route between two rooms through a named hallway.
+
+    Attributes:
+        a: One end (room id).
+        b: The other end (room id).
+        via: Hallway name (letters and digits).
+        length: Length in metres.
+        energy: Worst-case battery use of one traversal, in battery units; the AMDP charges it.
+    """
+
+    a: int
+    b: int
+    via: str
+    length: float
+    energy: float
+
+
+@dataclass(frozen=True)
+class Exposure:
+    """Radiation exposure of one pass through a radioactive room (a row of the paper's Table 1).
+
+    Attributes:
+        room: The radioactive room.
+        entry: Hallway the robot enters by.
+        exit: Hallway the robot leaves by.
+        time: Mean exposure time in seconds.
+        risk: The risk charged to the pass (the ``risk`` reward of the AMDP).
+    """
+
+    room: int
+    entry: str
+    exit: str
+    time: float
+    risk: float
+
+
+@dataclass(frozen=True)
+class Move:
+    """A directed move, the unit of choice of a robot. Derived from a :class:`Route`."""
+
+    src: int
+    dst: int
+    via: str
+    length: float
+    energy: float
+    stem: str
+    """Action-label stem ``{src}_{dst}`` or ``{src}_{dst}{via}`` where two routes join the pair."""
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """The bounds of the paper's Table 2.
+
+    Attributes:
+        c1_finished: Lower bound on P(F finished).
+        c2_battery: Battery that must remain on every robot, as a fraction of capacity.
+        c3_risk: Upper bound on the expected joint risk.
+    """
+
+    c1_finished: float = 0.8
+    c2_battery: float = 0.35
+    c3_risk: float = 0.20
+
+
+@dataclass(frozen=True)
+class Simulator:
+    """Parameters of the lower-level patrol simulator (stage 3); each is a documented difference
+    from the abstraction.
+
+    Attributes:
+        speed: Robot speed in m/s.
+        travel_sigma: Log-normal sigma of the travel time around length / speed.
+        energy_mean_fraction: Mean battery use of a traversal as a fraction of the AMDP's worst case.
+        energy_sigma: Log-normal sigma of that fraction; draws are capped at the worst case.
+        exposure_sigma: Log-normal sigma of the exposure time around Table 1's time.
+        time_limit: Simulated seconds after which an episode is cut off.
+    """
+
+    speed: float = 0.5
+    travel_sigma: float = 0.15
+    energy_mean_fraction: float = 0.85
+    energy_sigma: float = 0.08
+    exposure_sigma: float = 0.2
+    time_limit: float = 3600.0
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A validated patrol domain.
+
+    Attributes:
+        name: Domain name (an identifier).
+        rooms: Rooms sorted by id.
+        routes: Undirected routes.
+        exposures: Table-1 rows for every radioactive room and (entry, exit) pair.
+        robots: Number of robots.
+        start: Start room of every robot.
+        battery: Battery capacity of each robot, in the routes' energy units.
+        visits: Visits each room needs.
+        navigation_fault_per_metre: Probability of a navigation fault per metre travelled; a fault
+            ends the mission (a second cause of failure, independent of radiation).
+        damage_per_risk: Probability of damage per unit of risk of a pass; damage ends the mission.
+        constraints: Bounds C1 to C3.
+        simulator: Simulator parameters.
+        source: The file the domain was read from, for error messages.
+    """
+
+    name: str
+    rooms: tuple[Room, ...]
+    routes: tuple[Route, ...]
+    exposures: tuple[Exposure, ...]
+    robots: int
+    start: int
+    battery: float
+    visits: int
+    navigation_fault_per_metre: float
+    damage_per_risk: float
+    constraints: Constraints = field(default_factory=Constraints)
+    simulator: Simulator = field(default_factory=Simulator)
+    source: str = "<domain>"
+
+    @property
+    def room_ids(self) -> list[int]:
+        return [r.id for r in self.rooms]
+
+    @property
+    def radioactive(self) -> list[int]:
+        return [r.id for r in self.rooms if r.radioactive]
+
+    def room(self, rid: int) -> Room:
+        return next(r for r in self.rooms if r.id == rid)
+
+    @property
+    def hallways(self) -> list[str]:
+        """Hallway names of routes that touch a radioactive room, in a stable order (index + 1 is
+        the value of the AMDP's entry variable)."""
+        names = {rt.via for rt in self.routes if rt.a in self.radioactive or rt.b in self.radioactive}
+        return sorted(names)
+
+    @property
+    def moves(self) -> list[Move]:
+        """Both directions of every route, with unambiguous label stems."""
+        pairs: dict[tuple[int, int], int] = {}
+        for rt in self.routes:
+            key = (min(rt.a, rt.b), max(rt.a, rt.b))
+            pairs[key] = pairs.get(key, 0) + 1
+        out = []
+        for rt in self.routes:
+            shared = pairs[(min(rt.a, rt.b), max(rt.a, rt.b))] > 1
+            for s, d in ((rt.a, rt.b), (rt.b, rt.a)):
+                stem = f"{s}_{d}{rt.via if shared else ''}"
+                out.append(Move(s, d, rt.via, rt.length, rt.energy, stem))
+        return sorted(out, key=lambda m: (m.src, m.dst, m.via))
+
+    def moves_from(self, rid: int) -> list[Move]:
+        return [m for m in self.moves if m.src == rid]
+
+    def exposure(self, room: int, entry: str, exit: str) -> Exposure:
+        return next(e for e in self.exposures if (e.room, e.entry, e.exit) == (room, entry, exit))
+
+    @property
+    def energy_budget(self) -> float:
+        """Battery each robot may use on any run: (1 - C2) x capacity."""
+        return (1.0 - self.constraints.c2_battery) * self.battery
+
+    def fault_probability(self, move: Move) -> Fraction:
+        """Navigation-fault probability of one traversal, as an exact fraction."""
+        return exact(self.navigation_fault_per_metre) * exact(move.length)
+
+    def damage_probability(self, exposure: Exposure) -> Fraction:
+        return exact(self.damage_per_risk) * exact(exposure.risk)
+
+    def with_constraints(self, c1: float | None = None, c2: float | None = None, c3: float | None = None) -> "Domain":
+        """A copy with some bounds overridden (validated like the file's)."""
+        c = self.constraints
+        new = Constraints(
+            c1 if c1 is not None else c.c1_finished,
+            c2 if c2 is not None else c.c2_battery,
+            c3 if c3 is not None else c.c3_risk,
+        )
+        for name, value in (("c1_finished", new.c1_finished), ("c2_battery", new.c2_battery), ("c3_risk", new.c3_risk)):
+            _probability(f"{self.source}", f"constraints.{name}", value)
+        return replace(self, constraints=new)
+
+    def with_(self, **changes: Any) -> "Domain":
+        return replace(self, **changes)
+
+
+def exact(x: float) -> Fraction:
+    """The decimal a user wrote, as an exact fraction (``0.07`` -> ``7/100``)."""
+    return Fraction(repr(float(x))).limit_denominator(10**9)
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+
+def _fail(src: str, fld: str, msg: str, value: Any) -> None:
+    raise DomainError(f"{src}: {fld}: {msg} (got {value!r})")
+
+
+def _get(src: str, mapping: Any, key: str, prefix: str) -> Any:
+    if not isinstance(mapping, dict):
+        _fail(src, prefix or "<top>", "expected a mapping", mapping)
+    if key not in mapping:
+        _fail(src, f"{prefix}.{key}" if prefix else key, "missing field", None)
+    return mapping[key]
+
+
+def _number(src: str, fld: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(src, fld, "expected a number", value)
+    v = float(value)
+    if not math.isfinite(v):
+        _fail(src, fld, "must be finite", value)
+    if positive and v <= 0:
+        _fail(src, fld, "must be > 0", value)
+    if nonneg and v < 0:
+        _fail(src, fld, "must be >= 0", value)
+    return v
+
+
+def _probability(src: str, fld: str, value: Any) -> float:
+    v = _number(src, fld, value)
+    if not 0.0 <= v <= 1.0:
+        _fail(src, fld, "must be a probability in [0, 1]", value)
+    return v
+
+
+def _integer(src: str, fld: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(src, fld, "expected an integer", value)
+    if value < minimum:
+        _fail(src, fld, f"must be >= {minimum}", value)
+    return int(value)
+
+
+def _ident(src: str, fld: str, value: Any, pattern: re.Pattern = IDENTIFIER) -> str:
+    if not isinstance(value, str) or not pattern.match(value):
+        what = "letters or digits" if pattern is HALLWAY else "letters, digits or underscores"
+        _fail(src, fld, f"must be an identifier (a letter, then {what})", value)
+    return value
+
+
+def _list(src: str, fld: str, value: Any) -> list:
+    if not isinstance(value, list) or not value:
+        _fail(src, fld, "expected a non-empty list", value)
+    return value
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_domain(path: str | Path) -> Domain:
+    """Read and validate a domain YAML file (``yaml.safe_load``).
+
+    Raises:
+        DomainError: One line naming the file, the field and the bad value.
+    """
+    p = resolve(path)
+    src = str(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise DomainError(f"{src}: cannot read file ({exc.strerror})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark else "?"
+        raise DomainError(f"{src}: {where}: not valid YAML") from None
+    return parse_domain(raw, src)
+
+
+def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
+    """Validate a domain given as plain data (what ``yaml.safe_load`` returns)."""
+    if not isinstance(raw, dict):
+        _fail(src, "<top>", "expected a mapping", type(raw).__name__)
+    name = _ident(src, "name", _get(src, raw, "name", ""))
+
+    rooms: list[Room] = []
+    seen: set[int] = set()
+    for i, r in enumerate(_list(src, "rooms", _get(src, raw, "rooms", ""))):
+        f = f"rooms[{i}]"
+        rid = _integer(src, f"{f}.id", _get(src, r, "id", f), 0)
+        if rid in seen:
+            _fail(src, f"{f}.id", "duplicate room id", rid)
+        seen.add(rid)
+        rooms.append(
+            Room(
+                id=rid,
+                name=_ident(src, f"{f}.name", _get(src, r, "name", f)),
+                x=_number(src, f"{f}.x", _get(src, r, "x", f)),
+                y=_number(src, f"{f}.y", _get(src, r, "y", f)),
+                radioactive=bool(r.get("radioactive", False)),
+            )
+        )
+    rooms.sort(key=lambda r: r.id)
+    names = [r.name for r in rooms]
+    for i, n in enumerate(names):
+        if names.count(n) > 1:
+            _fail(src, f"rooms[{i}].name", "duplicate room name", n)
+
+    routes: list[Route] = []
+    for i, rt in enumerate(_list(src, "routes", _get(src, raw, "routes", ""))):
+        f = f"routes[{i}]"
+        a = _integer(src, f"{f}.from", _get(src, rt, "from", f), 0)
+        b = _integer(src, f"{f}.to", _get(src, rt, "to", f), 0)
+        for key, v in (("from", a), ("to", b)):
+            if v not in seen:
+                _fail(src, f"{f}.{key}", "unknown room id", v)
+        if a == b:
+            _fail(src, f"{f}.to", "a route must join two different rooms", b)
+        routes.append(
+            Route(
+                a,
+                b,
+                _ident(src, f"{f}.via", _get(src, rt, "via", f), HALLWAY),
+                _number(src, f"{f}.length", _get(src, rt, "length", f), positive=True),
+                _number(src, f"{f}.energy", _get(src, rt, "energy", f), positive=True),
+            )
+        )
+    keys = [(min(r.a, r.b), max(r.a, r.b), r.via) for r in routes]
+    for i, k in enumerate(keys):
+        if keys.count(k) > 1:
+            _fail(src, f"routes[{i}].via", "duplicate route between the same rooms", k[2])
+
+    exposures: list[Exposure] = []
+    for room, r in zip(rooms, [rr for rr in sorted(raw["rooms"], key=lambda x: x["id"])]):
+        if not room.radioactive:
+            continue
+        fr = f"rooms[{[x['id'] for x in raw['rooms']].index(room.id)}]"
+        rows = _list(src, f"{fr}.exposure", _get(src, r, "exposure", fr))
+        halls = sorted({rt.via for rt in routes if room.id in (rt.a, rt.b)})
+        for j, e in enumerate(rows):
+            f = f"{fr}.exposure[{j}]"
+            entry = _ident(src, f"{f}.entry", _get(src, e, "entry", f))
+            exit_ = _ident(src, f"{f}.exit", _get(src, e, "exit", f))
+            for key, h in (("entry", entry), ("exit", exit_)):
+                if h not in halls:
+                    _fail(src, f"{f}.{key}", f"no route of room {room.id} uses this hallway", h)
+            exposures.append(
+                Exposure(
+                    room.id,
+                    entry,
+                    exit_,
+                    _number(src, f"{f}.time", _get(src, e, "time", f), positive=True),
+                    _probability(src, f"{f}.risk", _get(src, e, "risk", f)),
+                )
+            )
+        have = {(e.entry, e.exit) for e in exposures if e.room == room.id}
+        for h_in in halls:
+            for h_out in halls:
+                if (h_in, h_out) not in have:
+                    _fail(src, f"{fr}.exposure", f"missing entry/exit pair {h_in}->{h_out}", sorted(have))
+
+    robots_raw = _get(src, raw, "robots", "")
+    robots = _integer(src, "robots.count", _get(src, robots_raw, "count", "robots"), 1)
+    start = _integer(src, "robots.start", _get(src, robots_raw, "start", "robots"), 0)
+    if start not in seen:
+        _fail(src, "robots.start", "unknown room id", start)
+    if start in [r.id for r in rooms if r.radioactive]:
+        _fail(src, "robots.start", "robots cannot start in a radioactive room", start)
+    battery = _number(src, "robots.battery", _get(src, robots_raw, "battery", "robots"), positive=True)
+
+    mission = _get(src, raw, "mission", "")
+    visits = _integer(src, "mission.visits", _get(src, mission, "visits", "mission"), 1)
+
+    faults = _get(src, raw, "faults", "")
+    nav = _probability(src, "faults.navigation_per_metre", _get(src, faults, "navigation_per_metre", "faults"))
+    dmg = _number(src, "faults.damage_per_risk", _get(src, faults, "damage_per_risk", "faults"), nonneg=True)
+
+    c = _get(src, raw, "constraints", "")
+    constraints = Constraints(
+        _probability(src, "constraints.c1_finished", _get(src, c, "c1_finished", "constraints")),
+        _probability(src, "constraints.c2_battery", _get(src, c, "c2_battery", "constraints")),
+        _probability(src, "constraints.c3_risk", _get(src, c, "c3_risk", "constraints")),
+    )
+
+    sim_raw = raw.get("simulator", {}) or {}
+    sim_kwargs = {}
+    for key in Simulator.__dataclass_fields__:
+        if key in sim_raw:
+            sim_kwargs[key] = _number(src, f"simulator.{key}", sim_raw[key], nonneg=True)
+    for key in ("speed", "time_limit"):
+        if key in sim_kwargs and sim_kwargs[key] <= 0:
+            _fail(src, f"simulator.{key}", "must be > 0", sim_kwargs[key])
+    simulator = Simulator(**sim_kwargs)
+
+    domain = Domain(
+        name=name,
+        rooms=tuple(rooms),
+        routes=tuple(routes),
+        exposures=tuple(exposures),
+        robots=robots,
+        start=start,
+        battery=battery,
+        visits=visits,
+        navigation_fault_per_metre=nav,
+        damage_per_risk=dmg,
+        constraints=constraints,
+        simulator=simulator,
+        source=src,
+    )
+    for m in domain.moves:
+        if domain.fault_probability(m) > 1:
+            _fail(src, "faults.navigation_per_metre", f"fault probability of move {m.stem} exceeds 1", nav)
+    for e in exposures:
+        if domain.damage_probability(e) + max(domain.fault_probability(m) for m in domain.moves) > 1:
+            _fail(src, "faults.damage_per_risk", f"damage probability of {e.entry}->{e.exit} exceeds 1", dmg)
+    _check_reachable(domain)
+    return domain
+
+
+def _check_reachable(d: Domain) -> None:
+    adj: dict[int, set[int]] = {r: set() for r in d.room_ids}
+    for rt in d.routes:
+        adj[rt.a].add(rt.b)
+        adj[rt.b].add(rt.a)
+    seen = {d.start}
+    todo = deque([d.start])
+    while todo:
+        for n in adj[todo.popleft()] - seen:
+            seen.add(n)
+            todo.append(n)
+    missing = [r for r in d.room_ids if r not in seen]
+    if missing:
+        i = d.room_ids.index(missing[0])
+        _fail(d.source, f"rooms[{i}].id", f"room cannot be reached from start room {d.start}", missing[0])

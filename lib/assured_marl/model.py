@@ -1,0 +1,197 @@
+"""The AMDP built by Storm: the sparse model, its action table and PCTL checks.
+
+Every later stage works on the stormpy sparse model held by :class:`AMDP`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import stormpy
+
+from .abstraction import Action, actions, to_prism
+from .domain import Domain
+
+
+class CheckError(ValueError):
+    """A property that Storm cannot parse or check; the message is one line."""
+
+
+def parse_program(prism_text: str) -> stormpy.PrismProgram:
+    fd, tmp = tempfile.mkstemp(suffix=".prism")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(prism_text)
+        return stormpy.parse_prism_program(tmp)
+    finally:
+        os.unlink(tmp)
+
+
+@dataclass
+class AMDP:
+    """The abstract MDP of a domain, built by Storm with choice labels and state valuations.
+
+    Attributes:
+        domain: The domain it abstracts.
+        prism: The PRISM text it was built from.
+        program: The parsed PRISM program.
+        model: The stormpy sparse MDP.
+        build_seconds: Wall time of parsing and building.
+    """
+
+    domain: Domain
+    prism: str
+    program: stormpy.PrismProgram
+    model: stormpy.SparseMdp
+    build_seconds: float
+    actions: dict[str, Action] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ size and structure
+    @property
+    def initial_state(self) -> int:
+        return int(self.model.initial_states[0])
+
+    def summary(self) -> dict[str, float]:
+        return {
+            "states": self.model.nr_states,
+            "transitions": self.model.nr_transitions,
+            "choices": self.model.nr_choices,
+            "build_seconds": round(self.build_seconds, 3),
+        }
+
+    @cached_property
+    def row_groups(self) -> np.ndarray:
+        """Choice index range of each state: choices of ``s`` are ``row_groups[s]:row_groups[s+1]``."""
+        return np.asarray(list(self.model.nondeterministic_choice_indices), dtype=np.int64)
+
+    @cached_property
+    def choice_state(self) -> np.ndarray:
+        """The state each choice belongs to."""
+        return np.repeat(np.arange(self.model.nr_states), np.diff(self.row_groups))
+
+    @cached_property
+    def matrix(self) -> sp.csr_matrix:
+        """The transition matrix, choices x states, read once from Storm."""
+        tm = self.model.transition_matrix
+        rows, cols, vals = [], [], []
+        for r in range(tm.nr_rows):
+            for e in tm.get_row(r):
+                rows.append(r)
+                cols.append(e.column)
+                vals.append(e.value)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(tm.nr_rows, tm.nr_columns))
+
+    @cached_property
+    def choice_labels(self) -> list[str]:
+        lab = self.model.choice_labeling
+        out = []
+        for c in range(self.model.nr_choices):
+            ls = lab.get_labels_of_choice(c)
+            out.append(next(iter(ls)) if ls else "")
+        return out
+
+    def state_mask(self, label: str) -> np.ndarray:
+        states = self.model.labeling.get_states(label)
+        return np.array([states.get(s) for s in range(self.model.nr_states)], dtype=bool)
+
+    def reward_vector(self, name: str) -> np.ndarray:
+        """State-action reward of each choice (the models only carry action rewards)."""
+        rm = self.model.reward_models[name]
+        if rm.has_state_action_rewards:
+            return np.asarray(rm.state_action_rewards, dtype=float)
+        return np.zeros(self.model.nr_choices)
+
+    def valuation(self, s: int) -> dict[str, int]:
+        """The PRISM variables of state ``s``; booleans become 0/1 so the form is uniform."""
+        v = json.loads(str(self.model.state_valuations.to_json(s)))
+        return {k: int(x) for k, x in v.items()}
+
+    @cached_property
+    def valuations(self) -> list[dict[str, int]]:
+        return [self.valuation(s) for s in range(self.model.nr_states)]
+
+    @cached_property
+    def state_index(self) -> dict[tuple, int]:
+        keys = list(self.valuations[0])
+        return {tuple(v[k] for k in keys): s for s, v in enumerate(self.valuations)}
+
+    def find_state(self, valuation: dict[str, int]) -> int | None:
+        keys = list(self.valuations[0])
+        try:
+            return self.state_index.get(tuple(int(valuation[k]) for k in keys))
+        except KeyError:
+            return None
+
+    # ------------------------------------------------------------------ checking
+    def check(self, formula: str, model: stormpy.SparseMdp | None = None, *, extract_scheduler: bool = False):
+        """Model-check a PCTL property; returns the value at the initial state.
+
+        With ``extract_scheduler`` returns ``(value, scheduler)``.
+        """
+        target = model if model is not None else self.model
+        self._check_names(formula)
+        try:
+            props = stormpy.parse_properties(formula, self.program)
+        except RuntimeError as exc:
+            raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
+        if not props:
+            raise CheckError(f"property {formula!r}: nothing to check")
+        try:
+            res = stormpy.model_checking(target, props[0], extract_scheduler=extract_scheduler)
+        except RuntimeError as exc:
+            raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
+        value = _value_at(res, int(target.initial_states[0]))
+        return (value, res.scheduler) if extract_scheduler else value
+
+    def _check_names(self, formula: str) -> None:
+        """Name an unknown label or reward model in one line, before Storm logs its own error."""
+        rewards = set(re.findall(r'R\{"([^"]*)"\}', formula))
+        labels = set(re.findall(r'"([^"]*)"', formula)) - rewards
+        for r in sorted(rewards - set(self.model.reward_models.keys())):
+            raise CheckError(f"property {formula!r}: unknown reward model {r!r} (have {sorted(self.model.reward_models.keys())})")
+        for lab in sorted(labels - set(self.model.labeling.get_labels())):
+            raise CheckError(f"property {formula!r}: unknown label {lab!r} (have {sorted(self.model.labeling.get_labels())})")
+
+    def check_vector(self, formula: str, model: stormpy.SparseMdp | None = None) -> np.ndarray:
+        target = model if model is not None else self.model
+        props = stormpy.parse_properties(formula, self.program)
+        res = stormpy.model_checking(target, props[0], only_initial_states=False)
+        return np.asarray(res.get_value_vector(), dtype=float)
+
+
+def _value_at(res, s: int) -> float | bool:
+    """A float for quantitative results, a bool for qualitative ones (e.g. an infeasible multi)."""
+    if res.is_quantitative and hasattr(res, "get_value"):
+        return float(res.get_value(s))
+    return bool(res.get_truth_values_vector().get(s))
+
+
+def build_amdp(domain: Domain, *, prism_text: str | None = None) -> AMDP:
+    """Export the domain to PRISM and build it with Storm.
+
+    Exploration checks are on, so an out-of-range update or probabilities that do not sum to 1
+    are errors, not silent wrap-arounds.
+    """
+    text = prism_text if prism_text is not None else to_prism(domain)
+    t0 = time.perf_counter()
+    program = parse_program(text)
+    opts = stormpy.BuilderOptions(build_full=True)
+    opts.set_exploration_checks(True)
+    model = stormpy.build_model(program, options=opts)
+    elapsed = time.perf_counter() - t0
+    return AMDP(domain, text, program, model, elapsed, actions(domain))
+
+
+def write_prism(amdp: AMDP, path: str | Path) -> Path:
+    from .atomic import write_text
+
+    return write_text(path, amdp.prism)

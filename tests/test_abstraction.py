@@ -1,0 +1,208 @@
+"""Stage 1: the PRISM export, built and checked by Storm, against values worked out by hand."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from assured_marl.abstraction import multi_objective_query, to_prism
+from assured_marl.model import CheckError, build_amdp
+from assured_marl.paths import DATA, ROOT
+
+from .conftest import domain_from, example
+from .reference import reachable_states
+
+PMAX = 'Pmax=? [F "finished"]'
+EMIN = 'R{"energy"}min=? [F "done"]'
+RMIN = 'R{"risk"}min=? [F "done"]'
+
+
+def test_one_robot_two_rooms_by_hand():
+    a = build_amdp(example("one_robot_two_rooms"))
+    assert a.model.nr_states == 5  # start, in room 1, finished, and failed from each of the first two
+    assert a.model.nr_choices == 5
+    assert a.check(PMAX) == pytest.approx(0.99**2, abs=1e-12)
+    assert a.check(EMIN) == pytest.approx(2 + 0.99 * 2, abs=1e-12)
+    assert a.check(RMIN) == 0.0
+
+
+def test_two_robots_three_rooms_by_hand():
+    d = example("two_robots_three_rooms")
+    a = build_amdp(d)
+    assert a.check(PMAX) == pytest.approx(1.0)
+    assert a.check(EMIN) == pytest.approx(6.0)  # 1 + 4 + 1, see the file's comment
+    assert a.check('R{"energy"}max=? [F "done"]') == pytest.approx(9.0)  # 0->2, 0->1, 2->0: 4 + 1 + 4
+    assert a.model.nr_states == len(reachable_states(d))
+
+
+def test_radioactive_room_pmax_is_one_minus_risk():
+    a = build_amdp(example("reactor_corridor"))
+    assert a.check(PMAX) == pytest.approx(1 - 0.1, abs=1e-12)
+    assert a.check(EMIN) == pytest.approx(2.0, abs=1e-12)
+    assert a.check(RMIN) == pytest.approx(0.1, abs=1e-12)
+    assert a.model.nr_states == 4
+
+
+def test_paper_model_state_count_matches_enumeration(paper_domain, paper_amdp):
+    assert paper_amdp.model.nr_states == len(reachable_states(paper_domain))
+
+
+def test_paper_model_labels_rewards_and_actions(paper_amdp):
+    m = paper_amdp.model
+    assert {"finished", "failed", "done"} <= set(m.labeling.get_labels())
+    assert {"energy", "energy_1", "energy_2", "risk"} <= set(m.reward_models.keys())
+    labels = set(paper_amdp.choice_labels)
+    assert {"visit0_1_1", "visit0_1_2", "visit3_4A_1", "visit3_4B_2", "visit4_5_1"} <= labels
+    # no state but the done states has the unlabeled self-loop
+    done = paper_amdp.state_mask("done")
+    unlabeled = np.array([lab == "" for lab in paper_amdp.choice_labels])
+    assert np.array_equal(np.unique(paper_amdp.choice_state[unlabeled]), np.flatnonzero(done))
+
+
+def test_probabilities_are_exact_fractions(paper_domain):
+    text = to_prism(paper_domain)
+    body = [ln for ln in text.splitlines() if "->" in ln and "failed'=true) +" in ln]
+    assert body and all("0." not in ln.split("->")[1].split("//")[0] for ln in body)
+
+
+def test_energy_rewards_follow_the_fragment(paper_domain):
+    text = to_prism(paper_domain)
+    assert "[visit0_1_1] true : 3;" in text
+    assert "[visit0_2_1] true : 1.5;" in text
+    assert "[visit0_3_1] true : 2;" in text
+
+
+def test_no_global_variables_for_prism(paper_domain):
+    text = to_prism(paper_domain)
+    assert "\nglobal " not in text
+    assert text.count("module ") == 1
+
+
+def test_committed_prism_file_is_current(paper_domain):
+    from assured_marl.abstraction import prism_properties_file
+
+    assert (DATA / "nuclear_plant.prism").read_text() == to_prism(paper_domain)
+    assert (DATA / "nuclear_plant.props").read_text() == prism_properties_file(paper_domain)
+
+
+def test_paper_values(paper_amdp):
+    assert 0.9 < paper_amdp.check(PMAX) < 0.92
+    # the constrained optimum exists and costs more energy than ignoring every constraint
+    assert paper_amdp.check(multi_objective_query(paper_amdp.domain)) > paper_amdp.check(EMIN)
+
+
+# -------------------------------------------------------------------- calibration (see README)
+
+
+def _multi(a, *parts):
+    return a.check("multi(" + ", ".join(parts) + ")")
+
+
+def test_energy_minimising_policy_breaks_c3(paper_amdp):
+    """Every policy that minimises energy subject to C1 has risk above C3's bound."""
+    e_c1 = _multi(paper_amdp, 'R{"energy"}min=? [F "done"]', 'P>=0.8 [F "finished"]')
+    assert _multi(paper_amdp, f'R{{"energy"}}<={e_c1 + 0.01} [F "done"]', 'P>=0.8 [F "finished"]', 'R{"risk"}<=0.2 [F "done"]') is False
+
+
+def test_risk_minimising_policy_breaks_c2(paper_amdp):
+    """Every policy that minimises risk subject to C1 uses more battery than C2 allows."""
+    d = paper_amdp.domain
+    r_c1 = _multi(paper_amdp, 'R{"risk"}min=? [F "done"]', 'P>=0.8 [F "finished"]')
+    b = d.energy_budget
+    assert _multi(paper_amdp, f'R{{"risk"}}<={r_c1 + 1e-3} [F "done"]', 'P>=0.8 [F "finished"]', f'R{{"energy_1"}}<={b} [F "done"]', f'R{{"energy_2"}}<={b} [F "done"]') is False
+
+
+def test_c1_binds_where_c3_does_not(paper_amdp):
+    d = paper_amdp.domain.with_constraints(c1=0.88)
+    both = paper_amdp.check(multi_objective_query(d))
+    without_c3 = paper_amdp.check(multi_objective_query(d, c3=False))
+    without_c1 = paper_amdp.check(multi_objective_query(d, c1=False))
+    assert both == pytest.approx(without_c3, abs=1e-3)  # C3 slack
+    assert both > without_c1 + 1.0  # C1 binds
+
+
+def test_c3_binds_at_the_papers_bounds(paper_amdp):
+    d = paper_amdp.domain
+    assert paper_amdp.check(multi_objective_query(d)) > paper_amdp.check(multi_objective_query(d, c3=False)) + 0.1
+
+
+# -------------------------------------------------------------------- errors and the command line
+
+
+def test_unknown_label_is_one_line(paper_amdp):
+    with pytest.raises(CheckError, match=r"unknown label 'finishd'"):
+        paper_amdp.check('Pmax=? [F "finishd"]')
+    with pytest.raises(CheckError, match=r"unknown reward model 'battery'"):
+        paper_amdp.check('R{"battery"}min=? [F "done"]')
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "assured_marl.cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_cli_abstract_and_check(tmp_path):
+    out = tmp_path / "model.prism"
+    r = _cli("abstract", "data/examples/reactor_corridor.yaml", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "states 4" in r.stdout and out.exists() and out.with_suffix(".props").exists()
+    r = _cli("check", "data/examples/reactor_corridor.yaml", PMAX)
+    assert r.returncode == 0 and r.stdout.strip().endswith(": 0.9")
+
+
+def test_cli_bad_domain_is_one_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text((DATA / "examples" / "reactor_corridor.yaml").read_text().replace("count: 1", "count: 0"))
+    r = _cli("check", str(p), PMAX)
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [f"error: {p}: robots.count: must be >= 1 (got 0)"]
+
+
+# -------------------------------------------------------------------- invariants, on random domains
+
+
+@st.composite
+def small_domains(draw):
+    n = draw(st.integers(2, 4))
+    rooms = [{"id": i, "name": f"room{i}", "x": float(i), "y": 0.0} for i in range(n)]
+    routes = [{"from": draw(st.integers(0, i - 1)), "to": i, "via": f"H{i}", "length": draw(st.sampled_from([2.0, 5.0, 10.0])), "energy": draw(st.sampled_from([0.5, 1.0, 2.5]))} for i in range(1, n)]
+    if n > 2 and draw(st.booleans()):
+        routes.append({"from": 0, "to": n - 1, "via": "Z", "length": 7.0, "energy": 1.5})
+    rad = draw(st.sampled_from([None] + list(range(1, n))))
+    if rad is not None:
+        halls = sorted({r["via"] for r in routes if rad in (r["from"], r["to"])})
+        rooms[rad]["radioactive"] = True
+        rooms[rad]["exposure"] = [{"entry": a, "exit": b, "time": 30, "risk": draw(st.sampled_from([0.0, 0.05, 0.1]))} for a in halls for b in halls]
+    return domain_from(
+        {
+            "name": "random",
+            "rooms": rooms,
+            "routes": routes,
+            "robots": {"count": draw(st.integers(1, 2)), "start": 0, "battery": 10.0},
+            "mission": {"visits": draw(st.integers(1, 2))},
+            "faults": {"navigation_per_metre": draw(st.sampled_from([0.0, 0.001])), "damage_per_risk": 1.0},
+            "constraints": {"c1_finished": 0.5, "c2_battery": 0.35, "c3_risk": 0.2},
+        }
+    )
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_domains())
+def test_counters_never_decrease_and_finished_means_all_visited(d):
+    a = build_amdp(d)
+    vals = a.valuations
+    rooms = [f"v{k}" for k in d.room_ids]
+    fin = a.state_mask("finished")
+    for s, v in enumerate(vals):
+        all_done = all(v[k] == d.visits for k in rooms)
+        nobody_inside = all(v[f"r{i}"] not in d.radioactive for i in range(1, d.robots + 1))
+        assert fin[s] == (all_done and nobody_inside)
+    m = a.matrix.tocoo()
+    src = a.choice_state[m.row]
+    for s, t in zip(src, m.col):
+        assert all(vals[t][k] >= vals[s][k] for k in rooms)
+    assert a.model.nr_states == len(reachable_states(d))

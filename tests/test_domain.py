@@ -1,0 +1,141 @@
+"""The domain file: the paper's facts, and one exact one-line message per kind of bad input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from assured_marl.domain import DomainError, load_domain
+
+from .conftest import domain_from
+
+
+def test_room_3_has_exactly_the_papers_six_moves(paper_domain):
+    stems = sorted(m.stem for m in paper_domain.moves_from(3))
+    assert stems == ["3_0", "3_1A", "3_1W", "3_4A", "3_4B", "3_5"]
+
+
+def test_known_energy_costs(paper_domain):
+    cost = {(m.src, m.dst): m.energy for m in paper_domain.moves if m.src == 0}
+    assert cost[(0, 1)] == 3.0 and cost[(0, 2)] == 1.5 and cost[(0, 3)] == 2.0
+
+
+def test_table_1_risks(paper_domain):
+    table = {(e.entry, e.exit): (e.time, e.risk) for e in paper_domain.exposures}
+    assert table[("A", "A")] == (30, 0.03)
+    assert table[("A", "D")] == (34, 0.04)
+    assert table[("D", "D")] == (46, 0.07)
+    assert table[("D", "A")] == (34, 0.04)
+    # Our hallway-B rows lie on the line that fits Table 1 exactly: risk = (time - 18) / 400.
+    for t, r in table.values():
+        assert r == pytest.approx((t - 18) / 400)
+
+
+def test_room_4_is_the_only_radioactive_room(paper_domain):
+    assert paper_domain.radioactive == [4]
+    assert paper_domain.robots == 2 and paper_domain.visits == 3
+
+
+def _err(raw, match):
+    with pytest.raises(DomainError) as ei:
+        domain_from(raw)
+    msg = str(ei.value)
+    assert "\n" not in msg
+    assert msg == match, msg
+
+
+def test_unknown_room_id(paper_raw):
+    paper_raw["routes"][2]["to"] = 9
+    _err(paper_raw, "t.yaml: routes[2].to: unknown room id (got 9)")
+
+
+def test_duplicate_room_id(paper_raw):
+    paper_raw["rooms"][1]["id"] = 0
+    _err(paper_raw, "t.yaml: rooms[1].id: duplicate room id (got 0)")
+
+
+@pytest.mark.parametrize("bad,word", [(-1.0, "must be > 0"), (0, "must be > 0"), (math.nan, "must be finite"), (math.inf, "must be finite")])
+def test_bad_costs(paper_raw, bad, word):
+    paper_raw["routes"][0]["energy"] = bad
+    _err(paper_raw, f"t.yaml: routes[0].energy: {word} (got {bad!r})")
+
+
+@pytest.mark.parametrize("bad", [1.5, -0.1])
+def test_probability_outside_unit_interval(paper_raw, bad):
+    paper_raw["rooms"][4]["exposure"][0]["risk"] = bad
+    _err(paper_raw, f"t.yaml: rooms[4].exposure[0].risk: must be a probability in [0, 1] (got {bad!r})")
+
+
+def test_bound_outside_unit_interval(paper_raw):
+    paper_raw["constraints"]["c1_finished"] = 1.2
+    _err(paper_raw, "t.yaml: constraints.c1_finished: must be a probability in [0, 1] (got 1.2)")
+
+
+def test_unreachable_room(paper_raw):
+    paper_raw["rooms"].append({"id": 6, "name": "annex", "x": 1.0, "y": 1.0})
+    _err(paper_raw, "t.yaml: rooms[6].id: room cannot be reached from start room 0 (got 6)")
+
+
+def test_zero_robots(paper_raw):
+    paper_raw["robots"]["count"] = 0
+    _err(paper_raw, "t.yaml: robots.count: must be >= 1 (got 0)")
+
+
+@pytest.mark.parametrize("bad,word", [(0, "must be > 0"), (-3.0, "must be > 0")])
+def test_battery_not_positive(paper_raw, bad, word):
+    paper_raw["robots"]["battery"] = bad
+    _err(paper_raw, f"t.yaml: robots.battery: {word} (got {bad!r})")
+
+
+def test_visits_below_one(paper_raw):
+    paper_raw["mission"]["visits"] = 0
+    _err(paper_raw, "t.yaml: mission.visits: must be >= 1 (got 0)")
+
+
+def test_missing_field(paper_raw):
+    del paper_raw["routes"][3]["length"]
+    _err(paper_raw, "t.yaml: routes[3].length: missing field (got None)")
+
+
+def test_missing_section(paper_raw):
+    del paper_raw["mission"]
+    _err(paper_raw, "t.yaml: mission: missing field (got None)")
+
+
+def test_room_name_that_would_break_prism(paper_raw):
+    paper_raw["rooms"][2]["name"] = "x; endmodule"
+    _err(paper_raw, "t.yaml: rooms[2].name: must be an identifier (a letter, then letters, digits or underscores) (got 'x; endmodule')")
+
+
+def test_hallway_name_that_would_break_prism(paper_raw):
+    paper_raw["routes"][0]["via"] = "C] true -> (r1'=9); //"
+    _err(paper_raw, "t.yaml: routes[0].via: must be an identifier (a letter, then letters or digits) (got \"C] true -> (r1'=9); //\")")
+
+
+def test_missing_exposure_pair(paper_raw):
+    paper_raw["rooms"][4]["exposure"] = paper_raw["rooms"][4]["exposure"][:4]
+    with pytest.raises(DomainError, match=r"^t.yaml: rooms\[4\].exposure: missing entry/exit pair A->B"):
+        domain_from(paper_raw)
+
+
+def test_file_errors_name_the_file(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("rooms: [\n")
+    with pytest.raises(DomainError, match=r"broken.yaml: line \d+: not valid YAML$"):
+        load_domain(p)
+    with pytest.raises(DomainError, match=r"nothere.yaml: cannot read file"):
+        load_domain(tmp_path / "nothere.yaml")
+
+
+def test_safe_load_refuses_python_tags(tmp_path):
+    p = tmp_path / "evil.yaml"
+    p.write_text("name: !!python/object/apply:os.system ['true']\n")
+    with pytest.raises(DomainError, match="not valid YAML"):
+        load_domain(p)
+
+
+def test_overridden_bounds_are_validated(paper_domain):
+    with pytest.raises(DomainError, match=r"constraints.c3_risk: must be a probability in \[0, 1\] \(got -0.1\)"):
+        paper_domain.with_constraints(c3=-0.1)
+    assert paper_domain.with_constraints(c1=0.9).constraints.c1_finished == 0.9
