@@ -47,13 +47,13 @@ routes:
   - {from: 1, to: 3, via: A, length: 14.0, energy: 3.5}    # choice
   - {from: 3, to: 4, via: A, length: 10.0, energy: 2.5}    # choice
   - {from: 3, to: 4, via: B, length: 4.0, energy: 1.0}     # choice: B is the short way in
-  - {from: 3, to: 5, via: H, length: 18.0, energy: 4.5}    # choice: the long way round the reactor
+  - {from: 3, to: 5, via: H, length: 24.0, energy: 6.0}    # choice: the long way round the reactor
   - {from: 4, to: 5, via: D, length: 7.0, energy: 1.75}    # choice: D is short but slow inside
 
 robots:
   count: 2
   start: 0
-  battery: 35.0        # choice, calibrated: see README, "Calibration"
+  battery: 42.0        # choice, calibrated: see README, "Calibration"
 
 mission:
   visits: 3

@@ -1,6 +1,7 @@
 # 2 robots, 3 rooms in a triangle, 1 visit each, no faults. By hand: Pmax = 1 and
-# Rmin(energy) = 6 (robot 1: 0 -> 1, robot 2: 0 -> 2, robot 1: 1 -> 0, costs 1 + 4 + 1;
-# one robot alone needs 0 -> 1 -> 2 -> 0 = 7). Rmax(energy) = 9 (0 -> 2, 0 -> 1, 2 -> 0).
+# Rmin(energy) = 6 (e.g. one robot 0 -> 1 -> 0 -> 2, costs 1 + 1 + 4; a robot cannot re-enter a
+# visited room, so 0 -> 1 -> 2 -> 0 = 7 is dearer). Rmax(energy) = 9 (robot 1: 0 -> 2,
+# robot 2: 0 -> 1, robot 1: 2 -> 0, costs 4 + 1 + 4).
 name: two_robots_three_rooms
 rooms:
   - {id: 0, name: dock, x: 0.0, y: 0.0}

@@ -193,6 +193,11 @@ def _rewards(domain: Domain, per_robot: dict) -> list[str]:
             ex = domain.exposure(m.src, entry, m.via)
             out.append(f"  [{label}] e{i}={_hall_index(domain, entry)} : {_num(ex.risk)};")
         out += ["endrewards", ""]
+    out.append('rewards "fail" // probability that the move ends the mission in failure: P(F failed) = R{"fail"}[F "done"]')
+    for i, (label, guard, _u, p_fail, m, entry) in all_moves:
+        if p_fail > 0:
+            out.append(f"  [{label}] !done & {guard} : {_num(float(p_fail))};")
+    out += ["  [stuck] true : 1;", "endrewards", ""]
     return out
 
 

@@ -11,6 +11,7 @@ import re
 import tempfile
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 from functools import cached_property
 from pathlib import Path
 
@@ -26,6 +27,30 @@ class CheckError(ValueError):
     """A property that Storm cannot parse or check; the message is one line."""
 
 
+PRECISION = 1e-10
+"""Storm's solver precision for every check: the default (1e-6) is too coarse to compare Storm's
+values with an LP's to 1e-6."""
+
+
+def storm_environment(*, sound: bool = False, exact: bool = False, precision: float = PRECISION) -> stormpy.Environment:
+    """A Storm environment: ``sound`` for sound solvers, ``exact`` for exact arithmetic."""
+    dev = stormpy.developer
+    env = stormpy.Environment()
+    se = env.solver()
+    if sound:
+        se.force_soundness = True
+    if exact:
+        se.force_exact = True
+    rational = stormpy.Rational(str(Fraction(precision).limit_denominator(10**12)))
+    se.min_max().precision = rational
+    se.native().precision = rational
+    # multi-objective queries stop at a relative gap (default 1e-4): tighten it so that Storm's
+    # constrained optimum can be compared with the LP's
+    env.modelchecker().multi().precision = stormpy.Rational("1/1000000")
+    del dev
+    return env
+
+
 def parse_program(prism_text: str) -> stormpy.PrismProgram:
     fd, tmp = tempfile.mkstemp(suffix=".prism")
     try:
@@ -34,6 +59,29 @@ def parse_program(prism_text: str) -> stormpy.PrismProgram:
         return stormpy.parse_prism_program(tmp)
     finally:
         os.unlink(tmp)
+
+
+def sparse_matrix(model) -> sp.csr_matrix:
+    """A Storm transition matrix as scipy CSR (rows are choices)."""
+    tm = model.transition_matrix
+    rows, cols, vals = [], [], []
+    for r in range(tm.nr_rows):
+        for e in tm.get_row(r):
+            rows.append(r)
+            cols.append(e.column)
+            vals.append(e.value)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(tm.nr_rows, tm.nr_columns))
+
+
+def row_groups(model) -> np.ndarray:
+    """Choice index range of each state: choices of ``s`` are ``groups[s]:groups[s+1]``."""
+    return np.asarray(list(model.nondeterministic_choice_indices), dtype=np.int64)
+
+
+def action_rewards(model, name: str) -> np.ndarray:
+    """State-action reward of each choice (the AMDP's rewards are all on actions)."""
+    rm = model.reward_models[name]
+    return np.asarray(rm.state_action_rewards, dtype=float) if rm.has_state_action_rewards else np.zeros(model.nr_choices)
 
 
 @dataclass
@@ -54,6 +102,7 @@ class AMDP:
     model: stormpy.SparseMdp
     build_seconds: float
     actions: dict[str, Action] = field(default_factory=dict)
+    env: stormpy.Environment = field(default_factory=storm_environment)
 
     # ------------------------------------------------------------------ size and structure
     @property
@@ -71,7 +120,7 @@ class AMDP:
     @cached_property
     def row_groups(self) -> np.ndarray:
         """Choice index range of each state: choices of ``s`` are ``row_groups[s]:row_groups[s+1]``."""
-        return np.asarray(list(self.model.nondeterministic_choice_indices), dtype=np.int64)
+        return row_groups(self.model)
 
     @cached_property
     def choice_state(self) -> np.ndarray:
@@ -81,14 +130,7 @@ class AMDP:
     @cached_property
     def matrix(self) -> sp.csr_matrix:
         """The transition matrix, choices x states, read once from Storm."""
-        tm = self.model.transition_matrix
-        rows, cols, vals = [], [], []
-        for r in range(tm.nr_rows):
-            for e in tm.get_row(r):
-                rows.append(r)
-                cols.append(e.column)
-                vals.append(e.value)
-        return sp.csr_matrix((vals, (rows, cols)), shape=(tm.nr_rows, tm.nr_columns))
+        return sparse_matrix(self.model)
 
     @cached_property
     def choice_labels(self) -> list[str]:
@@ -105,10 +147,7 @@ class AMDP:
 
     def reward_vector(self, name: str) -> np.ndarray:
         """State-action reward of each choice (the models only carry action rewards)."""
-        rm = self.model.reward_models[name]
-        if rm.has_state_action_rewards:
-            return np.asarray(rm.state_action_rewards, dtype=float)
-        return np.zeros(self.model.nr_choices)
+        return action_rewards(self.model, name)
 
     def valuation(self, s: int) -> dict[str, int]:
         """The PRISM variables of state ``s``; booleans become 0/1 so the form is uniform."""
@@ -132,13 +171,13 @@ class AMDP:
             return None
 
     # ------------------------------------------------------------------ checking
-    def check(self, formula: str, model: stormpy.SparseMdp | None = None, *, extract_scheduler: bool = False):
+    def check(self, formula: str, model=None, *, extract_scheduler: bool = False):
         """Model-check a PCTL property; returns the value at the initial state.
 
         With ``extract_scheduler`` returns ``(value, scheduler)``.
         """
         target = model if model is not None else self.model
-        self._check_names(formula)
+        self._check_names(formula, target)
         try:
             props = stormpy.parse_properties(formula, self.program)
         except RuntimeError as exc:
@@ -146,25 +185,29 @@ class AMDP:
         if not props:
             raise CheckError(f"property {formula!r}: nothing to check")
         try:
-            res = stormpy.model_checking(target, props[0], extract_scheduler=extract_scheduler)
+            res = stormpy.model_checking(target, props[0], extract_scheduler=extract_scheduler, environment=self.env)
         except RuntimeError as exc:
             raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
         value = _value_at(res, int(target.initial_states[0]))
-        return (value, res.scheduler) if extract_scheduler else value
+        return (value, res.get_scheduler()) if extract_scheduler else value
 
-    def _check_names(self, formula: str) -> None:
+    def _check_names(self, formula: str, target) -> None:
         """Name an unknown label or reward model in one line, before Storm logs its own error."""
         rewards = set(re.findall(r'R\{"([^"]*)"\}', formula))
         labels = set(re.findall(r'"([^"]*)"', formula)) - rewards
-        for r in sorted(rewards - set(self.model.reward_models.keys())):
-            raise CheckError(f"property {formula!r}: unknown reward model {r!r} (have {sorted(self.model.reward_models.keys())})")
-        for lab in sorted(labels - set(self.model.labeling.get_labels())):
-            raise CheckError(f"property {formula!r}: unknown label {lab!r} (have {sorted(self.model.labeling.get_labels())})")
+        have_r = set(target.reward_models.keys())
+        have_l = set(target.labeling.get_labels())
+        for r in sorted(rewards - have_r):
+            raise CheckError(f"property {formula!r}: unknown reward model {r!r} (have {sorted(have_r)})")
+        for lab in sorted(labels - have_l):
+            raise CheckError(f"property {formula!r}: unknown label {lab!r} (have {sorted(have_l)})")
 
-    def check_vector(self, formula: str, model: stormpy.SparseMdp | None = None) -> np.ndarray:
+    def check_vector(self, formula: str, model=None) -> np.ndarray:
+        """The property's value in every state."""
         target = model if model is not None else self.model
+        self._check_names(formula, target)
         props = stormpy.parse_properties(formula, self.program)
-        res = stormpy.model_checking(target, props[0], only_initial_states=False)
+        res = stormpy.model_checking(target, props[0], only_initial_states=False, environment=self.env)
         return np.asarray(res.get_value_vector(), dtype=float)
 
 

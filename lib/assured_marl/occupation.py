@@ -1,0 +1,191 @@
+"""The occupation-measure LP (and MILP) of a constrained MDP, solved by HiGHS.
+
+Variables ``x[c]`` are the expected number of times each choice ``c`` of a transient (not done)
+state is taken. Flow conservation from the initial state, plus one linear row per constraint:
+
+    sum_c x[c] - sum_c' P(c', s) x[c'] = [s = s0]          for every transient state s
+    sum_c x[c] P(c, finished)           >= C1
+    sum_c x[c] risk[c]                  <= C3
+    sum_c x[c] energy_i[c]              <= (1 - C2) * capacity   for each robot i
+
+The policy is pi(c | s) = x[c] / sum_{c' in s} x[c'] (randomised, memoryless). There are no
+zero-cost end components to remove: every move costs battery, so any cycle has a positive cost
+and the minimum is bounded. States that cannot reach ``finished`` are kept: a policy may still
+pass through them, and what it spends there until it fails counts, exactly as in Storm.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import Bounds, LinearConstraint, linprog, milp
+
+from .domain import Domain
+from .model import AMDP
+
+
+@dataclass
+class OccupationLP:
+    """The LP's matrices over the choices of transient states."""
+
+    choices: np.ndarray  # global indices of the LP's columns
+    A_eq: sp.csr_matrix
+    b_eq: np.ndarray
+    finish: np.ndarray  # P(choice -> finished)
+    rewards: dict[str, np.ndarray]
+
+    @property
+    def size(self) -> dict:
+        return {"variables": len(self.choices), "rows": self.A_eq.shape[0] + 2 + len(self.rewards) - 2, "nonzeros": int(self.A_eq.nnz)}
+
+
+def build_lp(amdp: AMDP) -> OccupationLP:
+    P = amdp.matrix
+    done = amdp.state_mask("done")
+    fin = amdp.state_mask("finished")
+    cs = amdp.choice_state
+    choices = np.flatnonzero(~done[cs])
+    Pc = P[choices]
+    transient = np.flatnonzero(~done)
+    row_of = -np.ones(amdp.model.nr_states, dtype=np.int64)
+    row_of[transient] = np.arange(len(transient))
+    n = len(choices)
+    out = sp.csr_matrix((np.ones(n), (row_of[cs[choices]], np.arange(n))), shape=(len(transient), n))
+    A_eq = (out - Pc[:, transient].T).tocsr()
+    b_eq = np.zeros(len(transient))
+    b_eq[row_of[amdp.initial_state]] = 1.0
+    finish = np.asarray(Pc[:, np.flatnonzero(fin)].sum(axis=1)).ravel()
+    names = ["energy", "risk"] + [f"energy_{i}" for i in range(1, amdp.domain.robots + 1)]
+    return OccupationLP(choices, A_eq, b_eq, finish, {k: amdp.reward_vector(k)[choices] for k in names})
+
+
+@dataclass
+class LPSolution:
+    status: str
+    objective: float | None = None
+    policy: np.ndarray | None = None  # probability per global choice
+    predicted: dict = field(default_factory=dict)
+    size: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+def _rows(lp: OccupationLP, d: Domain):
+    robots = [f"energy_{i}" for i in range(1, d.robots + 1)]
+    A_ub = sp.vstack([sp.csr_matrix(-lp.finish), sp.csr_matrix(lp.rewards["risk"])] + [sp.csr_matrix(lp.rewards[r]) for r in robots]).tocsr()
+    b_ub = np.array([-d.constraints.c1_finished, d.constraints.c3_risk] + [d.energy_budget] * d.robots)
+    return A_ub, b_ub
+
+
+def _policy(amdp: AMDP, lp: OccupationLP, x: np.ndarray) -> np.ndarray:
+    """pi(c|s) from the occupation measure; states the LP never visits get their first choice."""
+    probs = np.zeros(amdp.model.nr_choices)
+    probs[lp.choices] = np.maximum(x, 0.0)
+    groups = amdp.row_groups
+    totals = np.add.reduceat(probs, groups[:-1])
+    for s in np.flatnonzero(totals <= 1e-15):
+        probs[groups[s]] = 1.0
+        totals[s] = 1.0
+    return probs / totals[amdp.choice_state]
+
+
+def _predicted(lp: OccupationLP, x: np.ndarray, d: Domain) -> dict:
+    return {
+        "finished": float(lp.finish @ x),
+        "risk": float(lp.rewards["risk"] @ x),
+        "energy": float(lp.rewards["energy"] @ x),
+        "energy_per_robot": [float(lp.rewards[f"energy_{i}"] @ x) for i in range(1, d.robots + 1)],
+    }
+
+
+def solve_occupation_lp(amdp: AMDP, d: Domain, *, risk_weight: float = 0.0, method: str = "highs-ipm") -> LPSolution:
+    t = time.perf_counter()
+    lp = build_lp(amdp)
+    A_ub, b_ub = _rows(lp, d)
+    built = time.perf_counter() - t
+    t = time.perf_counter()
+    cost = lp.rewards["energy"] + risk_weight * lp.rewards["risk"]
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=lp.A_eq, b_eq=lp.b_eq, bounds=(0, None), method=method)
+    timings = {"lp_build": built, "lp_solve": time.perf_counter() - t}
+    size = {"variables": len(lp.choices), "rows": lp.A_eq.shape[0] + A_ub.shape[0], "nonzeros": int(lp.A_eq.nnz + A_ub.nnz)}
+    if res.status == 2:
+        return LPSolution("infeasible", size=size, timings=timings)
+    if res.status != 0:
+        return LPSolution(f"solver: {res.message}", size=size, timings=timings)
+    return LPSolution("optimal", float(res.fun), _policy(amdp, lp, res.x), _predicted(lp, res.x, d), size, timings)
+
+
+def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0, visits_bound: float | None = None) -> LPSolution:
+    """The best deterministic memoryless policy, C2 on every run, as a MILP on HiGHS.
+
+    Binary ``delta[c]`` picks one choice per transient state; ``x[c] <= M delta[c]`` ties the
+    occupation measure to it (M bounds the expected visits of a state). The per-run battery is the
+    plan's nominal run, where no failure happens: ``y`` is a unit flow on the failure-free
+    successors restricted to the chosen choices, and ``sum y energy_i <= budget``.
+    """
+    t = time.perf_counter()
+    lp = build_lp(amdp)
+    A_ub, b_ub = _rows(lp, d)
+    n = len(lp.choices)
+    m_rows = lp.A_eq.shape[0]
+    failed = amdp.state_mask("failed")
+    P = amdp.matrix[lp.choices]
+    # failure-free successor of each choice (every command has exactly one), as a 0/1 matrix
+    Pn = P.multiply(~failed[np.newaxis, :]).tocsr()
+    Pn.data[:] = 1.0
+    cs = amdp.choice_state[lp.choices]
+    done = amdp.state_mask("done")
+    transient = np.flatnonzero(~done)
+    row_of = -np.ones(amdp.model.nr_states, dtype=np.int64)
+    row_of[transient] = np.arange(len(transient))
+    out = sp.csr_matrix((np.ones(n), (row_of[cs], np.arange(n))), shape=(m_rows, n))
+    A_y = (out - Pn[:, transient].T).tocsr()
+    M = visits_bound if visits_bound is not None else _visits_bound(amdp)
+    I = sp.identity(n, format="csr")
+    Z = sp.csr_matrix((m_rows, n))
+    robots = [f"energy_{i}" for i in range(1, d.robots + 1)]
+    cons = [
+        LinearConstraint(sp.hstack([lp.A_eq, Z, Z]), lp.b_eq, lp.b_eq),  # x flow
+        LinearConstraint(sp.hstack([Z, A_y, Z]), lp.b_eq, lp.b_eq),  # y flow (nominal run)
+        LinearConstraint(sp.hstack([A_ub, sp.csr_matrix((A_ub.shape[0], 2 * n))]), -np.inf, b_ub),  # C1, C3, C2 expected
+        LinearConstraint(sp.hstack([sp.csr_matrix((d.robots, n)), sp.vstack([sp.csr_matrix(lp.rewards[r]) for r in robots]), sp.csr_matrix((d.robots, n))]), -np.inf, d.energy_budget),
+        LinearConstraint(sp.hstack([I, Z[:0].reshape(0, n) if False else sp.csr_matrix((n, n)), -M * I]), -np.inf, 0.0),  # x <= M delta
+        LinearConstraint(sp.hstack([sp.csr_matrix((n, n)), I, -I]), -np.inf, 0.0),  # y <= delta
+        LinearConstraint(sp.hstack([sp.csr_matrix((m_rows, 2 * n)), out]), 1.0, 1.0),  # one choice per state
+    ]
+    cost = np.concatenate([lp.rewards["energy"], np.zeros(2 * n)])
+    integrality = np.concatenate([np.zeros(2 * n), np.ones(n)])
+    bounds = Bounds(np.zeros(3 * n), np.concatenate([np.full(2 * n, np.inf), np.ones(n)]))
+    built = time.perf_counter() - t
+    t = time.perf_counter()
+    res = milp(cost, constraints=cons, integrality=integrality, bounds=bounds, options={"time_limit": time_limit, "disp": False})
+    timings = {"milp_build": built, "milp_solve": time.perf_counter() - t}
+    size = {"variables": 3 * n, "binaries": n, "rows": sum(c.A.shape[0] for c in cons)}
+    if res.status == 2:
+        return LPSolution("infeasible", size=size, timings=timings)
+    if res.x is None:
+        return LPSolution(f"no solution: {res.message}", size=size, timings=timings)
+    delta = np.round(res.x[2 * n :])
+    probs = np.zeros(amdp.model.nr_choices)
+    probs[lp.choices] = delta
+    groups = amdp.row_groups
+    totals = np.add.reduceat(probs, groups[:-1])
+    for s in np.flatnonzero(totals == 0):
+        probs[groups[s]] = 1.0
+    status = "optimal" if res.status == 0 else f"time limit ({res.message})"
+    return LPSolution(status, float(res.fun), probs, _predicted(lp, res.x[:n], d), size, timings)
+
+
+def _visits_bound(amdp: AMDP) -> float:
+    """An upper bound on the expected visits to any state: the most expected moves of any policy."""
+    import stormpy
+
+    m = amdp.model
+    steps = np.where(amdp.state_mask("done")[amdp.choice_state], 0.0, 1.0)
+    comps = stormpy.models.SparseModelComponents(
+        transition_matrix=m.transition_matrix, state_labeling=m.labeling, reward_models={"steps": stormpy.models.SparseRewardModel(optional_state_action_reward_vector=steps.tolist())}
+    )
+    v = amdp.check('R{"steps"}max=? [F "done"]', stormpy.models.SparseMdp(comps))
+    return float(v) + 1.0 if np.isfinite(v) else 1e4

@@ -1,0 +1,411 @@
+"""Stage 2: a policy that meets C1 to C3 at once while using as little battery as it can.
+
+Storm computes the constrained optimum of ``multi(...)`` but returns no scheduler for it, so the
+policy is synthesised here with a real LP solver (HiGHS) and Storm judges the result.
+
+Two methods, chosen by measurement (see README, "Stage 2"):
+
+* ``colgen`` (default): column generation. A small master LP mixes deterministic plans; Storm is
+  the pricing oracle: for the master's dual prices it solves one single-objective query on the
+  weighted reward ``energy + y_risk*risk + sum_i y_i*energy_i + y_fail*fail`` and returns a
+  deterministic memoryless plan. The optimum is a mix of a few plans drawn once at the start of a
+  run (this is how PRISM exports multi-objective strategies). Each plan is exported and checked on
+  its own, and C2 can be enforced *on every run*: a mix meets it iff each plan in it does.
+* ``lp``: the occupation-measure LP over every (state, action) pair (:mod:`.occupation`). Exact
+  and randomised-memoryless, but slow at the paper's size; kept as the cross-check.
+
+The objective is expected energy plus ``risk_weight`` x expected risk (default 0: risk is a
+constraint, and the Pareto front in :func:`pareto_front` shows the trade-off explicitly).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import stormpy
+from scipy.optimize import linprog
+
+from .abstraction import multi_objective_query
+from .domain import Domain
+from .model import AMDP
+from .verification import Values, verify_plan, verify_randomised
+
+
+class SynthesisError(ValueError):
+    """Bad synthesis input (one line)."""
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    """How to synthesise.
+
+    Attributes:
+        method: ``"colgen"`` (column generation with Storm pricing) or ``"lp"`` (full LP).
+        risk_weight: Weight of expected risk in the objective, added to expected energy.
+        per_run_battery: Make C2 hold on every run, not only in expectation (colgen only: the
+            LP's randomised policy is reported with both readings).
+        max_iterations: Cap on pricing rounds.
+        tolerance: Reduced-cost tolerance that ends column generation.
+    """
+
+    method: str = "colgen"
+    risk_weight: float = 0.0
+    per_run_battery: bool = True
+    max_iterations: int = 200
+    tolerance: float = 1e-7
+
+
+@dataclass
+class Component:
+    """One memoryless policy of a mix.
+
+    Attributes:
+        weight: Probability of drawing it at the start of a run.
+        probs: Probability of each global choice of the sparse model (0/1 for a plan).
+        values: Storm's values of this component alone.
+    """
+
+    weight: float
+    probs: np.ndarray
+    values: Values
+
+    @property
+    def deterministic(self) -> bool:
+        return bool(np.all((self.probs < 1e-12) | (self.probs > 1 - 1e-12)))
+
+
+@dataclass
+class Synthesis:
+    """The result of :func:`synthesise`.
+
+    Attributes:
+        domain: The domain, with the bounds used.
+        status: ``"optimal"`` or ``"infeasible"``.
+        method: The method used.
+        components: The delivered mix (empty when infeasible).
+        deterministic: The best single plan that meets every bound on its own, or None.
+        predicted: The synthesis's own values of the mix (master LP or LP).
+        verified: Storm's values of the mix (the weighted mean of each component's Storm values;
+            the per-run battery reading is the maximum over components).
+        relaxation: Optimum with C2 in expectation only (equals Storm's ``multi(...)`` value).
+        storm_multi: Storm's numerical ``multi(...)`` value (None when not asked for).
+        infeasibility: Which bounds fail and the best value of each, when infeasible.
+        timings: Seconds per step.
+        iterations: Pricing rounds.
+    """
+
+    domain: Domain
+    status: str
+    method: str
+    components: list[Component] = field(default_factory=list)
+    deterministic: Component | None = None
+    predicted: dict = field(default_factory=dict)
+    verified: Values | None = None
+    relaxation: float | None = None
+    storm_multi: float | None = None
+    infeasibility: dict | None = None
+    timings: dict = field(default_factory=dict)
+    iterations: int = 0
+
+    @property
+    def feasible(self) -> bool:
+        return self.status == "optimal"
+
+    def meets(self) -> dict[str, bool]:
+        return self.verified.meets(self.domain) if self.verified else {}
+
+
+# --------------------------------------------------------------------------------- pricing
+
+
+class _Pricer:
+    """Storm as the pricing oracle: the deterministic plan minimising a weighted reward."""
+
+    def __init__(self, amdp: AMDP):
+        self.amdp = amdp
+        names = ["energy", "risk", "fail"] + [f"energy_{i}" for i in range(1, amdp.domain.robots + 1)]
+        self.vectors = {n: amdp.reward_vector(n) for n in names}
+        self.prop = stormpy.parse_properties('R{"price"}min=? [F "done"]')[0]
+        self.calls = 0
+
+    def plan(self, weights: dict[str, float]) -> np.ndarray:
+        """Global choice index per state of the optimal plan for ``weights``."""
+        m = self.amdp.model
+        w = sum(weights.get(n, 0.0) * v for n, v in self.vectors.items())
+        comps = stormpy.models.SparseModelComponents(
+            transition_matrix=m.transition_matrix,
+            state_labeling=m.labeling,
+            reward_models={"price": stormpy.models.SparseRewardModel(optional_state_action_reward_vector=w.tolist())},
+        )
+        res = stormpy.model_checking(stormpy.models.SparseMdp(comps), self.prop, extract_scheduler=True, environment=self.amdp.env)
+        sch = res.get_scheduler()
+        offsets = np.fromiter((sch.get_choice(s).get_deterministic_choice() for s in range(m.nr_states)), dtype=np.int64, count=m.nr_states)
+        self.calls += 1
+        return self.amdp.row_groups[:-1] + offsets
+
+
+def plan_probs(amdp: AMDP, choice: np.ndarray) -> np.ndarray:
+    probs = np.zeros(amdp.model.nr_choices)
+    probs[choice] = 1.0
+    return probs
+
+
+# --------------------------------------------------------------------------------- master LP
+
+
+@dataclass
+class _Column:
+    choice: np.ndarray
+    values: Values
+
+    def row(self, robots: int) -> np.ndarray:
+        v = self.values
+        return np.array([v.finished, v.risk, *v.energy_per_robot[:robots]])
+
+    def per_run_ok(self, budget: float) -> bool:
+        return max(self.values.energy_per_run) <= budget + 1e-9
+
+
+BIG = 1e4  # cost of the artificial column that makes the first master feasible
+
+
+def _master(cols: list[_Column], domain: Domain, risk_weight: float):
+    """Solve the master LP; returns (weights incl. artificial, duals, objective)."""
+    n = domain.robots
+    c = domain.constraints
+    A = np.array([col.row(n) for col in cols]).T if cols else np.zeros((2 + n, 0))
+    cost = np.array([col.values.energy + risk_weight * col.values.risk for col in cols])
+    # artificial column: finishes surely, no risk, no battery, huge cost
+    A = np.hstack([A, np.array([[1.0, 0.0] + [0.0] * n]).T])
+    cost = np.append(cost, BIG)
+    A_ub = np.vstack([-A[0], A[1:]])
+    b_ub = np.array([-c.c1_finished, c.c3_risk] + [domain.energy_budget] * n)
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(cost))), b_eq=[1.0], bounds=(0, None), method="highs")
+    if res.status != 0:  # cannot happen: the artificial column is always feasible
+        raise RuntimeError(f"master LP: {res.message}")
+    y = res.ineqlin.marginals  # <= 0 for <= rows
+    mu = float(res.eqlin.marginals[0])
+    duals = {"finished": -y[0], "risk": -y[1], "energy": [-v for v in y[2:]], "mu": mu}
+    return res.x, duals, float(res.fun)
+
+
+def _price_weights(duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None) -> dict[str, float]:
+    w = {"energy": 1.0, "risk": risk_weight + duals["risk"], "fail": duals["finished"]}
+    for i in range(n):
+        w[f"energy_{i + 1}"] = duals["energy"][i] + (0.0 if penalty is None else penalty[i])
+    return w
+
+
+def _reduced_cost(col: _Column, duals: dict, risk_weight: float) -> float:
+    v = col.values
+    return (
+        v.energy
+        + (risk_weight + duals["risk"]) * v.risk
+        + sum(d * e for d, e in zip(duals["energy"], v.energy_per_robot))
+        - duals["finished"] * v.finished
+        - duals["mu"]
+    )
+
+
+def _column_generation(amdp: AMDP, cols: list[_Column], pricer: _Pricer, cfg: SynthesisConfig, *, only_per_run: bool):
+    """Price until no column improves the master. Returns (weights, objective, iterations)."""
+    d = amdp.domain
+    budget = d.energy_budget
+    penalty = np.zeros(d.robots)
+    seen = {col.choice.tobytes() for col in cols}
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):
+        usable = [c for c in cols if c.per_run_ok(budget)] if only_per_run else cols
+        x, duals, obj = _master(usable, d, cfg.risk_weight)
+        choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty))
+        key = choice.tobytes()
+        known = key in seen
+        col = next((c for c in cols if c.choice.tobytes() == key), None) if known else None
+        if col is None:
+            col = _Column(choice, verify_plan(amdp, choice))
+            cols.append(col)
+            seen.add(key)
+        if only_per_run and not col.per_run_ok(budget):
+            # The price led to a plan that drains a battery on some run: make that robot's
+            # battery dearer in the pricing step (a Lagrangian heuristic) and try again.
+            over = np.array(col.values.energy_per_run) > budget + 1e-9
+            penalty = np.where(over, np.maximum(2 * penalty, 0.25), penalty)
+            if penalty.max() > 1e3:
+                break
+            continue
+        if known or _reduced_cost(col, duals, cfg.risk_weight) >= -cfg.tolerance * max(1.0, abs(obj)):
+            break
+    usable = [c for c in cols if c.per_run_ok(budget)] if only_per_run else cols
+    x, duals, obj = _master(usable, d, cfg.risk_weight)
+    return usable, x, obj, it
+
+
+def _initial_columns(amdp: AMDP, pricer: _Pricer) -> list[_Column]:
+    """A few plans that span the trade-offs: cheapest, safest, most reliable, balanced."""
+    n = amdp.domain.robots
+    seeds = [
+        {"energy": 1.0, "fail": 100.0},
+        {"energy": 1.0, "fail": 100.0, "risk": 100.0},
+        {"energy": 0.01, "fail": 1000.0},
+        {"energy": 1.0, "fail": 100.0, "risk": 30.0, **{f"energy_{i}": 1.0 for i in range(1, n + 1)}},
+    ]
+    cols: list[_Column] = []
+    for w in seeds:
+        choice = pricer.plan(w)
+        if all(choice.tobytes() != c.choice.tobytes() for c in cols):
+            cols.append(_Column(choice, verify_plan(amdp, choice)))
+    return cols
+
+
+def _mix_values(components: list[Component], robots: int) -> Values:
+    w = np.array([c.weight for c in components])
+    vs = [c.values for c in components]
+    return Values(
+        finished=float(w @ [v.finished for v in vs]),
+        risk=float(w @ [v.risk for v in vs]),
+        energy=float(w @ [v.energy for v in vs]),
+        energy_per_robot=[float(w @ [v.energy_per_robot[i] for v in vs]) for i in range(robots)],
+        energy_per_run=[max(v.energy_per_run[i] for v in vs) for i in range(robots)],
+    )
+
+
+# --------------------------------------------------------------------------------- entry point
+
+
+def synthesise(amdp: AMDP, config: SynthesisConfig | None = None, *, domain: Domain | None = None, compare_with_storm: bool = False) -> Synthesis:
+    """Synthesise a policy for ``domain``'s bounds (default: the AMDP's own domain).
+
+    Args:
+        amdp: The built AMDP. Bounds do not change the model, so one AMDP serves every bound.
+        config: How to synthesise.
+        domain: The same domain with other bounds (see :meth:`Domain.with_constraints`).
+        compare_with_storm: Also ask Storm's numerical ``multi(...)`` for the relaxation's value.
+    """
+    cfg = config or SynthesisConfig()
+    d = domain or amdp.domain
+    if cfg.method not in ("colgen", "lp"):
+        raise SynthesisError(f"method: must be 'colgen' or 'lp' (got {cfg.method!r})")
+    t0 = time.perf_counter()
+    out = _synthesise_lp(amdp, d, cfg) if cfg.method == "lp" else _synthesise_colgen(amdp, d, cfg)
+    out.timings["synthesis"] = time.perf_counter() - t0
+    if compare_with_storm:
+        t = time.perf_counter()
+        v = amdp.check(multi_objective_query(d))
+        out.storm_multi = None if isinstance(v, bool) else v
+        out.timings["storm_multi"] = time.perf_counter() - t
+    if not out.feasible:
+        t = time.perf_counter()
+        out.infeasibility = diagnose_infeasibility(amdp, d)
+        out.timings["diagnosis"] = time.perf_counter() - t
+    return out
+
+
+def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
+    timings = {}
+    t = time.perf_counter()
+    pricer = _Pricer(amdp)
+    cols = _initial_columns(amdp, pricer)
+    timings["initial_columns"] = time.perf_counter() - t
+    t = time.perf_counter()
+    usable, x, obj, it = _column_generation(amdp, cols, pricer, cfg, only_per_run=False)
+    timings["relaxation"] = time.perf_counter() - t
+    artificial = x[-1]
+    if artificial > 1e-7:
+        return Synthesis(d, "infeasible", "colgen", timings=timings, iterations=it)
+    relaxation = obj
+    budget = d.energy_budget
+    it2 = 0
+    if cfg.per_run_battery and any(x[k] > 1e-9 and not c.per_run_ok(budget) for k, c in enumerate(usable)):
+        t = time.perf_counter()
+        usable, x, obj, it2 = _column_generation(amdp, cols, pricer, cfg, only_per_run=True)
+        timings["per_run"] = time.perf_counter() - t
+        if x[-1] > 1e-7:
+            return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=None)
+    comps = [Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > 1e-9]
+    total = sum(c.weight for c in comps)
+    for c in comps:
+        c.weight /= total
+    verified = _mix_values(comps, d.robots)
+    predicted = {"energy": obj, **{k: v for k, v in verified.as_dict().items() if k != "energy"}}
+    det = _best_plan(cols, d)
+    return Synthesis(
+        d,
+        "optimal",
+        "colgen",
+        components=comps,
+        deterministic=Component(1.0, plan_probs(amdp, det.choice), det.values) if det else None,
+        predicted=predicted,
+        verified=verified,
+        relaxation=relaxation,
+        timings=timings,
+        iterations=it + it2,
+    )
+
+
+def _best_plan(cols: list[_Column], d: Domain) -> _Column | None:
+    ok = [c for c in cols if all(c.values.meets(d).values())]
+    return min(ok, key=lambda c: c.values.energy) if ok else None
+
+
+def _synthesise_lp(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
+    from .occupation import solve_occupation_lp
+
+    t = time.perf_counter()
+    sol = solve_occupation_lp(amdp, d, risk_weight=cfg.risk_weight)
+    timings = {"lp": time.perf_counter() - t, **sol.timings}
+    if sol.status != "optimal":
+        return Synthesis(d, "infeasible", "lp", timings=timings)
+    t = time.perf_counter()
+    verified = verify_randomised(amdp, sol.policy)
+    timings["verification"] = time.perf_counter() - t
+    comp = Component(1.0, sol.policy, verified)
+    return Synthesis(d, "optimal", "lp", components=[comp], predicted=sol.predicted, verified=verified, relaxation=sol.objective, timings=timings)
+
+
+# --------------------------------------------------------------------------------- infeasibility
+
+
+def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
+    """Which bounds cannot be met together, and the best value each can reach alone (Storm)."""
+    c, b = d.constraints, d.energy_budget
+    n = d.robots
+    best = {
+        "C1": {"bound": c.c1_finished, "best": amdp.check('Pmax=? [F "finished"]'), "query": 'Pmax=? [F "finished"]'},
+        "C3": {"bound": c.c3_risk, "best": amdp.check('R{"risk"}min=? [F "done"]'), "query": 'R{"risk"}min=? [F "done"]'},
+    }
+    for i in range(1, n + 1):
+        q = f'R{{"energy_{i}"}}min=? [F "done"]'
+        best[f"C2_{i}"] = {"bound": b, "best": amdp.check(q), "query": q}
+    # best each can reach while C1 holds (alone, the minima above are met by failing at once)
+    if best["C1"]["best"] >= c.c1_finished:
+        q = f'multi(R{{"risk"}}min=? [F "done"], P>={c.c1_finished} [F "finished"])'
+        best["C3"]["best_given_C1"] = amdp.check(q)
+        for i in range(1, n + 1):
+            q = f'multi(R{{"energy_{i}"}}min=? [F "done"], P>={c.c1_finished} [F "finished"])'
+            best[f"C2_{i}"]["best_given_C1"] = amdp.check(q)
+    failing = [k for k, v in best.items() if not _reachable(k, v)]
+    if not failing:
+        # each bound can be met alone (given C1): the conflict is between them
+        failing = [k for k in best if k != "C1" and not _feasible_without(amdp, d, k)]
+        failing = failing or ["C1", "C2", "C3"]
+        kind = "together"
+    else:
+        kind = "alone"
+    return {"failing": failing, "kind": kind, "best": best}
+
+
+def _reachable(key: str, v: dict) -> bool:
+    best = v.get("best_given_C1", v["best"])
+    return best >= v["bound"] - 1e-9 if key == "C1" else best <= v["bound"] + 1e-9
+
+
+def _feasible_without(amdp: AMDP, d: Domain, key: str) -> bool:
+    """Storm's achievability query with every bound but ``key`` (``key`` alone removed)."""
+    c, b = d.constraints, d.energy_budget
+    parts = [f'P>={c.c1_finished} [F "finished"]'] if key != "C1" else []
+    if key != "C3":
+        parts.append(f'R{{"risk"}}<={c.c3_risk} [F "done"]')
+    parts += [f'R{{"energy_{i}"}}<={b} [F "done"]' for i in range(1, d.robots + 1) if key != f"C2_{i}"]
+    return bool(amdp.check("multi(" + ", ".join(parts) + ")")) if len(parts) > 1 else True

@@ -1,0 +1,160 @@
+"""Storm checks of policies (the DTMC a policy induces) and of masks (the worst case over every
+scheduler that stays inside).
+
+"On every run" readings use :func:`worst_run_mdp`: each probabilistic branch of the model becomes
+a choice of its own, so ``Rmax`` over it is the largest total reward of any single run, not an
+expectation. Failure branches only end a run early, so they never raise that maximum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import stormpy
+
+from .model import AMDP, action_rewards, row_groups, sparse_matrix
+
+DS = stormpy.datastructures
+MD = stormpy.models
+
+
+def bitvector(mask: np.ndarray) -> DS.BitVector:
+    return DS.BitVector(len(mask), [int(i) for i in np.flatnonzero(mask)])
+
+
+def restrict(amdp: AMDP, allowed: np.ndarray):
+    """The sub-MDP reachable from the initial state using only ``allowed`` choices.
+
+    Returns:
+        (submodel, new_to_old_state, new_to_old_choice)
+    """
+    opts = stormpy.transformations.SubsystemBuilderOptions()
+    opts.build_state_mapping = True
+    opts.build_action_mapping = True
+    res = stormpy.transformations.build_submodel(
+        amdp.model, DS.BitVector(amdp.model.nr_states, True), bitvector(allowed), keep_unreachable_states=False, options=opts
+    )
+    return res.model, np.asarray(res.new_to_old_state_index_mapping), np.asarray(res.new_to_old_action_index_mapping)
+
+
+def worst_run_mdp(model, reward_names: list[str]) -> MD.SparseMdp:
+    """Split every probabilistic branch into its own choice (see the module docstring)."""
+    P = sparse_matrix(model)
+    groups = row_groups(model)
+    n = model.nr_states
+    rewards = {name: action_rewards(model, name) for name in reward_names}
+    builder = DS.SparseMatrixBuilder[float](rows=P.nnz, columns=n, entries=P.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n)
+    new_rewards = {name: [] for name in reward_names}
+    row = 0
+    for s in range(n):
+        builder.new_row_group(row)
+        for c in range(groups[s], groups[s + 1]):
+            lo, hi = P.indptr[c], P.indptr[c + 1]
+            for t in sorted(P.indices[lo:hi]):
+                builder.add_next_value(row, int(t), 1.0)
+                for name in reward_names:
+                    new_rewards[name].append(float(rewards[name][c]))
+                row += 1
+    comps = MD.SparseModelComponents(
+        transition_matrix=builder.build(),
+        state_labeling=model.labeling,
+        reward_models={k: MD.SparseRewardModel(optional_state_action_reward_vector=v) for k, v in new_rewards.items()},
+    )
+    return MD.SparseMdp(comps)
+
+
+@dataclass
+class Values:
+    """What Storm says of a policy or a mask.
+
+    Attributes:
+        finished: P(F finished) (for a mask: its minimum over schedulers inside).
+        risk: Expected joint risk (for a mask: the maximum).
+        energy: Expected total battery use.
+        energy_per_robot: Expected battery use of each robot (for a mask: the maximum).
+        energy_per_run: Largest battery use of each robot on any single run.
+    """
+
+    finished: float
+    risk: float
+    energy: float
+    energy_per_robot: list[float]
+    energy_per_run: list[float]
+
+    def as_dict(self) -> dict:
+        return {
+            "finished": self.finished,
+            "risk": self.risk,
+            "energy": self.energy,
+            "energy_per_robot": self.energy_per_robot,
+            "energy_per_run": self.energy_per_run,
+        }
+
+    def meets(self, domain, tol: float = 1e-9) -> dict[str, bool]:
+        c, b = domain.constraints, domain.energy_budget
+        out = {"C1": self.finished >= c.c1_finished - tol, "C3": self.risk <= c.c3_risk + tol}
+        for i, (e, r) in enumerate(zip(self.energy_per_robot, self.energy_per_run), start=1):
+            out[f"C2_{i}"] = e <= b + tol and r <= b + tol
+        return out
+
+
+def _robots(amdp: AMDP) -> range:
+    return range(1, amdp.domain.robots + 1)
+
+
+def worst_case(amdp: AMDP, allowed: np.ndarray) -> Values:
+    """Worst case over every scheduler (randomised, history-dependent) that keeps to ``allowed``."""
+    sub, _, _ = restrict(amdp, allowed)
+    names = [f"energy_{i}" for i in _robots(amdp)]
+    runs = worst_run_mdp(sub, names)
+    return Values(
+        finished=amdp.check('Pmin=? [F "finished"]', sub),
+        risk=amdp.check('R{"risk"}max=? [F "done"]', sub),
+        energy=amdp.check('R{"energy"}max=? [F "done"]', sub),
+        energy_per_robot=[amdp.check(f'R{{"{n}"}}max=? [F "done"]', sub) for n in names],
+        energy_per_run=[amdp.check(f'R{{"{n}"}}max=? [F "done"]', runs) for n in names],
+    )
+
+
+def verify_plan(amdp: AMDP, choice: np.ndarray) -> Values:
+    """Values of a deterministic memoryless plan (``choice[s]`` = global choice index).
+
+    Restricting the MDP to one choice per state leaves a model whose min and max agree: the
+    plan's own values.
+    """
+    allowed = np.zeros(amdp.model.nr_choices, dtype=bool)
+    allowed[choice[choice >= 0]] = True
+    return worst_case(amdp, allowed)
+
+
+def verify_randomised(amdp: AMDP, probs: sp.csr_matrix | np.ndarray) -> Values:
+    """Values of a memoryless randomised policy (``probs[c]`` = probability of choice c in its
+    state), from the DTMC it induces, built here and checked by Storm."""
+    probs = np.asarray(probs, dtype=float).ravel()
+    n = amdp.model.nr_states
+    weights = sp.csr_matrix((probs, (amdp.choice_state, np.arange(len(probs)))), shape=(n, len(probs)))
+    T = (weights @ amdp.matrix).tocsr()
+    T.sum_duplicates()
+    T.sort_indices()
+    empty = int(np.sum(np.diff(T.indptr) == 0))
+    builder = DS.SparseMatrixBuilder[float](rows=n, columns=n, entries=T.nnz + empty)
+    for s in range(n):
+        lo, hi = T.indptr[s], T.indptr[s + 1]
+        if hi == lo:  # a state the policy never decides in (unreachable): make it absorbing
+            builder.add_next_value(s, s, 1.0)
+        for k in range(lo, hi):
+            builder.add_next_value(s, int(T.indices[k]), float(T.data[k]))
+    names = ["energy", "risk"] + [f"energy_{i}" for i in _robots(amdp)]
+    rewards = {name: MD.SparseRewardModel(optional_state_reward_vector=list(weights @ amdp.reward_vector(name))) for name in names}
+    dtmc = MD.SparseDtmc(MD.SparseModelComponents(transition_matrix=builder.build(), state_labeling=amdp.model.labeling, reward_models=rewards))
+    support = probs > 1e-12
+    per_run = worst_case(amdp, support).energy_per_run
+    return Values(
+        finished=amdp.check('P=? [F "finished"]', dtmc),
+        risk=amdp.check('R{"risk"}=? [F "done"]', dtmc),
+        energy=amdp.check('R{"energy"}=? [F "done"]', dtmc),
+        energy_per_robot=[amdp.check(f'R{{"energy_{i}"}}=? [F "done"]', dtmc) for i in _robots(amdp)],
+        energy_per_run=per_run,
+    )
