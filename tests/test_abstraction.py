@@ -8,7 +8,6 @@ import sys
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from assured_marl.abstraction import multi_objective_query, to_prism
 from assured_marl.model import CheckError, build_amdp
@@ -16,6 +15,7 @@ from assured_marl.paths import DATA, ROOT
 
 from .conftest import domain_from, example
 from .reference import reachable_states
+from .strategies import small_domains
 
 PMAX = 'Pmax=? [F "finished"]'
 EMIN = 'R{"energy"}min=? [F "done"]'
@@ -163,31 +163,6 @@ def test_cli_bad_domain_is_one_line(tmp_path):
 
 
 # -------------------------------------------------------------------- invariants, on random domains
-
-
-@st.composite
-def small_domains(draw):
-    n = draw(st.integers(2, 4))
-    rooms = [{"id": i, "name": f"room{i}", "x": float(i), "y": 0.0} for i in range(n)]
-    routes = [{"from": draw(st.integers(0, i - 1)), "to": i, "via": f"H{i}", "length": draw(st.sampled_from([2.0, 5.0, 10.0])), "energy": draw(st.sampled_from([0.5, 1.0, 2.5]))} for i in range(1, n)]
-    if n > 2 and draw(st.booleans()):
-        routes.append({"from": 0, "to": n - 1, "via": "Z", "length": 7.0, "energy": 1.5})
-    rad = draw(st.sampled_from([None] + list(range(1, n))))
-    if rad is not None:
-        halls = sorted({r["via"] for r in routes if rad in (r["from"], r["to"])})
-        rooms[rad]["radioactive"] = True
-        rooms[rad]["exposure"] = [{"entry": a, "exit": b, "time": 30, "risk": draw(st.sampled_from([0.0, 0.05, 0.1]))} for a in halls for b in halls]
-    return domain_from(
-        {
-            "name": "random",
-            "rooms": rooms,
-            "routes": routes,
-            "robots": {"count": draw(st.integers(1, 2)), "start": 0, "battery": 10.0},
-            "mission": {"visits": draw(st.integers(1, 2))},
-            "faults": {"navigation_per_metre": draw(st.sampled_from([0.0, 0.001])), "damage_per_risk": 1.0},
-            "constraints": {"c1_finished": 0.5, "c2_battery": 0.35, "c3_risk": 0.2},
-        }
-    )
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

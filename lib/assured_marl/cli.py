@@ -46,6 +46,78 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_table(df) -> None:
+    fmt = lambda x: "-" if x is None else (("pass" if x else "FAIL") if isinstance(x, bool) else (f"{x:.6g}" if isinstance(x, float) else str(x)))  # noqa: E731
+    cols = ["constraint", "bound", "policy", "policy ok", "mask worst case", "mask ok"]
+    rows = [[fmt(r[c]) for c in cols] for r in df.to_dict("records")]
+    widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
+    for r in rows:
+        print("  ".join(x.ljust(w) for x, w in zip(r, widths)))
+
+
+def _print_infeasible(syn) -> None:
+    info = syn.infeasibility or {}
+    print(f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})")
+    for k, v in info.get("best", {}).items():
+        extra = f", {v['best_given_C1']:.6g} while C1 holds" if "best_given_C1" in v else ""
+        print(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
+
+
+def cmd_synthesise(args: argparse.Namespace) -> int:
+    from .model import build_amdp
+    from .stage2 import partition_summary, run_stage2
+    from .synthesis import SynthesisConfig
+
+    d = _domain(args)
+    amdp = build_amdp(d)
+    cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
+    st = run_stage2(amdp, d, cfg, mask_mode=args.mask)
+    syn = st.synthesis
+    st.write(amdp, args.output)
+    if not syn.feasible:
+        _print_infeasible(syn)
+        print(f"wrote {args.output}/report.json")
+        return EXIT_INFEASIBLE
+    if args.deterministic:
+        if syn.deterministic is None:
+            print("no deterministic plan found that meets every bound")
+            return EXIT_INFEASIBLE
+        print(f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}")
+    print(f"policy: {len(syn.components)} plan(s) mixed at the start; energy {syn.verified.energy:.6g} (Storm multi: {syn.storm_multi})")
+    _print_table(st.table())
+    if st.mask:
+        f = st.mask.freedom
+        print(f"mask ({st.mask.mode}): {f['states']} states, {f['with_choice']} with a choice, mean {f['mean_actions']:.2f} actions, 10^{f['log10_plans']:.1f} plans inside")
+        print(f"partition: {partition_summary(st.partition)}")
+    print(f"stage 2 took {st.seconds:.2f} s; wrote {args.output}/")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from .masks import load_mask
+    from .model import build_amdp, storm_environment
+    from .policy import load_policy, verify_components
+    from .verification import worst_case
+
+    d = _domain(args)
+    amdp = build_amdp(d)
+    if args.sound or args.exact:
+        amdp.env = storm_environment(sound=args.sound, exact=args.exact)
+    if args.mask:
+        values = worst_case(amdp, load_mask(amdp, args.mask).allowed)
+        what = f"worst case of mask {args.mask}"
+    else:
+        values, _ = verify_components(amdp, load_policy(amdp, args.policy))
+        what = f"policy {args.policy}"
+    meets = values.meets(d)
+    print(what)
+    for k, v in values.as_dict().items():
+        print(f"  {k}: {v}")
+    print("  " + "  ".join(f"{k}: {'pass' if ok else 'FAIL'}" for k, ok in meets.items()))
+    return 0 if all(meets.values()) else EXIT_INFEASIBLE
+
+
 def _add_bounds(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default: the domain file's)")
     p.add_argument("--c2", type=float, help="battery fraction that must remain (default: the domain file's)")
@@ -68,6 +140,25 @@ def parser() -> argparse.ArgumentParser:
     _add_bounds(p)
     p.set_defaults(func=cmd_check)
 
+    p = sub.add_parser("synthesise", help="stage 2: synthesise a policy and a verified mask")
+    p.add_argument("domain")
+    p.add_argument("-o", "--output", default="build/synthesis")
+    p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
+    p.add_argument("--mask", choices=["support", "partition", "certified"], default="partition")
+    p.add_argument("--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective")
+    p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
+    _add_bounds(p)
+    p.set_defaults(func=cmd_synthesise)
+
+    p = sub.add_parser("verify", help="re-check a saved policy (or a mask's worst case) with Storm")
+    p.add_argument("domain")
+    p.add_argument("policy", nargs="?")
+    p.add_argument("--mask", help="check the worst case of this mask.json instead")
+    p.add_argument("--sound", action="store_true", help="Storm's sound solvers")
+    p.add_argument("--exact", action="store_true", help="exact arithmetic")
+    _add_bounds(p)
+    p.set_defaults(func=cmd_verify)
+
     for extra in _EXTRA_COMMANDS:
         extra(sub)
     return ap
@@ -77,12 +168,18 @@ _EXTRA_COMMANDS: list = []
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .masks import MaskError
     from .model import CheckError
+    from .policy import PolicyError
+    from .synthesis import SynthesisError
 
     args = parser().parse_args(argv)
+    if args.command == "verify" and not (args.policy or args.mask):
+        print("error: verify: give a policy.json or --mask mask.json", file=sys.stderr)
+        return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (DomainError, CheckError) as exc:
+    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

@@ -130,10 +130,13 @@ class _Pricer:
         self.prop = stormpy.parse_properties('R{"price"}min=? [F "done"]')[0]
         self.calls = 0
 
-    def plan(self, weights: dict[str, float]) -> np.ndarray:
-        """Global choice index per state of the optimal plan for ``weights``."""
+    def plan(self, weights: dict[str, float], banned: np.ndarray | None = None) -> np.ndarray:
+        """Global choice index per state of the optimal plan for ``weights``; ``banned`` choices
+        are priced out of reach."""
         m = self.amdp.model
         w = sum(weights.get(n, 0.0) * v for n, v in self.vectors.items())
+        if banned is not None:
+            w = np.where(banned, BANNED_COST, w)
         comps = stormpy.models.SparseModelComponents(
             transition_matrix=m.transition_matrix,
             state_labeling=m.labeling,
@@ -169,6 +172,7 @@ class _Column:
 
 
 BIG = 1e4  # cost of the artificial column that makes the first master feasible
+BANNED_COST = 1e6  # price of a choice that no plan meeting C2 on every run can use
 
 
 def _master(cols: list[_Column], domain: Domain, risk_weight: float):
@@ -209,17 +213,53 @@ def _reduced_cost(col: _Column, duals: dict, risk_weight: float) -> float:
     )
 
 
-def _column_generation(amdp: AMDP, cols: list[_Column], pricer: _Pricer, cfg: SynthesisConfig, *, only_per_run: bool):
-    """Price until no column improves the master. Returns (weights, objective, iterations)."""
-    d = amdp.domain
+def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
+    """Choices that no plan meeting C2 on every run can take on its failure-free run.
+
+    For each robot, the cheapest battery use from the start to a state plus the choice plus the
+    cheapest from its failure-free successor to the end (shortest paths over failure-free
+    moves) is a lower bound on any such run; a choice whose bound exceeds the budget is banned.
+    """
+    from scipy.sparse.csgraph import dijkstra
+    import scipy.sparse as sp
+
+    P = amdp.matrix.tocsr()
+    failed = amdp.state_mask("failed")
+    done = amdp.state_mask("done")
+    n = amdp.model.nr_states
+    rows = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
+    ok = ~failed[P.indices] & ~done[amdp.choice_state[rows]]
+    choice, succ = rows[ok], P.indices[ok]
+    src = amdp.choice_state[choice]
+    banned = np.zeros(P.shape[0], dtype=bool)
+    eps = 1e-9  # csgraph drops explicit zeros: robot i pays nothing when another robot moves
+    sink = n  # one extra node joined to every done state, so "to the end" is one search
+    for i in range(1, amdp.domain.robots + 1):
+        r = amdp.reward_vector(f"energy_{i}")[choice] + eps
+        order = np.lexsort((r, succ, src))  # keep the cheapest of parallel choices
+        keep = np.ones(len(order), dtype=bool)
+        keep[1:] = (src[order][1:] != src[order][:-1]) | (succ[order][1:] != succ[order][:-1])
+        o = order[keep]
+        dn = np.flatnonzero(done)
+        g = sp.csr_matrix((np.concatenate([r[o], np.full(len(dn), eps)]), (np.concatenate([src[o], dn]), np.concatenate([succ[o], np.full(len(dn), sink)]))), shape=(n + 1, n + 1))
+        to_reach = dijkstra(g, indices=amdp.initial_state)
+        to_end = dijkstra(g.T.tocsr(), indices=sink)
+        lower = to_reach[src] + r + to_end[succ]
+        banned[choice[lower > budget + 1e-6]] = True
+    return banned
+
+
+def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pricer, cfg: SynthesisConfig, *, only_per_run: bool):
+    """Price until no column improves the master. Returns (columns, weights, objective, rounds)."""
     budget = d.energy_budget
     penalty = np.zeros(d.robots)
+    banned = per_run_banned(amdp, budget) if only_per_run else None
     seen = {col.choice.tobytes() for col in cols}
     it = 0
     for it in range(1, cfg.max_iterations + 1):
         usable = [c for c in cols if c.per_run_ok(budget)] if only_per_run else cols
         x, duals, obj = _master(usable, d, cfg.risk_weight)
-        choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty))
+        choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty), banned)
         key = choice.tobytes()
         known = key in seen
         col = next((c for c in cols if c.choice.tobytes() == key), None) if known else None
@@ -231,8 +271,9 @@ def _column_generation(amdp: AMDP, cols: list[_Column], pricer: _Pricer, cfg: Sy
             # The price led to a plan that drains a battery on some run: make that robot's
             # battery dearer in the pricing step (a Lagrangian heuristic) and try again.
             over = np.array(col.values.energy_per_run) > budget + 1e-9
-            penalty = np.where(over, np.maximum(2 * penalty, 0.25), penalty)
-            if penalty.max() > 1e3:
+            scale = max(1.0, max(duals["energy"]), duals["risk"], duals["finished"])
+            penalty = np.where(over, np.maximum(2 * penalty, 0.01 * scale), penalty)
+            if penalty.max() > 1e3 * scale:
                 break
             continue
         if known or _reduced_cost(col, duals, cfg.risk_weight) >= -cfg.tolerance * max(1.0, abs(obj)):
@@ -297,7 +338,7 @@ def synthesise(amdp: AMDP, config: SynthesisConfig | None = None, *, domain: Dom
         out.timings["storm_multi"] = time.perf_counter() - t
     if not out.feasible:
         t = time.perf_counter()
-        out.infeasibility = diagnose_infeasibility(amdp, d)
+        out.infeasibility = {**diagnose_infeasibility(amdp, d), **(out.infeasibility or {})}
         out.timings["diagnosis"] = time.perf_counter() - t
     return out
 
@@ -309,7 +350,7 @@ def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis
     cols = _initial_columns(amdp, pricer)
     timings["initial_columns"] = time.perf_counter() - t
     t = time.perf_counter()
-    usable, x, obj, it = _column_generation(amdp, cols, pricer, cfg, only_per_run=False)
+    usable, x, obj, it = _column_generation(amdp, d, cols, pricer, cfg, only_per_run=False)
     timings["relaxation"] = time.perf_counter() - t
     artificial = x[-1]
     if artificial > 1e-7:
@@ -319,10 +360,12 @@ def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis
     it2 = 0
     if cfg.per_run_battery and any(x[k] > 1e-9 and not c.per_run_ok(budget) for k, c in enumerate(usable)):
         t = time.perf_counter()
-        usable, x, obj, it2 = _column_generation(amdp, cols, pricer, cfg, only_per_run=True)
+        usable, x, obj, it2 = _column_generation(amdp, d, cols, pricer, cfg, only_per_run=True)
         timings["per_run"] = time.perf_counter() - t
         if x[-1] > 1e-7:
-            return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=None)
+            # the bounds hold in expectation, but no mix of plans found meets C2 on every run
+            info = {"failing": [f"C2_{i} (every run)" for i in range(1, d.robots + 1)], "kind": "on every run (they hold in expectation)", "relaxation": relaxation}
+            return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=info)
     comps = [Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > 1e-9]
     total = sum(c.weight for c in comps)
     for c in comps:

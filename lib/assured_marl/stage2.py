@@ -1,0 +1,137 @@
+"""Stage 2 end to end: synthesis, Storm's re-verification, the verified mask and the report.
+
+The command line (``assured-marl synthesise``) and the notebooks both call
+:func:`run_stage2`, so the numbers they show are the same.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .atomic import write_json, write_text
+from .domain import Domain
+from .masks import Mask, derive_mask, expected_visits, mask_to_json
+from .model import AMDP
+from .policy import policy_to_json, rin_rto_lines
+from .synthesis import Synthesis, SynthesisConfig, synthesise
+
+
+@dataclass
+class Stage2:
+    """Everything stage 2 produces.
+
+    Attributes:
+        synthesis: The synthesised policy and its values.
+        mask: The verified mask (None when no feasible plan was found).
+        partition: Expected visits of each robot to each room under the plan the mask grew from.
+        seconds: Wall time of stage 2 (synthesis, verification, mask), not counting the build.
+    """
+
+    synthesis: Synthesis
+    mask: Mask | None = None
+    partition: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def domain(self) -> Domain:
+        return self.synthesis.domain
+
+    def table(self) -> pd.DataFrame:
+        """C1 to C3: bound, the policy's value (Storm), the mask's worst case, pass or fail."""
+        d = self.domain
+        v = self.synthesis.verified
+        w = self.mask.worst if self.mask else None
+        c = d.constraints
+        rows = [("C1", 'P>=%g [F "finished"]' % c.c1_finished, ">=", c.c1_finished, v.finished if v else None, w.finished if w else None)]
+        for i in range(d.robots):
+            rows.append((f"C2 robot {i + 1} (expected)", f'R{{"energy_{i + 1}"}}<={d.energy_budget:g} [F "done"]', "<=", d.energy_budget, v.energy_per_robot[i] if v else None, w.energy_per_robot[i] if w else None))
+            rows.append((f"C2 robot {i + 1} (every run)", f'R{{"energy_{i + 1}"}}max<={d.energy_budget:g} (failure-free runs)', "<=", d.energy_budget, v.energy_per_run[i] if v else None, w.energy_per_run[i] if w else None))
+        rows.append(("C3", f'R{{"risk"}}<={c.c3_risk:g} [F "done"]', "<=", c.c3_risk, v.risk if v else None, w.risk if w else None))
+        out = []
+        for name, pctl, op, bound, pol, worst in rows:
+            ok = lambda x: None if x is None else (x >= bound - 1e-9 if op == ">=" else x <= bound + 1e-9)  # noqa: E731
+            out.append({"constraint": name, "PCTL": pctl, "bound": bound, "policy": pol, "policy ok": ok(pol), "mask worst case": worst, "mask ok": ok(worst)})
+        return pd.DataFrame(out)
+
+    def report(self, amdp: AMDP) -> dict:
+        s = self.synthesis
+        rep = {
+            "domain": self.domain.name,
+            "bounds": {"c1_finished": self.domain.constraints.c1_finished, "c2_battery": self.domain.constraints.c2_battery, "c3_risk": self.domain.constraints.c3_risk, "energy_budget": self.domain.energy_budget},
+            "model": amdp.summary(),
+            "status": s.status,
+            "method": s.method,
+            "iterations": s.iterations,
+            "predicted": s.predicted,
+            "verified": s.verified.as_dict() if s.verified else None,
+            "relaxation_expected_c2": s.relaxation,
+            "storm_multi": s.storm_multi,
+            "components": [{"weight": c.weight, "deterministic": c.deterministic, "values": c.values.as_dict()} for c in s.components],
+            "deterministic": s.deterministic.values.as_dict() if s.deterministic else None,
+            "infeasibility": s.infeasibility,
+            "timings": {**s.timings, "stage2_total": self.seconds},
+        }
+        if self.mask:
+            rep["mask"] = {"mode": self.mask.mode, "worst_case": self.mask.worst.as_dict(), "freedom": self.mask.freedom, "refinement_rounds": self.mask.rounds, "timings": self.mask.timings}
+            rep["partition"] = self.partition
+        return rep
+
+    def write(self, amdp: AMDP, outdir: str | Path) -> Path:
+        """Write policy.json, policy.txt, mask.json and report.json; all or nothing."""
+        outdir = Path(outdir)
+        outdir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=outdir.parent, prefix=f".{outdir.name}."))
+        try:
+            s = self.synthesis
+            if s.feasible:
+                comps = [(c.weight, c.probs) for c in s.components]
+                write_json(tmp / "policy.json", policy_to_json(amdp, comps))
+                heaviest = max(s.components, key=lambda c: c.weight)
+                write_text(tmp / "policy.txt", "\n".join(rin_rto_lines(amdp, heaviest.probs)) + "\n")
+                if s.deterministic:
+                    write_json(tmp / "plan.json", policy_to_json(amdp, [(1.0, s.deterministic.probs)]))
+            if self.mask:
+                write_json(tmp / "mask.json", mask_to_json(amdp, self.mask))
+            write_json(tmp / "report.json", self.report(amdp))
+            if outdir.exists():
+                shutil.rmtree(outdir)
+            tmp.rename(outdir)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return outdir
+
+
+def plan_choices(probs: np.ndarray) -> np.ndarray:
+    return np.flatnonzero(probs > 0.5)
+
+
+def run_stage2(amdp: AMDP, domain: Domain | None = None, config: SynthesisConfig | None = None, *, mask_mode: str = "partition", compare_with_storm: bool = True) -> Stage2:
+    """Synthesise, re-verify with Storm, and derive and verify the mask."""
+    t0 = time.perf_counter()
+    syn = synthesise(amdp, config, domain=domain, compare_with_storm=compare_with_storm)
+    out = Stage2(syn)
+    if syn.feasible and syn.deterministic is not None:
+        plan = plan_choices(syn.deterministic.probs)
+        comps = [plan_choices(c.probs) for c in syn.components if c.deterministic]
+        out.mask = derive_mask(amdp, plan, mask_mode, comps + [plan], domain=syn.domain)
+        t = time.perf_counter()
+        out.partition = expected_visits(amdp, plan)
+        out.mask.timings["partition"] = time.perf_counter() - t
+    out.seconds = time.perf_counter() - t0 - syn.timings.get("storm_multi", 0.0)
+    return out
+
+
+def partition_summary(partition: dict, threshold: float = 0.5) -> dict:
+    """Which rooms each robot serves alone and which it shares (expected visits > threshold)."""
+    serves = {r: {k for k, v in rooms.items() if v > threshold} for r, rooms in partition.items()}
+    robots = list(serves)
+    shared = set.intersection(*serves.values()) if serves else set()
+    return {"sole": {r: sorted(serves[r] - set().union(*(serves[o] for o in robots if o != r))) for r in robots}, "shared": sorted(shared)}

@@ -1,0 +1,83 @@
+"""Masks: every scheduler inside must meet the bounds, checked by Storm in the worst case."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from assured_marl.masks import MaskError, Mask, derive_mask, freedom, load_mask, mask_to_json, refine
+from assured_marl.model import build_amdp
+from assured_marl.stage2 import plan_choices, run_stage2
+from assured_marl.verification import worst_case
+
+from .conftest import example
+
+
+@pytest.fixture(scope="module")
+def junction():
+    return build_amdp(example("junction"))
+
+
+def test_a_mask_with_a_cycle_is_caught(junction):
+    everything = np.ones(junction.model.nr_choices, dtype=bool)
+    worst = worst_case(junction, everything)
+    # shuttling 0 -> 1 -> 0 ... never ends: infinite battery on some run, and P(finished) = 0
+    assert worst.energy_per_run == [np.inf]
+    assert worst.finished == 0.0
+    assert not all(worst.meets(junction.domain).values())
+
+
+def test_refinement_removes_the_cycle(junction):
+    mask = refine(junction, Mask(np.ones(junction.model.nr_choices, dtype=bool), "all"))
+    assert all(mask.worst.meets(junction.domain).values())
+    assert mask.worst.energy_per_run == [4.0]  # 0 -> 1 -> 2 -> 1 -> 0, by hand
+
+
+def test_derived_mask_holds_in_the_worst_case(junction):
+    st = run_stage2(junction, compare_with_storm=False)
+    assert st.synthesis.deterministic.values.energy == pytest.approx(4.0)
+    assert all(st.mask.worst.meets(junction.domain).values())
+    assert np.isfinite(st.mask.worst.energy_per_run).all()
+
+
+def test_support_of_a_randomised_policy_is_not_safe_but_its_mask_is():
+    a = build_amdp(example("two_hallways"))
+    st = run_stage2(a, compare_with_storm=False)
+    union = np.zeros(a.model.nr_choices, dtype=bool)
+    for c in st.synthesis.components:
+        union |= c.probs > 0
+    worst = worst_case(a, union)  # a learner may settle on A/A: risk 0.2 > 0.15
+    assert worst.risk == pytest.approx(0.2)
+    assert not worst.meets(a.domain)["C3"]
+    assert st.mask.worst.risk <= a.domain.constraints.c3_risk
+
+
+def test_freedom_counts_by_hand(junction):
+    # all choices: from 0 the robot can only enter 1; in 1 it may leave by A or D
+    f = freedom(junction, np.ones(junction.model.nr_choices, dtype=bool))
+    assert f["max_actions"] == 2 and f["with_choice"] >= 1
+
+
+def test_mask_file_round_trip_and_errors(junction, tmp_path):
+    st = run_stage2(junction, compare_with_storm=False)
+    data = mask_to_json(junction, st.mask)
+    p = tmp_path / "mask.json"
+    p.write_text(json.dumps(data))
+    loaded = load_mask(junction, p)
+    assert worst_case(junction, loaded.allowed).as_dict() == st.mask.worst.as_dict()
+    data["states"][0]["allowed"] = ["visit2_1_1"]
+    p.write_text(json.dumps(data))
+    with pytest.raises(MaskError, match=r"states\[0\].allowed: action not available in this state \(got 'visit2_1_1'\)"):
+        load_mask(junction, p)
+
+
+def test_paper_partition_mask(paper_amdp):
+    st = run_stage2(paper_amdp, compare_with_storm=False, mask_mode="partition")
+    m = st.mask
+    assert all(m.worst.meets(paper_amdp.domain).values())
+    # the plan it grew from is inside
+    plan = plan_choices(st.synthesis.deterministic.probs)
+    assert m.allowed[plan].all()
+    assert m.freedom["with_choice"] > 0 and m.freedom["log10_plans"] > 5
