@@ -1,0 +1,398 @@
+"""Stage 3's lower-level world: the patrol simulator as a PettingZoo ``ParallelEnv``.
+
+It is built from the same domain file as the AMDP and is richer in every way the file's
+``simulator`` section documents:
+
+* travel time is log-normal around ``length / speed``;
+* a move drains ``energy x f`` battery, where ``f`` is log-normal around
+  ``energy_mean_fraction`` and capped at 1: the AMDP charges the worst case ``energy``;
+* a pass through a radioactive room exposes the robot for a log-normal time around Table 1's
+  time for its (entry, exit) pair; damage is a hazard on that exposure,
+  ``P(damage) = damage_per_risk x risk x T / time``, so its expectation is the AMDP's, and the
+  pass's risk is ``risk x T / time``, whose expectation is Table 1's risk;
+* decisions are asynchronous: a robot chooses its next move when it reaches a patrol point (a
+  room), while the others are still travelling;
+* each room's idleness (seconds since its last visit) is tracked.
+
+**Actions.** Agent ``robot_i`` has ``Discrete(1 + len(domain.moves))``: 0 is *wait* and ``k``
+is ``domain.moves[k - 1]``. A robot that is travelling may only wait; a deciding robot given an
+action outside its mask idles for ``WAIT_SECONDS`` instead (and ``infos`` says so). When several robots reach
+decision points at once, one decides per step (the lowest index first), so the sequence of
+committed moves is exactly a run of the AMDP's interleaving semantics.
+
+**Abstraction.** :meth:`PatrolEnv.abstract_state` maps the low-level state to the AMDP state
+after every *committed* move (a travelling robot counts as at its destination). A verified mask
+from stage 2 is looked up there and becomes each robot's ``action_mask``; with no mask, every
+physically possible move is allowed, including moves into rooms whose visits are done.
+
+**Episodes end** on success (every room has its visits and no robot is in a radioactive room),
+a battery running empty, a navigation fault, radiation damage, a deadlock, or the time limit
+(truncation).
+
+**Reward** (the paper's, with its free numbers fixed here), to the robot that arrives:
+``min(idleness / idleness_scale, 1)`` if the room still needs visits, plus
+``battery_bonus x (1 - used / worst_case_energy_of_the_dearest_move)``; every robot gets
+``failure_penalty`` when the episode fails.
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from .domain import Domain, Move, load_domain
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The learners' reward.
+
+    Attributes:
+        idleness_scale: Seconds of idleness that earn the full arrival reward of 1.
+        battery_bonus: Weight of the bonus for a move that uses little battery.
+        failure_penalty: Reward to every robot when the episode fails.
+    """
+
+    idleness_scale: float = 300.0
+    battery_bonus: float = 0.5
+    failure_penalty: float = -10.0
+
+
+FAILURES = ("battery", "fault", "damage", "deadlock", "time")
+WAIT_SECONDS = 10.0
+"""How long a robot idles when it is given an action outside its mask (PettingZoo's API tests
+sample actions without masks; masked learners never do this)."""
+
+
+class MaskTable:
+    """A stage-2 mask as a lookup from AMDP state to each robot's allowed move indices."""
+
+    def __init__(self, domain: Domain, data: dict, source: str = "<mask>"):
+        self.order = _state_vars(domain)
+        by_label = {f"visit{m.stem}_{i}": (i, k + 1) for k, m in enumerate(domain.moves) for i in range(1, domain.robots + 1)}
+        if data.get("domain", domain.name) != domain.name:
+            raise ValueError(f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, env is {domain.name!r})")
+        self.table: dict[tuple, dict[int, tuple[int, ...]]] = {}
+        for j, row in enumerate(data.get("states", [])):
+            try:
+                key = tuple(int(row["state"][v]) for v in self.order)
+            except KeyError as exc:
+                raise ValueError(f"{source}: states[{j}].state: missing variable {exc.args[0]!r}") from None
+            allowed: dict[int, list[int]] = {i: [] for i in range(1, domain.robots + 1)}
+            for lab in row.get("allowed", []):
+                if lab in by_label:
+                    i, k = by_label[lab]
+                    allowed[i].append(k)
+                elif lab != "stuck":
+                    raise ValueError(f"{source}: states[{j}].allowed: unknown action (got {lab!r})")
+            self.table[key] = {i: tuple(v) for i, v in allowed.items()}
+
+    @classmethod
+    def load(cls, domain: Domain, mask) -> "MaskTable | None":
+        if mask is None or isinstance(mask, MaskTable):
+            return mask
+        if isinstance(mask, (str, Path)):
+            return cls(domain, json.loads(Path(mask).read_text()), str(mask))
+        return cls(domain, mask)
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+
+def _state_vars(domain: Domain) -> list[str]:
+    """The AMDP's variable names in the sorted order Storm's valuations use."""
+    names = [f"r{i}" for i in range(1, domain.robots + 1)] + [f"v{k}" for k in domain.room_ids] + ["failed"]
+    if domain.radioactive:
+        names += [f"e{i}" for i in range(1, domain.robots + 1)]
+    return sorted(names)
+
+
+def _lognormal(rng: np.random.Generator, sigma: float) -> float:
+    """A log-normal factor with mean 1."""
+    return math.exp(sigma * rng.standard_normal() - 0.5 * sigma * sigma) if sigma > 0 else 1.0
+
+
+class PatrolEnv(ParallelEnv):
+    """The patrol simulator (see the module docstring)."""
+
+    metadata = {"name": "patrol_v0", "render_modes": []}
+
+    def __init__(self, domain: Domain, mask: MaskTable | None = None, reward: RewardConfig | None = None):
+        self.domain = domain
+        self.mask = mask
+        self.reward_config = reward or RewardConfig()
+        self.possible_agents = [f"robot_{i}" for i in range(1, domain.robots + 1)]
+        self.agents: list[str] = []
+        self.moves: list[Move] = domain.moves
+        self.n_actions = 1 + len(self.moves)
+        self._from = {r: tuple(k + 1 for k, m in enumerate(self.moves) if m.src == r) for r in domain.room_ids}
+        self._rooms = domain.room_ids
+        self._room_pos = {r: j for j, r in enumerate(self._rooms)}
+        self._rad = set(domain.radioactive)
+        self._hall = {h: j + 1 for j, h in enumerate(domain.hallways)}
+        self._exposure = {(e.room, self._hall[e.entry], e.exit): e for e in domain.exposures}
+        self._order = _state_vars(domain)
+        self._max_energy = max(m.energy for m in self.moves)
+        self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
+        self._damage_per_risk = float(domain.damage_per_risk)
+        self._mask_cache: dict[tuple, np.ndarray] = {}
+        self._rng = np.random.default_rng()
+        nv = domain.visits + 1
+        self._obs_space = spaces.Dict(
+            {
+                "observation": spaces.MultiDiscrete([max(self._rooms) + 1, len(domain.hallways) + 1] + [nv] * len(self._rooms)),
+                "action_mask": spaces.MultiBinary(self.n_actions),
+            }
+        )
+        self._act_space = spaces.Discrete(self.n_actions)
+
+    # ------------------------------------------------------------------ spaces
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._act_space
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            for i, a in enumerate(self.possible_agents):
+                self._act_space.seed(seed + i)
+        d = self.domain
+        n = d.robots
+        self.agents = list(self.possible_agents)
+        self.time = 0.0
+        self.room = [d.start] * n  # room reached last (physical)
+        self.dest = [d.start] * n  # room after the committed move (abstract)
+        self.entry = [0] * n  # entry hallway index while inside a radioactive room (abstract)
+        self.travelling = [False] * n
+        self.current: list[tuple | None] = [None] * n
+        self.battery = [d.battery] * n
+        self.exposure = [0.0] * n
+        self.risk = [0.0] * n
+        self.visits = {r: 0 for r in self._rooms}
+        self.abstract_visits = {r: 0 for r in self._rooms}
+        self.last_visit = {r: 0.0 for r in self._rooms}
+        self.decisions = 0
+        self.failure: str | None = None
+        self.success = False
+        self._events: list[tuple[float, int]] = []
+        self._pending = [0.0] * n
+        self._ready = [True] * n
+        self._key = None
+        return self._observations(), self._infos()
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        n = self.domain.robots
+        self._pending = [0.0] * n
+        decider = self._decider()
+        self.illegal = False
+        for i in range(n):
+            a = int(actions.get(self.possible_agents[i], 0))
+            if i == decider:
+                if a in self._allowed(i):
+                    self._commit(i, self.moves[a - 1])
+                else:
+                    self._wait(i)
+            elif a != 0:
+                self.illegal = True  # ignored: only the deciding robot acts this step
+        self.decisions += 1 if decider is not None else 0
+        if decider is None and not any(self.travelling):
+            self.failure = "deadlock"
+        while not self._done() and self._decider() is None and self._events:
+            self._arrive()
+        if not self._done() and self._decider() is None and not self._events:
+            self.failure = "deadlock"
+        truncated = False
+        if not self._done() and self.time >= self.domain.simulator.time_limit:
+            truncated = True
+            self.failure = "time"
+        if self.failure and self.failure != "time":
+            self._pending = [p + self.reward_config.failure_penalty for p in self._pending]
+        obs, infos = self._observations(), self._infos()
+        rewards = {a: self._pending[i] for i, a in enumerate(self.possible_agents)}
+        ended = self._done() or truncated
+        terms = {a: ended and not truncated for a in self.possible_agents}
+        truncs = {a: truncated for a in self.possible_agents}
+        if ended:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def _done(self) -> bool:
+        return self.success or (self.failure is not None)
+
+    # ------------------------------------------------------------------ dynamics
+    def _decider(self) -> int | None:
+        for i, r in enumerate(self._ready):
+            if r and len(self._allowed(i)) > 0 and self._allowed(i) != (0,):
+                return i
+        return None
+
+    def _allowed(self, i: int) -> tuple[int, ...]:
+        if not self._ready[i] or self._done():
+            return (0,)
+        physical = self._from[self.room[i]]
+        if self.mask is None:
+            return physical
+        key = self.abstract_key()
+        row = self.mask.table.get(key)
+        if row is None:
+            if self._abstract_finished():
+                return (0,)  # the committed moves finish the mission: wait for the others to arrive
+            return physical  # a state the mask does not list is unrestricted
+        return row.get(i + 1, ()) or (0,)
+
+    def _abstract_finished(self) -> bool:
+        V = self.domain.visits
+        return all(v >= V for v in self.abstract_visits.values()) and not any(r in self._rad for r in self.dest)
+
+    def _commit(self, i: int, m: Move) -> None:
+        d, sim, rng = self.domain, self.domain.simulator, self._rng
+        duration = m.length / sim.speed * _lognormal(rng, sim.travel_sigma)
+        energy = m.energy * min(1.0, sim.energy_mean_fraction * _lognormal(rng, sim.energy_sigma))
+        exposure = risk = p_damage = 0.0
+        if m.src in self._rad:
+            ex = self._exposure[(m.src, self.entry[i], m.via)]
+            exposure = ex.time * _lognormal(rng, sim.exposure_sigma)
+            risk = ex.risk * exposure / ex.time
+            p_damage = min(1.0, self._damage_per_risk * risk)
+            duration += exposure
+        failure = None
+        if rng.random() < self._fault[m]:
+            failure = "fault"
+        elif p_damage > 0.0 and rng.random() < p_damage:
+            failure = "damage"
+        self._ready[i] = False
+        self.travelling[i] = True
+        self.current[i] = (m, energy, exposure, risk, failure)
+        # the abstract state moves at once: this is the AMDP's interleaving of committed moves
+        self.dest[i] = m.dst
+        self.entry[i] = self._hall[m.via] if m.dst in self._rad else 0
+        self.abstract_visits[m.dst] = min(self.abstract_visits[m.dst] + 1, d.visits)
+        self._key = None
+        heapq.heappush(self._events, (self.time + duration, i))
+
+    def _wait(self, i: int) -> None:
+        """An action outside the mask: the robot stays put for ``WAIT_SECONDS`` (no battery)."""
+        self.illegal = True
+        self._ready[i] = False
+        self.current[i] = None
+        heapq.heappush(self._events, (self.time + WAIT_SECONDS, i))
+
+    def _arrive(self) -> None:
+        t, i = heapq.heappop(self._events)
+        self.time = t
+        if self.current[i] is None:  # the end of a wait
+            self._ready[i] = True
+            return
+        m, energy, exposure, risk, failure = self.current[i]
+        self.travelling[i] = False
+        self.current[i] = None
+        self.battery[i] -= energy
+        self.exposure[i] += exposure
+        self.risk[i] += risk
+        if failure is not None:
+            self.failure = failure
+            return
+        if self.battery[i] <= 0.0:
+            self.failure = "battery"
+            return
+        self.room[i] = m.dst
+        cfg = self.reward_config
+        needed = self.visits[m.dst] < self.domain.visits
+        idle = t - self.last_visit[m.dst]
+        reward = (min(idle / cfg.idleness_scale, 1.0) if needed else 0.0) + cfg.battery_bonus * (1.0 - energy / self._max_energy)
+        self._pending[i] += reward
+        self.visits[m.dst] += 1
+        self.last_visit[m.dst] = t
+        self._ready[i] = True
+        if all(v >= self.domain.visits for v in self.visits.values()) and not any(r in self._rad for r in self.room):
+            self.success = True
+
+    # ------------------------------------------------------------------ views
+    def abstract_state(self) -> dict[str, int]:
+        """The AMDP state after every committed move (the abstraction function)."""
+        d = self.domain
+        v = {f"r{i + 1}": self.dest[i] for i in range(d.robots)}
+        v.update({f"v{k}": self.abstract_visits[k] for k in self._rooms})
+        v["failed"] = 0
+        if d.radioactive:
+            v.update({f"e{i + 1}": self.entry[i] for i in range(d.robots)})
+        return v
+
+    def abstract_key(self) -> tuple:
+        """The abstract state as a tuple in Storm's variable order (cached until the next commit)."""
+        if self._key is None:
+            s = self.abstract_state()
+            self._key = tuple(s[k] for k in self._order)
+        return self._key
+
+    def observe(self, i: int) -> tuple:
+        """The local features as a tuple: own room, entry hallway, visits per room (capped)."""
+        V = self.domain.visits
+        return (self.room[i], self.entry[i] if not self.travelling[i] else 0, *(min(self.visits[r], V) for r in self._rooms))
+
+    def action_mask(self, i: int) -> np.ndarray:
+        allowed = self._allowed(i) if self._decider() == i else (0,)
+        m = self._mask_cache.get(allowed)
+        if m is None:
+            m = np.zeros(self.n_actions, dtype=np.int8)
+            m[list(allowed)] = 1
+            self._mask_cache[allowed] = m
+        return m.copy()
+
+    def _observations(self) -> dict:
+        return {a: {"observation": np.array(self.observe(i), dtype=np.int64), "action_mask": self.action_mask(i)} for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self) -> dict:
+        idle = {r: self.time - self.last_visit[r] for r in self._rooms}
+        abstract = self.abstract_state()
+        return {
+            a: {
+                "battery": self.battery[i],
+                "exposure": self.exposure[i],
+                "risk": self.risk[i],
+                "idleness": idle,
+                "abstract_state": abstract,
+                "deciding": self._decider() == i,
+                "time": self.time,
+                "failure": self.failure,
+                "success": self.success,
+                "illegal_action": getattr(self, "illegal", False),
+            }
+            for i, a in enumerate(self.possible_agents)
+        }
+
+    def render(self):
+        return None
+
+    def close(self):
+        pass
+
+    def state(self) -> np.ndarray:
+        return np.array([*self.room, *self.dest, *(self.visits[r] for r in self._rooms)], dtype=np.int64)
+
+
+def make_env(domain_path: str | Path | Domain, mask=None, **options) -> PatrolEnv:
+    """The public entry point: a :class:`PatrolEnv` for a domain file.
+
+    Args:
+        domain_path: A domain YAML path (or a loaded :class:`Domain`).
+        mask: A ``mask.json`` path, its loaded dict, or a :class:`MaskTable`; None for no mask.
+        **options: ``reward`` (a :class:`RewardConfig`).
+    """
+    domain = domain_path if isinstance(domain_path, Domain) else load_domain(domain_path)
+    return PatrolEnv(domain, MaskTable.load(domain, mask), options.get("reward"))

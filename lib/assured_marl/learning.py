@@ -1,0 +1,136 @@
+"""Independent tabular Q-learning, one table per robot, inside the action mask.
+
+Each robot learns on its own decisions (a semi-Markov update): when it decides again, or when
+the episode ends, the action it took last is updated with the reward it collected since::
+
+    Q(s, a) += alpha * (R + gamma * max_{a' allowed in s'} Q(s', a') - Q(s, a))
+
+with no bootstrap at the end of an episode. Exploration and exploitation both choose among the
+allowed actions only (the observation's ``action_mask``), so a masked learner never takes an
+action outside the mask. Ties between equal Q-values are broken at random.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class QConfig:
+    """Q-learning hyperparameters; the defaults are the paper's.
+
+    Attributes:
+        alpha: Learning rate (paper: 0.3).
+        gamma: Discount per decision (paper: 0.7).
+        epsilon: Probability of a uniformly random allowed action (paper: 0.5).
+        epsilon_decay: Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon).
+        episodes: Learning episodes per run (paper: 200).
+    """
+
+    alpha: float = 0.3
+    gamma: float = 0.7
+    epsilon: float = 0.5
+    epsilon_decay: float = 1.0
+    episodes: int = 200
+
+
+class QLearner:
+    """One robot's Q-table and its epsilon-greedy choice among allowed actions."""
+
+    def __init__(self, n_actions: int, config: QConfig, rng: np.random.Generator):
+        self.n_actions = n_actions
+        self.cfg = config
+        self.rng = rng
+        self.q: dict[tuple, np.ndarray] = {}
+        self.epsilon = config.epsilon
+        self._last: tuple[tuple, int] | None = None
+        self._reward = 0.0
+
+    def values(self, state: tuple) -> np.ndarray:
+        q = self.q.get(state)
+        if q is None:
+            q = self.q[state] = np.zeros(self.n_actions)
+        return q
+
+    def greedy(self, state: tuple, allowed: np.ndarray) -> int:
+        q = self.values(state)[allowed]
+        best = np.flatnonzero(q == q.max())
+        return int(allowed[best[0] if len(best) == 1 else best[self.rng.integers(len(best))]])
+
+    def act(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+        if explore and self.rng.random() < self.epsilon:
+            return int(allowed[self.rng.integers(len(allowed))])
+        return self.greedy(state, allowed)
+
+    def collect(self, reward: float) -> None:
+        self._reward += reward
+
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+        """Update the previous decision with what followed, then choose the next action."""
+        if self._last is not None and explore:
+            s, a = self._last
+            target = self._reward + self.cfg.gamma * float(self.values(state)[allowed].max())
+            q = self.values(s)
+            q[a] += self.cfg.alpha * (target - q[a])
+        a = self.act(state, allowed, explore)
+        self._last, self._reward = (state, a), 0.0
+        return a
+
+    def end_episode(self, learn: bool = True) -> None:
+        if self._last is not None and learn:
+            s, a = self._last
+            q = self.values(s)
+            q[a] += self.cfg.alpha * (self._reward - q[a])
+        self._last, self._reward = None, 0.0
+        if learn:
+            self.epsilon *= self.cfg.epsilon_decay
+
+
+def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn: bool = True) -> dict:
+    """One episode of ``env`` with ``learners``; returns the episode's summary (see
+    :func:`episode_summary`)."""
+    obs, infos = env.reset(seed=seed)
+    agents = env.possible_agents
+    arrivals: list[float] = []
+    steps = 0
+    while env.agents:
+        actions = {}
+        for i, a in enumerate(agents):
+            o = obs[a]
+            if infos[a]["deciding"]:
+                allowed = np.flatnonzero(o["action_mask"])
+                actions[a] = learners[i].decide(tuple(o["observation"]), allowed, explore=learn)
+            else:
+                actions[a] = 0
+        obs, rewards, _terms, _truncs, infos = env.step(actions)
+        steps += 1
+        for i, a in enumerate(agents):
+            learners[i].collect(rewards[a])
+    for lr in learners:
+        lr.end_episode(learn)
+    return episode_summary(env, steps)
+
+
+def episode_summary(env, steps: int) -> dict:
+    d = env.domain
+    c = d.constraints
+    battery = [max(b, 0.0) / d.battery for b in env.battery]
+    joint = float(sum(env.risk))
+    row = {f"battery_robot_{i + 1}": b for i, b in enumerate(battery)}
+    row["battery_min"] = min(battery)
+    row["joint_risk"] = joint
+    row.update({f"exposure_robot_{i + 1}": e for i, e in enumerate(env.exposure)})
+    row.update({f"visits_room_{k}": v for k, v in env.visits.items()})
+    row["c1_ok"] = bool(env.success)
+    row["c2_ok"] = bool(min(battery) >= c.c2_battery)
+    row["c3_ok"] = bool(joint <= c.c3_risk)
+    row["failure"] = env.failure or "none"
+    row["decisions"] = env.decisions
+    row["steps"] = steps
+    row["sim_time"] = env.time
+    idle = [env.time - t for t in env.last_visit.values()]
+    row["idleness_mean"] = float(np.mean(idle))
+    row["idleness_max"] = float(np.max(idle))
+    return row
