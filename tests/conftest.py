@@ -24,6 +24,21 @@ def paper_amdp(paper_domain):
     return build_amdp(paper_domain)
 
 
+@pytest.fixture(scope="session")
+def paper_stage2(paper_amdp):
+    """Stage 2 on the paper's domain (synthesis, Storm's checks, the partition mask), once."""
+    from assured_marl.stage2 import run_stage2
+
+    return run_stage2(paper_amdp, compare_with_storm=False)
+
+
+@pytest.fixture(scope="session")
+def paper_mask_json(paper_amdp, paper_stage2):
+    from assured_marl.masks import mask_to_json
+
+    return mask_to_json(paper_amdp, paper_stage2.mask)
+
+
 @pytest.fixture()
 def paper_raw():
     """The paper's domain file as plain data, a fresh copy for each test to break."""

@@ -73,8 +73,8 @@ def test_mask_file_round_trip_and_errors(junction, tmp_path):
         load_mask(junction, p)
 
 
-def test_paper_partition_mask(paper_amdp):
-    st = run_stage2(paper_amdp, compare_with_storm=False, mask_mode="partition")
+def test_paper_partition_mask(paper_amdp, paper_stage2):
+    st = paper_stage2
     m = st.mask
     assert all(m.worst.meets(paper_amdp.domain).values())
     # the plan it grew from is inside

@@ -106,8 +106,8 @@ def test_paper_lp_equals_column_generation_and_storm(paper_amdp):
     assert v.energy_per_robot == pytest.approx(lp.predicted["energy_per_robot"], abs=1e-6)
 
 
-def test_paper_synthesis_meets_every_bound(paper_amdp):
-    st = run_stage2(paper_amdp, compare_with_storm=False)
+def test_paper_synthesis_meets_every_bound(paper_amdp, paper_stage2):
+    st = paper_stage2
     s = st.synthesis
     assert s.feasible and all(s.meets().values())
     # a deterministic plan meets C1 to C3 with slack (the calibration the README describes)

@@ -118,6 +118,41 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if all(meets.values()) else EXIT_INFEASIBLE
 
 
+def cmd_learn(args: argparse.Namespace) -> int:
+    from .experiments import ExperimentConfig, config_dict, quiet_by_default, run_experiment, save_results
+    from .learning import QConfig
+
+    d = _domain(args)
+    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    mask = args.mask
+    if "constrained" in conditions and mask is None:
+        from .model import build_amdp
+        from .stage2 import run_stage2
+
+        amdp = build_amdp(d)
+        st = run_stage2(amdp, d, compare_with_storm=False)
+        if st.mask is None:
+            print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
+            return EXIT_INFEASIBLE
+        from .masks import mask_to_json
+
+        mask = mask_to_json(amdp, st.mask)
+    cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate)
+    try:
+        learning, evaluation = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    conf = config_dict(cfg, d, str(args.mask) if args.mask else "stage 2 (derived)")
+    out = save_results(learning, args.output, conf)
+    if len(evaluation):
+        save_results(evaluation, Path(args.output).with_name(Path(args.output).stem + "_evaluation.csv"), conf)
+    summary = learning.groupby("condition").agg(c1=("c1_ok", "mean"), c2=("c2_ok", "mean"), c3=("c3_ok", "mean"), battery_min=("battery_min", "mean"), joint_risk=("joint_risk", "mean"))
+    print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
+    print(f"wrote {out} ({len(learning)} episodes)")
+    return 0
+
+
 def _add_bounds(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default: the domain file's)")
     p.add_argument("--c2", type=float, help="battery fraction that must remain (default: the domain file's)")
@@ -158,6 +193,23 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--exact", action="store_true", help="exact arithmetic")
     _add_bounds(p)
     p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("learn", help="stage 3: independent Q-learning, constrained and unconstrained")
+    p.add_argument("domain")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--seed", type=int, default=2021, help="root of the SeedSequence")
+    p.add_argument("--conditions", default="constrained,unconstrained")
+    p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
+    p.add_argument("--alpha", type=float, default=0.3)
+    p.add_argument("--gamma", type=float, default=0.7)
+    p.add_argument("--epsilon", type=float, default=0.5)
+    p.add_argument("--evaluate", type=int, default=1000, help="greedy episodes per condition after learning")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
+    p.add_argument("-o", "--output", default="build/results.csv")
+    _add_bounds(p)
+    p.set_defaults(func=cmd_learn)
 
     for extra in _EXTRA_COMMANDS:
         extra(sub)

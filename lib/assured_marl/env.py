@@ -115,6 +115,29 @@ def _state_vars(domain: Domain) -> list[str]:
     return sorted(names)
 
 
+def draw_move(rng: np.random.Generator, domain: Domain, m: Move, exposure_row=None, fault: float | None = None) -> tuple[float, float, float, float, str | None]:
+    """One traversal of ``m`` in the simulator: ``(duration, energy, exposure, risk, failure)``.
+
+    ``exposure_row`` is the Table-1 row of the pass when ``m`` leaves a radioactive room;
+    ``fault`` the move's fault probability, if already known.
+    """
+    sim = domain.simulator
+    duration = m.length / sim.speed * _lognormal(rng, sim.travel_sigma)
+    energy = m.energy * min(1.0, sim.energy_mean_fraction * _lognormal(rng, sim.energy_sigma))
+    exposure = risk = p_damage = 0.0
+    if exposure_row is not None:
+        exposure = exposure_row.time * _lognormal(rng, sim.exposure_sigma)
+        risk = exposure_row.risk * exposure / exposure_row.time
+        p_damage = min(1.0, float(domain.damage_per_risk) * risk)
+        duration += exposure
+    failure = None
+    if rng.random() < (float(domain.fault_probability(m)) if fault is None else fault):
+        failure = "fault"
+    elif p_damage > 0.0 and rng.random() < p_damage:
+        failure = "damage"
+    return duration, energy, exposure, risk, failure
+
+
 def _lognormal(rng: np.random.Generator, sigma: float) -> float:
     """A log-normal factor with mean 1."""
     return math.exp(sigma * rng.standard_normal() - 0.5 * sigma * sigma) if sigma > 0 else 1.0
@@ -142,7 +165,6 @@ class PatrolEnv(ParallelEnv):
         self._order = _state_vars(domain)
         self._max_energy = max(m.energy for m in self.moves)
         self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
-        self._damage_per_risk = float(domain.damage_per_risk)
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._rng = np.random.default_rng()
         nv = domain.visits + 1
@@ -260,28 +282,14 @@ class PatrolEnv(ParallelEnv):
         return all(v >= V for v in self.abstract_visits.values()) and not any(r in self._rad for r in self.dest)
 
     def _commit(self, i: int, m: Move) -> None:
-        d, sim, rng = self.domain, self.domain.simulator, self._rng
-        duration = m.length / sim.speed * _lognormal(rng, sim.travel_sigma)
-        energy = m.energy * min(1.0, sim.energy_mean_fraction * _lognormal(rng, sim.energy_sigma))
-        exposure = risk = p_damage = 0.0
-        if m.src in self._rad:
-            ex = self._exposure[(m.src, self.entry[i], m.via)]
-            exposure = ex.time * _lognormal(rng, sim.exposure_sigma)
-            risk = ex.risk * exposure / ex.time
-            p_damage = min(1.0, self._damage_per_risk * risk)
-            duration += exposure
-        failure = None
-        if rng.random() < self._fault[m]:
-            failure = "fault"
-        elif p_damage > 0.0 and rng.random() < p_damage:
-            failure = "damage"
+        duration, energy, exposure, risk, failure = draw_move(self._rng, self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m])
         self._ready[i] = False
         self.travelling[i] = True
         self.current[i] = (m, energy, exposure, risk, failure)
         # the abstract state moves at once: this is the AMDP's interleaving of committed moves
         self.dest[i] = m.dst
         self.entry[i] = self._hall[m.via] if m.dst in self._rad else 0
-        self.abstract_visits[m.dst] = min(self.abstract_visits[m.dst] + 1, d.visits)
+        self.abstract_visits[m.dst] = min(self.abstract_visits[m.dst] + 1, self.domain.visits)
         self._key = None
         heapq.heappush(self._events, (self.time + duration, i))
 

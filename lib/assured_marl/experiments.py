@@ -1,9 +1,9 @@
 """Experiments: conditions x seeds x episodes of learning, one tidy row per episode, then a Monte
 Carlo evaluation of the learned greedy policies against stage 2's guarantees.
 
-Every random draw comes from ``numpy.random.SeedSequence(root).spawn(seeds)``: seed ``k`` of a
-run is the same for every condition, and the same root gives the same numbers with any number
-of worker processes.
+Every random draw comes from ``numpy.random.SeedSequence(root).spawn(seeds)`` (seed ``k`` is
+``SeedSequence(root, spawn_key=(k,))``, its k-th child): seed ``k`` is the same for every
+condition, and the same root gives the same numbers with any number of worker processes.
 """
 
 from __future__ import annotations
@@ -47,8 +47,11 @@ class ExperimentConfig:
     evaluation_episodes: int = 1000
 
 
-def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, seq: np.random.SeedSequence, cfg: ExperimentConfig):
+def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
     """Learning then greedy evaluation for one (condition, seed). Runs in a worker process."""
+    # A fresh SeedSequence per task: spawn() counts its children, so sharing one object across
+    # tasks in one process would give a different stream than a pool does.
+    seq = np.random.SeedSequence(cfg.root_seed, spawn_key=(seed_index,))
     table = MaskTable(domain, mask) if (condition == "constrained" and mask is not None) else None
     env = PatrolEnv(domain, table, cfg.reward)
     learn_seq, eval_seq, env_seq = seq.spawn(3)
@@ -96,8 +99,7 @@ def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dic
         raise ValueError("mask: the constrained condition needs a stage-2 mask (got None)")
     if mask is not None:
         MaskTable(d, mask)  # validate once, in this process, for a clear error
-    seqs = np.random.SeedSequence(cfg.root_seed).spawn(cfg.seeds)
-    tasks = [(d, mask, c, k, seqs[k], cfg) for c in conditions for k in range(cfg.seeds)]
+    tasks = [(d, mask, c, k, cfg) for c in conditions for k in range(cfg.seeds)]
     own = executor is None
     if own:
         n = workers or min(len(tasks), os.cpu_count() or 1)

@@ -452,3 +452,36 @@ def _feasible_without(amdp: AMDP, d: Domain, key: str) -> bool:
         parts.append(f'R{{"risk"}}<={c.c3_risk} [F "done"]')
     parts += [f'R{{"energy_{i}"}}<={b} [F "done"]' for i in range(1, d.robots + 1) if key != f"C2_{i}"]
     return bool(amdp.check("multi(" + ", ".join(parts) + ")")) if len(parts) > 1 else True
+
+
+# --------------------------------------------------------------------------------- Pareto front
+
+
+def pareto_sweep(amdp: AMDP, c3_values, domain: Domain | None = None, config: SynthesisConfig | None = None):
+    """Synthesise for each risk bound under the other bounds: a policy per point of the front.
+
+    Returns ``(table, syntheses)``: one row per bound (``c3, feasible, energy, risk, finished,
+    relaxation``) and the :class:`Synthesis` of each, so a user can pick a point and take its
+    policy.
+    """
+    import pandas as pd
+
+    d = domain or amdp.domain
+    rows, results = [], []
+    for c3 in c3_values:
+        s = synthesise(amdp, config, domain=d.with_constraints(c3=float(c3)))
+        results.append(s)
+        v = s.verified
+        rows.append({"c3": float(c3), "feasible": s.feasible, "energy": v.energy if v else np.nan, "risk": v.risk if v else np.nan, "finished": v.finished if v else np.nan, "relaxation": s.relaxation if s.relaxation is not None else np.nan, "seconds": s.timings.get("synthesis")})
+    return pd.DataFrame(rows), results
+
+
+def storm_pareto(amdp: AMDP):
+    """Storm's Pareto points of (energy, risk), both minimised, accumulated until done. Storm
+    refuses a Pareto query mixed with constraints, so this front ignores C1 and C2."""
+    import pandas as pd
+
+    prop = stormpy.parse_properties('multi(R{"energy"}min=? [F "done"], R{"risk"}min=? [F "done"])')[0]
+    res = stormpy.model_checking(amdp.model, prop, environment=amdp.env)
+    pts = [[float(v) for v in p] for p in res.get_underapproximation().vertices] if hasattr(res, "get_underapproximation") else [[float(v) for v in p] for p in res.get_under_approximation().vertices]
+    return pd.DataFrame(pts, columns=["energy", "risk"]).drop_duplicates().sort_values("risk").reset_index(drop=True)

@@ -1,0 +1,172 @@
+"""Figures, named after the paper's. Each function takes data (a results table, a domain) and
+draws on ``ax``/``axes`` it is given or makes; it computes nothing it could be handed.
+
+Colours: unconstrained red, constrained blue, as in the paper's Figures 3 and 4.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from .domain import Domain
+from .paths import FIGURES
+
+STYLE = Path(__file__).with_name("paper.mplstyle")
+COLOURS = {"unconstrained": "#d62728", "constrained": "#1f77b4"}
+
+
+def use_style() -> None:
+    plt.style.use(STYLE)
+
+
+def save(fig, name: str, folder: str | Path = FIGURES) -> list[Path]:
+    """Save ``fig`` as ``name.png`` and ``name.pdf``, each written atomically. PNG and PDF
+    metadata carry no date, so the same data give the same files."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for ext, meta in (("png", {"Software": None}), ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None})):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, metadata=meta)
+        path = folder / f"{name}.{ext}"
+        tmp = path.with_suffix(f".{ext}.tmp")
+        tmp.write_bytes(buf.getvalue())
+        tmp.replace(path)
+        out.append(path)
+    return out
+
+
+def _mean_band(g: pd.DataFrame, column: str):
+    stats = g.groupby("episode")[column].agg(["mean", "std", "count"])
+    half = 1.96 * stats["std"].fillna(0) / np.sqrt(stats["count"])
+    return stats.index.to_numpy(), stats["mean"].to_numpy(), half.to_numpy()
+
+
+def _c1_episodes(g: pd.DataFrame, bound: float) -> np.ndarray:
+    """Episodes in which the share of seeds that finished the mission meets C1's bound."""
+    rate = g.groupby("episode")["c1_ok"].mean()
+    return rate.index[rate.to_numpy() >= bound].to_numpy()
+
+
+def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, label_suffix: str = ""):
+    for cond, g in learning.groupby("condition", sort=False):
+        x, m, h = _mean_band(g, column)
+        colour = COLOURS.get(cond)
+        ax.plot(x, m, color=colour, label=f"{cond}{label_suffix}")
+        ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
+        marks = _c1_episodes(g, domain.constraints.c1_finished)
+        idx = np.searchsorted(x, marks)
+        ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=3.5, color=colour)
+
+
+def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
+    """Battery left per robot per episode, constrained against unconstrained: mean over seeds with
+    a 95 % band; a triangle marks episodes where the share of seeds meeting C1 reaches its bound;
+    the dashed line is C2's bound."""
+    if axes is None:
+        _, axes = plt.subplots(1, domain.robots, sharey=True, figsize=(3.5 * domain.robots, 3.2), squeeze=False)
+        axes = axes[0]
+    for i, ax in enumerate(axes, start=1):
+        _series(ax, learning, f"battery_robot_{i}", domain)
+        ax.axhline(domain.constraints.c2_battery, color="k", linestyle="--", linewidth=1, label=f"C2 bound {domain.constraints.c2_battery:g}")
+        ax.set_title(f"Robot {i}")
+        ax.set_xlabel("episode")
+        ax.set_ylim(0, 1.02)
+    axes[0].set_ylabel("battery left (fraction of capacity)")
+    axes[0].legend(loc="lower right")
+    axes[0].figure.suptitle("Figure 3: battery conservation (triangles: C1 met)", y=1.02)
+    return axes
+
+
+def figure_4_risk(learning: pd.DataFrame, domain: Domain, ax=None):
+    """Joint risk (both robots) per episode with C3's bound; triangles as in Figure 3."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.5, 3.2))
+    _series(ax, learning, "joint_risk", domain)
+    ax.axhline(domain.constraints.c3_risk, color="k", linestyle="--", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("joint risk")
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper right")
+    ax.set_title("Figure 4: accumulated risk (triangles: C1 met)")
+    return ax
+
+
+def figure_1_map(domain: Domain, ax=None):
+    """The plant: rooms at their positions, one line per route labelled by hallway; radioactive
+    rooms in red. Stands in for the paper's Figure 1, which its text does not contain."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4.5))
+    pos = {r.id: (r.x, r.y) for r in domain.rooms}
+    seen: dict[tuple[int, int], int] = {}
+    for rt in domain.routes:
+        key = (min(rt.a, rt.b), max(rt.a, rt.b))
+        k = seen.get(key, 0)
+        seen[key] = k + 1
+        (x0, y0), (x1, y1) = pos[rt.a], pos[rt.b]
+        # parallel routes between the same rooms bow out to either side
+        bow = 0.0 if k == 0 and sum(1 for r in domain.routes if (min(r.a, r.b), max(r.a, r.b)) == key) == 1 else (0.18 if k % 2 == 0 else -0.18) * (1 + k // 2)
+        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+        nx, ny = -(y1 - y0), (x1 - x0)
+        cx, cy = mx + bow * nx, my + bow * ny
+        t = np.linspace(0, 1, 30)
+        xs = (1 - t) ** 2 * x0 + 2 * (1 - t) * t * cx + t**2 * x1
+        ys = (1 - t) ** 2 * y0 + 2 * (1 - t) * t * cy + t**2 * y1
+        ax.plot(xs, ys, color="#c44", linewidth=1.2, zorder=1)
+        lx, ly = xs[15], ys[15]
+        ax.annotate(f"{rt.via}\n{rt.energy:g}", (lx, ly), fontsize=7, ha="center", va="center", bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}, zorder=3)
+    for r in domain.rooms:
+        colour = "#f4a3a3" if r.radioactive else "#dde7f3"
+        ax.scatter([r.x], [r.y], s=900, color=colour, edgecolor="k", zorder=2)
+        ax.annotate(f"{r.id}\n{r.name}", (r.x, r.y), ha="center", va="center", fontsize=7, zorder=4)
+    ax.scatter([], [], s=80, color="#f4a3a3", edgecolor="k", label="radioactive")
+    ax.plot([], [], color="#c44", label="route: hallway, worst-case energy")
+    ax.set_aspect("equal")
+    ax.margins(0.15)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_title(f"Figure 1 (reconstructed): {domain.name}, start in room {domain.start}")
+    return ax
+
+
+def table_2_constraints(table: pd.DataFrame, ax=None):
+    """Table 2 (the constraints and their PCTL) with stage 2's values, drawn as a figure."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8.5, 0.45 + 0.32 * len(table)))
+    ax.axis("off")
+    fmt = lambda x: "-" if x is None or (isinstance(x, float) and np.isnan(x)) else (("pass" if x else "FAIL") if isinstance(x, (bool, np.bool_)) else (f"{x:.4g}" if isinstance(x, float) else str(x)))  # noqa: E731
+    cells = [[fmt(v) for v in row] for row in table.itertuples(index=False)]
+    tab = ax.table(cellText=cells, colLabels=list(table.columns), loc="center", cellLoc="left")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(7)
+    tab.auto_set_column_width(list(range(len(table.columns))))
+    ax.set_title("Table 2: constraints, Storm's values for the policy and the mask's worst case", fontsize=9)
+    return ax
+
+
+def pareto_front(sweep: pd.DataFrame, storm_points: pd.DataFrame | None = None, ax=None, chosen: float | None = None):
+    """Energy against risk: the synthesis sweep under C1 (each point has a policy) and, where
+    given, Storm's Pareto points (which Storm computes without C1)."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 3.4))
+    ok = sweep[sweep.feasible]
+    ax.plot(ok.risk, ok.energy, marker="o", markersize=3.5, color="#1f77b4", label="synthesis sweep (C1, C2 on every run)")
+    if "relaxation" in ok:
+        ax.plot(ok.risk, ok.relaxation, linestyle=":", color="#1f77b4", label="C2 in expectation only")
+    if storm_points is not None and len(storm_points):
+        sp_ = storm_points.sort_values("risk")
+        ax.plot(sp_.risk, sp_.energy, marker="s", markersize=3, linestyle="--", color="#7f7f7f", label="Storm Pareto (no C1)")
+    if chosen is not None and len(ok):
+        row = ok.iloc[int(np.argmin(np.abs(ok.c3.to_numpy() - chosen)))]
+        ax.plot([row.risk], [row.energy], marker="*", markersize=12, color="#ff7f0e", label=f"chosen (C3 = {row.c3:.3g})")
+    ax.set_xlabel("expected joint risk")
+    ax.set_ylabel("expected energy")
+    ax.legend(fontsize=7)
+    ax.set_title("Pareto front: energy against risk")
+    return ax

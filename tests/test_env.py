@@ -1,0 +1,103 @@
+"""The patrol simulator: PettingZoo's API checks, its noise against its configuration, and the
+abstraction function against the AMDP."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from scipy.stats import norm
+
+from assured_marl.env import draw_move, make_env
+from assured_marl.experiments import clopper_pearson
+from assured_marl.paths import PAPER_DOMAIN
+
+
+def test_parallel_api_without_mask():
+    parallel_api_test(make_env(PAPER_DOMAIN), num_cycles=400)
+
+
+def test_parallel_api_with_mask(paper_mask_json):
+    parallel_api_test(make_env(PAPER_DOMAIN, mask=paper_mask_json), num_cycles=400)
+
+
+def test_parallel_seed():
+    parallel_seed_test(lambda: make_env(PAPER_DOMAIN), num_cycles=200)
+
+
+def test_observation_and_infos(paper_domain):
+    env = make_env(paper_domain)
+    obs, infos = env.reset(seed=1)
+    o = obs["robot_1"]
+    assert set(o) == {"observation", "action_mask"}
+    assert env.observation_space("robot_1").contains(o)
+    # robot 1 decides first; from room 0 the physical moves are to 1, 2 and 3
+    allowed = [env.moves[k - 1].stem for k in np.flatnonzero(o["action_mask"])]
+    assert sorted(allowed) == ["0_1", "0_2", "0_3"]
+    assert obs["robot_2"]["action_mask"].tolist() == [1] + [0] * (env.n_actions - 1)
+    assert {"battery", "exposure", "idleness", "abstract_state"} <= set(infos["robot_1"])
+
+
+def _expected_energy_fraction(a: float, sigma: float) -> float:
+    """E[min(1, a X)] for X log-normal with mean 1 and log-sd sigma."""
+    mu = -sigma**2 / 2
+    c = np.log(1 / a)
+    return a * norm.cdf((c - mu - sigma**2) / sigma) + (1 - norm.cdf((c - mu) / sigma))
+
+
+def test_mean_battery_use_matches_configuration(paper_domain):
+    rng = np.random.default_rng(7)
+    m = next(mv for mv in paper_domain.moves if mv.stem == "0_1")
+    n = 20000
+    use = np.array([draw_move(rng, paper_domain, m)[1] for _ in range(n)]) / m.energy
+    sim = paper_domain.simulator
+    expected = _expected_energy_fraction(sim.energy_mean_fraction, sim.energy_sigma)
+    assert abs(use.mean() - expected) < 4 * use.std(ddof=1) / np.sqrt(n)
+    assert use.max() <= 1.0  # never more than the AMDP's worst case
+
+
+@pytest.mark.parametrize("entry,exit_", [("A", "A"), ("A", "D"), ("D", "D"), ("D", "A")])
+def test_damage_hazard_matches_table_1(paper_domain, entry, exit_):
+    rng = np.random.default_rng(11)
+    row = paper_domain.exposure(4, entry, exit_)
+    m = next(mv for mv in paper_domain.moves if mv.src == 4 and mv.via == exit_)
+    n = 20000
+    draws = [draw_move(rng, paper_domain, m, row, fault=0.0) for _ in range(n)]
+    risk = np.array([d[3] for d in draws])
+    assert abs(risk.mean() - row.risk) < 4 * risk.std(ddof=1) / np.sqrt(n)  # Table 1's risk
+    damaged = sum(d[4] == "damage" for d in draws)
+    lo, hi = clopper_pearson(damaged, n, 0.999)
+    assert lo <= paper_domain.damage_per_risk * row.risk <= hi  # the AMDP's damage probability
+
+
+def test_abstract_states_are_states_of_the_amdp(paper_amdp, paper_mask_json):
+    env = make_env(paper_amdp.domain, mask=paper_mask_json)
+    rng = np.random.default_rng(3)
+    for ep in range(30):
+        obs, infos = env.reset(seed=ep)
+        while env.agents:
+            assert paper_amdp.find_state(infos["robot_1"]["abstract_state"]) is not None
+            acts = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+            obs, _, _, _, infos = env.step(acts)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_masked_robots_only_take_masked_moves(paper_mask_json, paper_domain, seed):
+    """Every committed move, under random allowed choices, is one the mask allows there."""
+    from assured_marl.env import MaskTable
+
+    table = MaskTable(paper_domain, paper_mask_json)
+    env = make_env(paper_domain, mask=table)
+    rng = np.random.default_rng(seed)
+    for ep in range(3):
+        obs, infos = env.reset(seed=int(rng.integers(2**31)))
+        while env.agents:
+            key = env.abstract_key()
+            acts = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+            for i, a in enumerate(env.possible_agents):
+                if acts[a] != 0:
+                    assert acts[a] in table.table[key][i + 1]
+            obs, _, _, _, infos = env.step(acts)

@@ -1,0 +1,109 @@
+"""Independent Q-learning: hand-computed Q-values, masks respected, reproducible experiments."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from assured_marl.env import make_env
+from assured_marl.experiments import ExperimentConfig, abstraction_gap, claims, run_experiment, save_results
+from assured_marl.learning import QConfig, QLearner, run_episode
+from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
+
+from .conftest import example
+
+
+def test_q_values_converge_to_hand_computed_values():
+    d = example("q_two_routes")
+    env = make_env(d)
+    learner = QLearner(env.n_actions, QConfig(), np.random.default_rng(0))
+    for ep in range(400):
+        run_episode(env, [learner], seed=ep)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    start, room1 = (0, 0, 0, 0), (1, 0, 0, 1)
+    back_a, back_b = 40 / 300 + 0.25, 40 / 300
+    assert learner.q[room1][k["1_0A"]] == pytest.approx(back_a, abs=1e-9)
+    assert learner.q[room1][k["1_0B"]] == pytest.approx(back_b, abs=1e-9)
+    assert learner.q[start][k["0_1A"]] == pytest.approx(20 / 300 + 0.25 + 0.7 * back_a, abs=1e-9)
+    assert learner.q[start][k["0_1B"]] == pytest.approx(20 / 300 + 0.7 * back_a, abs=1e-9)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_masked_learner_never_leaves_the_mask(paper_mask_json, paper_domain, seed):
+    from assured_marl.env import MaskTable
+
+    table = MaskTable(paper_domain, paper_mask_json)
+    env = make_env(paper_domain, mask=table)
+    learners = [QLearner(env.n_actions, QConfig(epsilon=0.9), np.random.default_rng(seed + i)) for i in range(2)]
+    step = env.step
+
+    def checked(actions):
+        key = env.abstract_key()
+        for i, a in enumerate(env.possible_agents):
+            if actions[a] != 0:
+                assert actions[a] in table.table[key][i + 1]
+        return step(actions)
+
+    env.step = checked
+    for ep in range(5):
+        run_episode(env, learners, seed=seed + ep)
+
+
+def _tiny(conditions=("unconstrained", "constrained")):
+    return ExperimentConfig(conditions=conditions, seeds=2, q=QConfig(episodes=6), evaluation_episodes=4)
+
+
+def test_same_seed_same_csv(paper_mask_json, tmp_path):
+    a, ea = run_experiment(PAPER_DOMAIN, _tiny(), paper_mask_json, workers=1)
+    b, eb = run_experiment(PAPER_DOMAIN, _tiny(), paper_mask_json, workers=2)
+    pa, pb = save_results(a, tmp_path / "a.csv", {}), save_results(b, tmp_path / "b.csv", {})
+    assert pa.read_text() == pb.read_text()
+    pd.testing.assert_frame_equal(ea, eb)
+    assert len(a) == 2 * 2 * 6 and set(a.condition) == {"unconstrained", "constrained"}
+    assert (tmp_path / "a.config.json").exists()
+
+
+def test_constrained_learners_keep_c2(paper_mask_json, paper_domain):
+    learning, _ = run_experiment(PAPER_DOMAIN, _tiny(("constrained",)), paper_mask_json, workers=1)
+    # battery: the mask bounds every run by the AMDP's worst case, which the simulator never exceeds
+    assert learning.c2_ok.all()
+    assert (learning.battery_min >= paper_domain.constraints.c2_battery).all()
+
+
+def test_claims_and_gap_tables(paper_mask_json, paper_domain, paper_stage2):
+    learning, evaluation = run_experiment(PAPER_DOMAIN, _tiny(), paper_mask_json, workers=1)
+    c = claims(learning, paper_domain, run=2)
+    assert list(c.condition) == ["unconstrained", "constrained"]
+    gap = abstraction_gap(evaluation, paper_domain, paper_stage2.mask.worst.as_dict())
+    row = gap[(gap.condition == "constrained") & (gap.quantity == "P(finished)")].iloc[0]
+    assert row.guarantee == pytest.approx(paper_stage2.mask.worst.finished)
+    assert 0 <= row.ci_low <= row.estimate <= row.ci_high <= 1
+
+
+def test_cli_learn(tmp_path):
+    out = tmp_path / "results.csv"
+    r = subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", "learn", str(DATA / "nuclear_plant.yaml"), "--episodes", "3", "--seeds", "2", "--evaluate", "2", "--quiet", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr
+    df = pd.read_csv(out)
+    assert len(df) == 2 * 2 * 3
+    expected = {"condition", "seed", "episode", "battery_robot_1", "battery_robot_2", "battery_min", "joint_risk", "exposure_robot_1", "visits_room_4", "c1_ok", "c2_ok", "c3_ok", "failure", "decisions", "sim_time", "idleness_mean", "idleness_max"}
+    assert expected <= set(df.columns)
+
+
+def test_cli_learn_bad_condition(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 1
+    assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
+    assert not (tmp_path / "r.csv").exists()
