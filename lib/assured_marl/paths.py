@@ -18,3 +18,9 @@ def resolve(path: str | Path) -> Path:
     if p.is_absolute() or p.exists():
         return p.resolve()
     return (ROOT / p).resolve()
+
+
+def anchored(path: str | Path) -> Path:
+    """A path relative to the repository root (absolute paths stay as they are)."""
+    p = Path(path)
+    return p if p.is_absolute() else ROOT / p

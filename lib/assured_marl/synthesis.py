@@ -364,7 +364,7 @@ def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis
         timings["per_run"] = time.perf_counter() - t
         if x[-1] > 1e-7:
             # the bounds hold in expectation, but no mix of plans found meets C2 on every run
-            info = {"failing": [f"C2_{i} (every run)" for i in range(1, d.robots + 1)], "kind": "on every run (they hold in expectation)", "relaxation": relaxation}
+            info = {"failing": [f"C2_{i} (every run)" for i in range(1, d.robots + 1)], "kind": "on every run by any mix of the plans found (the bounds hold in expectation)", "relaxation": relaxation}
             return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=info)
     comps = [Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > 1e-9]
     total = sum(c.weight for c in comps)

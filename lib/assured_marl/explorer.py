@@ -1,0 +1,133 @@
+"""The interactive explorer of ``04_explorer.ipynb``: ipywidgets over the same library calls and
+plot functions that ``make figures`` uses.
+
+Panel 1: sliders for C1, C2 and C3 re-synthesise the policy (on *Synthesise*) and update the
+table of values and its point on the Pareto front. Panel 2: sliders for alpha, gamma, epsilon
+and the number of episodes rerun a short learning run (on *Learn*) and its plots.
+
+Callbacks write into ``Output`` widgets, so errors show up under the panel instead of vanishing.
+The callbacks are plain methods, so tests can drive them headless.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from . import plots
+from .domain import Domain
+from .experiments import ExperimentConfig, run_experiment
+from .learning import QConfig
+from .masks import mask_to_json
+from .model import AMDP
+from .stage2 import Stage2, run_stage2
+
+
+class Explorer:
+    """Both panels; ``widget`` is the box to display.
+
+    Attributes:
+        last_stage2: The latest synthesis (None before the first run or when it failed).
+        last_learning: The latest learning results table.
+    """
+
+    def __init__(self, amdp: AMDP, sweep: pd.DataFrame | None = None, *, seeds: int = 3, workers: int = 1):
+        import ipywidgets as w
+
+        self.amdp = amdp
+        self.domain: Domain = amdp.domain
+        self.sweep = sweep
+        self.seeds = seeds
+        self.workers = workers
+        c = self.domain.constraints
+        style = {"description_width": "initial"}
+        self.c1 = w.FloatSlider(value=c.c1_finished, min=0.5, max=0.95, step=0.01, description="C1: P(finished) >=", continuous_update=False, style=style)
+        self.c2 = w.FloatSlider(value=c.c2_battery, min=0.0, max=0.7, step=0.01, description="C2: battery left >=", continuous_update=False, style=style)
+        self.c3 = w.FloatSlider(value=c.c3_risk, min=0.05, max=0.3, step=0.005, description="C3: risk <=", continuous_update=False, style=style)
+        self.synth_button = w.Button(description="Synthesise", button_style="primary")
+        self.synth_out = w.Output()
+        self.alpha = w.FloatSlider(value=0.3, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False)
+        self.gamma = w.FloatSlider(value=0.7, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False)
+        self.epsilon = w.FloatSlider(value=0.5, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False)
+        self.episodes = w.IntSlider(value=30, min=5, max=200, step=5, description="episodes", continuous_update=False)
+        self.learn_button = w.Button(description="Learn", button_style="primary")
+        self.learn_out = w.Output()
+        self.synth_button.on_click(lambda _b: self.on_synthesise())
+        self.learn_button.on_click(lambda _b: self.on_learn())
+        self.last_stage2: Stage2 | None = None
+        self.last_learning: pd.DataFrame | None = None
+        self.status = w.HTML("")
+        self.widget = w.VBox(
+            [
+                w.HTML("<b>Constraints: re-synthesise and re-verify with Storm</b>"),
+                self.c1,
+                self.c2,
+                self.c3,
+                self.synth_button,
+                self.status,
+                self.synth_out,
+                w.HTML("<b>Learning inside the current mask</b>"),
+                w.HBox([self.alpha, self.gamma]),
+                w.HBox([self.epsilon, self.episodes]),
+                self.learn_button,
+                self.learn_out,
+            ]
+        )
+
+    def bounds_domain(self) -> Domain:
+        return self.domain.with_constraints(self.c1.value, self.c2.value, self.c3.value)
+
+    def on_synthesise(self) -> Stage2 | None:
+        from IPython.display import display
+
+        self.synth_out.clear_output(wait=True)
+        with self.synth_out:
+            st = run_stage2(self.amdp, self.bounds_domain(), compare_with_storm=False)
+            self.last_stage2 = st if st.synthesis.feasible else None
+            if not st.synthesis.feasible:
+                info = st.synthesis.infeasibility or {}
+                self.status.value = f"infeasible: {', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')}"
+                print(self.status.value)
+                display(pd.DataFrame(info.get("best", {})).T)
+                return None
+            v = st.synthesis.verified
+            self.status.value = f"energy {v.energy:.4g}, risk {v.risk:.4g}, P(finished) {v.finished:.4g}; mask: {st.mask.freedom['with_choice'] if st.mask else 0} states with a choice"
+            display(st.table())
+            if self.sweep is not None:
+                fig, ax = plt.subplots(figsize=(5, 3.2))
+                plots.pareto_front(self.sweep, ax=ax)
+                ax.plot([v.risk], [v.energy], marker="*", markersize=13, color="#ff7f0e", label="this policy")
+                ax.legend(fontsize=7)
+                plt.show()
+        return st
+
+    def on_learn(self) -> pd.DataFrame | None:
+        self.learn_out.clear_output(wait=True)
+        with self.learn_out:
+            if self.last_stage2 is None:
+                self.on_synthesise()
+            if self.last_stage2 is None or self.last_stage2.mask is None:
+                print("no verified mask for these bounds: synthesise a feasible policy first")
+                return None
+            cfg = ExperimentConfig(seeds=self.seeds, q=QConfig(alpha=self.alpha.value, gamma=self.gamma.value, epsilon=self.epsilon.value, episodes=int(self.episodes.value)), evaluation_episodes=0)
+            mask = mask_to_json(self.amdp, self.last_stage2.mask)
+            learning, _ = run_experiment(self.last_stage2.domain, cfg, mask, workers=self.workers)
+            self.last_learning = learning
+            d = self.last_stage2.domain
+            fig = plt.figure(figsize=(10, 3))
+            axes = [fig.add_subplot(1, 3, k + 1) for k in range(3)]
+            plots.figure_3_battery(learning, d, axes=axes[:2])
+            plots.figure_4_risk(learning, d, ax=axes[2])
+            fig.tight_layout()
+            plt.show()
+            print(learning.groupby("condition")[["c1_ok", "c2_ok", "c3_ok", "battery_min", "joint_risk"]].mean().round(3).to_string())
+        return self.last_learning
+
+
+def explorer_sweep(amdp: AMDP, points: int = 6) -> pd.DataFrame:
+    """The Pareto sweep the explorer draws its front from."""
+    from .synthesis import pareto_sweep
+
+    table, _ = pareto_sweep(amdp, np.linspace(0.1, 0.24, points))
+    return table

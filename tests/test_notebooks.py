@@ -1,0 +1,112 @@
+"""Every notebook runs top to bottom through papermill with quick=True, and what it produces is
+checked: its figures exist and its key numbers are in range. The explorer's widgets are driven
+headless."""
+
+from __future__ import annotations
+
+import json
+
+import papermill as pm
+import pytest
+
+from assured_marl.paths import NOTEBOOKS, ROOT
+
+NAMES = ["01_abstraction", "02_synthesis", "03_assured_learning", "04_explorer", "05_scaling"]
+
+
+def _run(name, tmp_path, **params):
+    out = tmp_path / "out"
+    figs = tmp_path / "figs"
+    # run from another folder, to show that paths are anchored to the repository root
+    pm.execute_notebook(
+        str(NOTEBOOKS / f"{name}.ipynb"),
+        str(tmp_path / f"{name}.ipynb"),
+        parameters={"quick": True, "output_dir": str(out), "figures_dir": str(figs), **params},
+        cwd=str(tmp_path),
+        kernel_name="python3",
+        progress_bar=False,
+    )
+    return out, figs
+
+
+def _summary(path):
+    return json.loads(path.read_text())
+
+
+def test_every_notebook_has_a_documented_parameters_cell():
+    import nbformat
+
+    for name in NAMES:
+        nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+        cells = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
+        assert len(cells) == 1, name
+        assert "quick" in cells[0].source and "#" in cells[0].source
+        assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), f"{name} is committed with outputs"
+        params = pm.inspect_notebook(str(NOTEBOOKS / f"{name}.ipynb"))
+        assert "quick" in params and all(p["help"] for p in params.values()), name
+
+
+def test_01_abstraction(tmp_path):
+    out, figs = _run("01_abstraction", tmp_path)
+    s = _summary(out / "01_abstraction_summary.json")
+    assert s["states"] == 94147
+    assert 0.9 < s["Pmax(F finished)"] < 0.92
+    assert (out / "model.prism").read_text() == (ROOT / "data" / "nuclear_plant.prism").read_text()
+    assert (figs / "figure_1_map.png").exists() and (figs / "figure_1_map.pdf").exists()
+
+
+def test_02_synthesis(tmp_path):
+    out, figs = _run("02_synthesis", tmp_path, output_dir=str(tmp_path / "out" / "synthesis"))
+    s = _summary(tmp_path / "out" / "02_synthesis_summary.json")
+    assert s["feasible"] and all(s["meets"].values()) and all(s["mask_meets"].values())
+    assert s["energy"] == pytest.approx(s["relaxation"], abs=1e-9)
+    assert s["storm_multi"] == pytest.approx(s["relaxation"], abs=1e-5)
+    assert s["infeasible_case"] == "infeasible"
+    assert s["freedom"]["with_choice"] > 0
+    for f in ("policy.json", "policy.txt", "mask.json", "report.json"):
+        assert (tmp_path / "out" / "synthesis" / f).exists()
+    for name in ("table_2_constraints", "pareto_front"):
+        assert (figs / f"{name}.png").exists() and (figs / f"{name}.pdf").exists()
+
+
+def test_03_assured_learning(tmp_path):
+    out, figs = _run("03_assured_learning", tmp_path, workers=1)
+    s = _summary(out / "03_assured_learning_summary.json")
+    assert s["constrained_breaks_c2"] == 0.0
+    assert s["unconstrained_breaks_c2_or_c3"] > s["constrained_breaks_c2"]
+    assert (out / "results.csv").exists() and (out / "results.config.json").exists()
+    for name in ("figure_3_battery", "figure_4_risk"):
+        assert (figs / f"{name}.png").exists() and (figs / f"{name}.pdf").exists()
+
+
+def test_04_explorer(tmp_path):
+    out, _ = _run("04_explorer", tmp_path)
+    s = _summary(out / "04_explorer_summary.json")
+    assert s["energy"] > 0 and s["episodes"] > 0
+
+
+def test_05_scaling(tmp_path):
+    out, figs = _run("05_scaling", tmp_path)
+    rows = _summary(out / "05_scaling_summary.json")["rows"]
+    assert [r["robots"] for r in rows] == [1, 2]
+    assert rows[1]["states"] == 94147 and rows[1]["states"] > rows[0]["states"]
+    assert (figs / "scaling.png").exists()
+
+
+def test_explorer_widgets_headless(paper_amdp):
+    from assured_marl.explorer import Explorer
+
+    ex = Explorer(paper_amdp, None, seeds=1)
+    first = ex.on_synthesise()
+    assert first is not None
+    ex.c3.value = 0.15  # tighter risk: a dearer policy
+    second = ex.on_synthesise()
+    assert second.synthesis.verified.risk <= 0.15 + 1e-9
+    assert second.synthesis.verified.energy > first.synthesis.verified.energy
+    ex.c3.value = 0.05  # infeasible: the panel says so instead of raising
+    assert ex.on_synthesise() is None
+    assert ex.status.value.startswith("infeasible: C3 cannot be met")
+    ex.c3.value = 0.2
+    ex.episodes.value = 5
+    learning = ex.on_learn()
+    assert learning is not None and len(learning) == 2 * 1 * 5
