@@ -67,6 +67,7 @@ class RewardConfig:
 
 
 FAILURES = ("battery", "fault", "damage", "deadlock", "time")
+_STALE = object()
 WAIT_SECONDS = 10.0
 """How long a robot idles when it is given an action outside its mask (PettingZoo's API tests
 sample actions without masks; masked learners never do this)."""
@@ -212,7 +213,7 @@ class PatrolEnv(ParallelEnv):
         self._events: list[tuple[float, int]] = []
         self._pending = [0.0] * n
         self._ready = [True] * n
-        self._key = None
+        self._changed(abstract=True)
         return self._observations(), self._infos()
 
     def step(self, actions: dict):
@@ -234,6 +235,7 @@ class PatrolEnv(ParallelEnv):
         self.decisions += 1 if decider is not None else 0
         if decider is None and not any(self.travelling):
             self.failure = "deadlock"
+            self._changed()
         while not self._done() and self._decider() is None and self._events:
             self._arrive()
         if not self._done() and self._decider() is None and not self._events:
@@ -242,6 +244,7 @@ class PatrolEnv(ParallelEnv):
         if not self._done() and self.time >= self.domain.simulator.time_limit:
             truncated = True
             self.failure = "time"
+        self._changed()
         if self.failure and self.failure != "time":
             self._pending = [p + self.reward_config.failure_penalty for p in self._pending]
         obs, infos = self._observations(), self._infos()
@@ -258,10 +261,23 @@ class PatrolEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ dynamics
     def _decider(self) -> int | None:
+        """The robot that decides this step (cached until the state changes)."""
+        if self._dec is not _STALE:
+            return self._dec
+        self._dec = None
         for i, r in enumerate(self._ready):
-            if r and len(self._allowed(i)) > 0 and self._allowed(i) != (0,):
-                return i
-        return None
+            if r and self._allowed(i) != (0,):
+                self._dec = i
+                break
+        return self._dec
+
+    def _changed(self, abstract: bool = False) -> None:
+        """Forget cached views: who decides (after any event) and the abstract state (after a
+        commit)."""
+        self._dec = _STALE
+        if abstract:
+            self._key = None
+            self._abstract = None
 
     def _allowed(self, i: int) -> tuple[int, ...]:
         if not self._ready[i] or self._done():
@@ -290,7 +306,7 @@ class PatrolEnv(ParallelEnv):
         self.dest[i] = m.dst
         self.entry[i] = self._hall[m.via] if m.dst in self._rad else 0
         self.abstract_visits[m.dst] = min(self.abstract_visits[m.dst] + 1, self.domain.visits)
-        self._key = None
+        self._changed(abstract=True)
         heapq.heappush(self._events, (self.time + duration, i))
 
     def _wait(self, i: int) -> None:
@@ -298,11 +314,13 @@ class PatrolEnv(ParallelEnv):
         self.illegal = True
         self._ready[i] = False
         self.current[i] = None
+        self._changed()
         heapq.heappush(self._events, (self.time + WAIT_SECONDS, i))
 
     def _arrive(self) -> None:
         t, i = heapq.heappop(self._events)
         self.time = t
+        self._changed()
         if self.current[i] is None:  # the end of a wait
             self._ready[i] = True
             return
@@ -333,13 +351,16 @@ class PatrolEnv(ParallelEnv):
     # ------------------------------------------------------------------ views
     def abstract_state(self) -> dict[str, int]:
         """The AMDP state after every committed move (the abstraction function)."""
+        if self._abstract is not None:
+            return dict(self._abstract)
         d = self.domain
         v = {f"r{i + 1}": self.dest[i] for i in range(d.robots)}
         v.update({f"v{k}": self.abstract_visits[k] for k in self._rooms})
         v["failed"] = 0
         if d.radioactive:
             v.update({f"e{i + 1}": self.entry[i] for i in range(d.robots)})
-        return v
+        self._abstract = v
+        return dict(v)
 
     def abstract_key(self) -> tuple:
         """The abstract state as a tuple in Storm's variable order (cached until the next commit)."""

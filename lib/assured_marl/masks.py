@@ -7,8 +7,10 @@ enough. Masks are grown from a feasible deterministic plan with an inductive cer
 * Budgets ``B_k(s)`` for each constrained quantity: each robot's battery on every run (``max``
   over branches), the expected risk and the failure probability (expectations). They start from
   the plan's own values ``W_k(s)`` plus a share of the slack at the initial state, spread by the
-  work still to do: ``B_k(s) = W_k(s) + (bound_k - W_k(s0)) * g(s)``, with ``g`` the fraction of
-  visits still missing (it never grows along a transition) and ``B_k = 0`` in done states.
+  work still to do: ``B_k(s) = W_k(s) + (bound_k - W_k(s0)) * g(s)``, with ``B_k = 0`` in done
+  states. ``g(s)`` is the plan's battery still to spend from ``s`` on its failure-free run, as a
+  fraction of all it spends (capped at 1); it never grows along the plan's own moves, which is
+  all the certificate needs.
 * A choice ``a`` at ``s`` is admitted when ``r_k(s,a) + agg_{s'} B_k(s') <= B_k(s)`` for every k
   (``agg`` is ``max`` for the battery, the expectation otherwise). The plan's own choice always
   passes, so every reachable state keeps at least one action.
@@ -71,12 +73,12 @@ class Mask:
 # ---------------------------------------------------------------------------- helpers
 
 
-def _remaining_work(amdp: AMDP) -> np.ndarray:
-    """Fraction of visits still missing in each state (1 at the start, 0 when all are done)."""
-    d = amdp.domain
-    vals = amdp.valuations
-    need = d.visits * len(d.room_ids)
-    g = np.array([sum(d.visits - v[f"v{k}"] for k in d.room_ids) / need for v in vals])
+def _remaining_work(amdp: AMDP, plan: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """The plan's battery still to spend from each state, as a fraction of what it spends from
+    the start (capped at 1; 0 in done states)."""
+    W = _plan_per_run(amdp, plan, amdp.reward_vector("energy"), nxt)
+    w0 = W[amdp.initial_state]
+    g = np.minimum(1.0, W / w0) if w0 > 0 else np.zeros_like(W)
     return np.where(amdp.state_mask("done"), 0.0, g)
 
 
@@ -224,7 +226,7 @@ def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = "partition", policy_ch
     cand = candidates(amdp, mode, policy_choices or [plan])
     P = amdp.matrix.tocsr()
     nxt = _nominal_successor(amdp)
-    g = _remaining_work(amdp)
+    g = _remaining_work(amdp, plan, nxt)
     s0 = amdp.initial_state
     cs = amdp.choice_state
     admitted = cand.copy()

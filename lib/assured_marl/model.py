@@ -62,15 +62,18 @@ def parse_program(prism_text: str) -> stormpy.PrismProgram:
 
 
 def sparse_matrix(model) -> sp.csr_matrix:
-    """A Storm transition matrix as scipy CSR (rows are choices)."""
+    """A Storm transition matrix as scipy CSR (rows are choices).
+
+    Iterating the matrix yields its entries in row order, which is several times faster than
+    asking for each row's entries; the row lengths give the row boundaries.
+    """
     tm = model.transition_matrix
-    rows, cols, vals = [], [], []
-    for r in range(tm.nr_rows):
-        for e in tm.get_row(r):
-            rows.append(r)
-            cols.append(e.column)
-            vals.append(e.value)
-    return sp.csr_matrix((vals, (rows, cols)), shape=(tm.nr_rows, tm.nr_columns))
+    lengths = np.fromiter((len(tm.get_row(r)) for r in range(tm.nr_rows)), dtype=np.int64, count=tm.nr_rows)
+    entries = list(tm)
+    cols = np.fromiter((e.column for e in entries), dtype=np.int64, count=len(entries))
+    vals = np.fromiter((e.value for e in entries), dtype=float, count=len(entries))
+    indptr = np.concatenate([[0], np.cumsum(lengths)])
+    return sp.csr_matrix((vals, cols, indptr), shape=(tm.nr_rows, tm.nr_columns))
 
 
 def row_groups(model) -> np.ndarray:
@@ -142,8 +145,12 @@ class AMDP:
         return out
 
     def state_mask(self, label: str) -> np.ndarray:
-        states = self.model.labeling.get_states(label)
-        return np.array([states.get(s) for s in range(self.model.nr_states)], dtype=bool)
+        """Which states carry ``label`` (cached: labels never change)."""
+        cache = self.__dict__.setdefault("_label_masks", {})
+        if label not in cache:
+            states = self.model.labeling.get_states(label)
+            cache[label] = np.fromiter((states.get(s) for s in range(self.model.nr_states)), dtype=bool, count=self.model.nr_states)
+        return cache[label].copy()
 
     def reward_vector(self, name: str) -> np.ndarray:
         """State-action reward of each choice (the models only carry action rewards)."""

@@ -61,7 +61,7 @@ def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, label_suffi
         ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
         marks = _c1_episodes(g, domain.constraints.c1_finished)
         idx = np.searchsorted(x, marks)
-        ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=3.5, color=colour)
+        ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=2.5, color=colour)
 
 
 def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
@@ -76,9 +76,9 @@ def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
         ax.axhline(domain.constraints.c2_battery, color="k", linestyle="--", linewidth=1, label=f"C2 bound {domain.constraints.c2_battery:g}")
         ax.set_title(f"Robot {i}")
         ax.set_xlabel("episode")
-        ax.set_ylim(0, 1.02)
+        ax.set_ylim(0, 1.1)
     axes[0].set_ylabel("battery left (fraction of capacity)")
-    axes[0].legend(loc="lower right")
+    axes[-1].legend(loc="upper right", ncol=3, fontsize=7)
     axes[0].figure.suptitle("Figure 3: battery conservation (triangles: C1 met)", y=1.02)
     return axes
 
@@ -130,7 +130,7 @@ def figure_1_map(domain: Domain, ax=None):
     ax.margins(0.15)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper left", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7)
     ax.set_title(f"Figure 1 (reconstructed): {domain.name}, start in room {domain.start}")
     return ax
 

@@ -1,0 +1,218 @@
+"""Benchmarks (``make bench``): writes ``build/bench/*.csv`` and prints a table.
+
+* stage 2 on the paper's model, end to end, against Storm's own build plus numerical
+  ``multi(...)`` query of the same PRISM file, in the same run;
+* scaling: states, choices, build, synthesis, re-verification and mask-check times and peak
+  memory per team size (each case in a fresh process, so peak memory is its own);
+* stage 3: joint environment steps per second on one core, learning against bare random
+  allowed actions.
+
+Speed is measured here, never asserted in tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from assured_marl.paths import BUILD, DATA, PAPER_DOMAIN
+
+
+def _peak_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+
+
+def _in_fresh_process(fn, *args):
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        return pool.apply(fn, args)
+
+
+def bench_stage2(repeats: int = 3) -> list[dict]:
+    """Ours (build + stage 2) against Storm (parse + build + multi) on data/nuclear_plant.prism."""
+    import stormpy
+
+    from assured_marl.abstraction import multi_objective_query
+    from assured_marl.domain import load_domain
+    from assured_marl.model import build_amdp, storm_environment
+    from assured_marl.stage2 import run_stage2
+
+    d = load_domain(PAPER_DOMAIN)
+    rows = []
+    for r in range(repeats):
+        t = time.perf_counter()
+        prog = stormpy.parse_prism_program(str(DATA / "nuclear_plant.prism"))
+        opts = stormpy.BuilderOptions(build_full=True)
+        model = stormpy.build_model(prog, options=opts)
+        t_build = time.perf_counter() - t
+        prop = stormpy.parse_properties(multi_objective_query(d), prog)[0]
+        t = time.perf_counter()
+        res = stormpy.model_checking(model, prop, environment=storm_environment())
+        t_multi = time.perf_counter() - t
+        value = res.get_value(model.initial_states[0]) if res.is_quantitative else None
+        t = time.perf_counter()
+        amdp = build_amdp(d)
+        t_ours_build = time.perf_counter() - t
+        t = time.perf_counter()
+        st = run_stage2(amdp, compare_with_storm=False)
+        t_stage2 = time.perf_counter() - t
+        s = st.synthesis
+        rows.append(
+            {
+                "repeat": r,
+                "storm_build_s": t_build,
+                "storm_multi_s": t_multi,
+                "storm_total_s": t_build + t_multi,
+                "storm_value": float(value),
+                "ours_build_s": t_ours_build,
+                "synthesis_s": s.timings["synthesis"],
+                "mask_s": sum(v for k, v in st.mask.timings.items()),
+                "stage2_s": t_stage2,
+                "ours_total_s": t_ours_build + t_stage2,
+                "ratio": (t_ours_build + t_stage2) / (t_build + t_multi),
+                "relaxation": s.relaxation,
+                "delivered_energy": s.verified.energy,
+                "iterations": s.iterations,
+            }
+        )
+    return rows
+
+
+def _scaling_case(robots: int, with_mask: bool) -> dict:
+    from assured_marl.domain import load_domain
+    from assured_marl.model import build_amdp
+    from assured_marl.stage2 import run_stage2
+    from assured_marl.synthesis import synthesise
+
+    d = load_domain(PAPER_DOMAIN).with_(robots=robots)
+    t = time.perf_counter()
+    amdp = build_amdp(d)
+    build = time.perf_counter() - t
+    row = {"case": f"{robots} robots, {len(d.rooms)} rooms (monolithic)", "robots": robots, **amdp.summary(), "build_s": build}
+    t = time.perf_counter()
+    if with_mask:
+        st = run_stage2(amdp, compare_with_storm=False)
+        s = st.synthesis
+        row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
+        row["mask_ok"] = bool(st.mask and all(st.mask.worst.meets(d).values()))
+    else:
+        s = synthesise(amdp)
+    row["stage2_s"] = time.perf_counter() - t
+    row["synthesis_s"] = s.timings.get("synthesis")
+    row["feasible"] = s.feasible
+    row["energy"] = s.verified.energy if s.verified else None
+    row["peak_gb"] = _peak_gb()
+    return row
+
+
+def bench_scaling(teams: list[int]) -> list[dict]:
+    rows = []
+    for n in teams:
+        rows.append(_in_fresh_process(_scaling_case, n, n <= 3))
+        print(f"  scaling: {rows[-1]['case']}: {rows[-1]['states']:,} states in {rows[-1]['build_s']:.1f} s", file=sys.stderr)
+    return rows
+
+
+def bench_stage3(episodes: int = 3000) -> list[dict]:
+    """Joint steps per second, one core: learners against bare random allowed actions."""
+    import json
+
+    from assured_marl.env import make_env
+    from assured_marl.learning import QConfig, QLearner, run_episode
+
+    mask_path = BUILD / "bench" / "mask.json"
+    rows = []
+    for label, mask in (("unconstrained", None), ("constrained", json.loads(mask_path.read_text()))):
+        env = make_env(PAPER_DOMAIN, mask=mask)
+        rng = np.random.default_rng(0)
+        steps = 0
+        t = time.perf_counter()
+        for ep in range(episodes):
+            obs, infos = env.reset(seed=ep)
+            while env.agents:
+                acts = {}
+                for a in env.possible_agents:
+                    if infos[a]["deciding"]:
+                        allowed = np.flatnonzero(obs[a]["action_mask"])
+                        acts[a] = int(allowed[rng.integers(len(allowed))])
+                    else:
+                        acts[a] = 0
+                obs, _, _, _, infos = env.step(acts)
+                steps += 1
+        bare = steps / (time.perf_counter() - t)
+        learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
+        steps = 0
+        t = time.perf_counter()
+        for ep in range(episodes):
+            steps += run_episode(env, learners, seed=ep)["steps"]
+        learn = steps / (time.perf_counter() - t)
+        rows.append({"condition": label, "bare_steps_per_s": bare, "learning_steps_per_s": learn, "learning_cost_ratio": bare / learn})
+    return rows
+
+
+def bench_full_learning() -> list[dict]:
+    """200 episodes x 20 seeds x 2 conditions on 2 processes, wall time."""
+    import json
+
+    from assured_marl.experiments import ExperimentConfig, run_experiment
+
+    mask = json.loads((BUILD / "bench" / "mask.json").read_text())
+    t = time.perf_counter()
+    learning, evaluation = run_experiment(PAPER_DOMAIN, ExperimentConfig(evaluation_episodes=1000), mask, workers=2)
+    return [{"episodes": len(learning), "evaluation_episodes": len(evaluation), "steps": int(learning.steps.sum() + evaluation.steps.sum()), "wall_s": time.perf_counter() - t, "workers": 2}]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
+    ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
+    args = ap.parse_args(argv)
+    out = BUILD / "bench"
+    out.mkdir(parents=True, exist_ok=True)
+
+    from assured_marl.atomic import write_json, write_text
+    from assured_marl.domain import load_domain
+    from assured_marl.masks import mask_to_json
+    from assured_marl.model import build_amdp
+    from assured_marl.stage2 import run_stage2
+
+    amdp = build_amdp(load_domain(PAPER_DOMAIN))
+    write_json(out / "mask.json", mask_to_json(amdp, run_stage2(amdp, compare_with_storm=False).mask))
+
+    tables = {}
+    print("stage 2 ...", file=sys.stderr)
+    tables["stage2"] = pd.DataFrame(bench_stage2(1 if args.quick else 3))
+    print("scaling ...", file=sys.stderr)
+    tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x]))
+    extra = _extra_scaling()
+    if extra is not None:
+        tables["scaling"] = pd.concat([tables["scaling"], extra], ignore_index=True)
+    print("stage 3 ...", file=sys.stderr)
+    tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
+    if not args.quick:
+        tables["learning_run"] = pd.DataFrame(bench_full_learning())
+    for name, df in tables.items():
+        write_text(out / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))
+        print(f"\n== {name} ({out / (name + '.csv')})")
+        print(df.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    return 0
+
+
+def _extra_scaling():
+    """Rows from the compositional path (larger teams and maps), when it is available."""
+    try:
+        from assured_marl.composition import bench_rows
+    except ImportError:
+        return None
+    return pd.DataFrame(bench_rows())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
