@@ -80,11 +80,13 @@ def _hall_index(domain: Domain, via: str) -> int:
 
 def _commands(domain: Domain, robot: int) -> list[tuple[str, str, str, Fraction, Move, str | None]]:
     """(label, guard without !done, updates on success, failure probability, move, entry)."""
-    V = domain.visits
     rad = set(domain.radioactive)
     out = []
     for m in domain.moves:
         label = action_label(m, robot)
+        V = domain.visits_of(m.dst)
+        if domain.quota is not None and V == 0:
+            continue  # a robot's sub-model (composition) touches only the rooms it owns
         upd = [f"(r{robot}'={m.dst})", f"(v{m.dst}'=min(v{m.dst}+1,{V}))"]
         if m.dst in rad:
             upd.append(f"(e{robot}'={_hall_index(domain, m.via)})")
@@ -106,7 +108,7 @@ def _commands(domain: Domain, robot: int) -> list[tuple[str, str, str, Fraction,
 
 
 def finished_expression(domain: Domain) -> str:
-    parts = [f"v{k}={domain.visits}" for k in domain.room_ids]
+    parts = [f"v{k}={domain.visits_of(k)}" for k in domain.room_ids]
     parts += [f"r{i}!={k}" for i in range(1, domain.robots + 1) for k in domain.radioactive]
     return " & ".join(parts)
 
@@ -132,12 +134,13 @@ def to_prism(domain: Domain) -> str:
     per_robot = {i: _commands(domain, i) for i in range(1, n + 1)}
     for i, cmds in per_robot.items():
         guards = sorted({g for _, g, *_ in cmds})
-        lines.append(f"formula can_move_{i} = " + " | ".join(f"({g})" for g in guards) + ";")
+        lines.append(f"formula can_move_{i} = " + (" | ".join(f"({g})" for g in guards) or "false") + ";")
     lines += ["", "module plant"]
     for i in range(1, n + 1):
         lines.append(f"  r{i} : [0..{top}] init {domain.start}; // room of robot {i}")
     for k in domain.room_ids:
-        lines.append(f"  v{k} : [0..{V}] init 0; // visits to room {k} ({domain.room(k).name}), capped at {V}")
+        Vk = domain.visits_of(k)
+        lines.append(f"  v{k} : [0..{Vk}] init 0; // visits to room {k} ({domain.room(k).name}), capped at {Vk}")
     if domain.radioactive:
         names = ", ".join(f"{j + 1}={h}" for j, h in enumerate(domain.hallways))
         for i in range(1, n + 1):
@@ -175,11 +178,11 @@ def _rewards(domain: Domain, per_robot: dict) -> list[str]:
     for i, (label, *_rest) in all_moves:
         energy[label] = (i, _rest[3].energy)
     out.append('rewards "energy" // battery used by all robots, worst case per move')
-    out += [f"  [{lab}] true : {_num(e)};" for lab, (_, e) in energy.items()]
+    out += [f"  [{lab}] true : {_num(e)};" for lab, (_, e) in energy.items()] or ["  true : 0;"]
     out += ["endrewards", ""]
     for r in range(1, domain.robots + 1):
         out.append(f'rewards "energy_{r}" // battery used by robot {r}')
-        out += [f"  [{lab}] true : {_num(e)};" for lab, (i, e) in energy.items() if i == r]
+        out += [f"  [{lab}] true : {_num(e)};" for lab, (i, e) in energy.items() if i == r] or ["  true : 0;"]
         out += ["endrewards", ""]
     risky = [(i, c) for i, c in all_moves if c[5] is not None]
     for name, who in [("risk", None)] + [(f"risk_{r}", r) for r in range(1, domain.robots + 1)]:

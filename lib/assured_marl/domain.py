@@ -171,6 +171,19 @@ class Domain:
     constraints: Constraints = field(default_factory=Constraints)
     simulator: Simulator = field(default_factory=Simulator)
     source: str = "<domain>"
+    quota: tuple[tuple[int, int], ...] | None = None
+    """Per-room visit targets overriding ``visits`` (pairs ``(room, visits)``); used by the
+    compositional path, where each robot's sub-model gets its share of the visits."""
+
+    def visits_of(self, room: int) -> int:
+        """Visits room ``room`` needs."""
+        if self.quota is not None:
+            return dict(self.quota).get(room, 0)
+        return self.visits
+
+    @property
+    def total_visits(self) -> int:
+        return sum(self.visits_of(k) for k in self.room_ids)
 
     @property
     def room_ids(self) -> list[int]:

@@ -99,7 +99,7 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
 
     A memoryless deterministic plan that revisits a state on a failure-free run loops forever.
     Between two visits (counter increments) a robot can make only a few moves without
-    revisiting, so a terminating run has at most ``(visits x rooms + 1) x (2 x robots + 2)``
+    revisiting, so a terminating run has at most ``(all visits + 1) x (2 x robots + 2)``
     moves; a value still growing after that many rounds belongs to a run that cycles.
     """
     d = amdp.domain
@@ -107,7 +107,7 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
     succ = nxt[choice]
     r = np.where(done, 0.0, reward[choice])
     W = np.zeros(len(choice))
-    for _ in range((d.visits * len(d.room_ids) + 1) * (2 * d.robots + 2)):
+    for _ in range((d.total_visits + 1) * (2 * d.robots + 2)):
         new = np.where(done, 0.0, r + np.where(succ >= 0, W[np.maximum(succ, 0)], 0.0))
         if np.array_equal(new, W):
             return W

@@ -1,0 +1,376 @@
+"""Compositional synthesis for larger teams and maps: partition the work, then verify the parts.
+
+The joint AMDP grows exponentially with the team (see :mod:`.scaling`). The paper partitions
+responsibilities between robots; here that partition is decided first, and each robot gets an
+MDP of its own, so the cost grows with the number of candidate room sets, not with the joint
+state space:
+
+1. **Options.** For every set ``S`` of rooms a robot could own (reachable from the start
+   through rooms of ``S``), build the robot's sub-model: the AMDP with one robot whose visit
+   targets are 3 for the rooms of ``S`` and 0 elsewhere, and which may enter *only* the rooms of
+   ``S``. Storm prices a few deterministic plans on it (weights on energy, risk and failure) and
+   checks each: ``P(finished)``, expected risk, expected battery and battery on every run.
+2. **Assignment.** A small MILP on HiGHS picks one option per robot so that the sets partition
+   the rooms, minimising expected energy subject to: battery on every run within C2 for each
+   robot, ``sum of risks <= C3`` and ``sum of log P(finished) >= log C1``.
+3. **Guarantees compose exactly**, because a robot only ever touches the counters of its own
+   rooms: energy and risk add, and ``P(all finish)`` is the product, since the robots' faults are
+   independent and no robot's moves change what another can do. A robot may not pass through a
+   room it does not own (that would spend another robot's visits); this is the explicit
+   assumption that replaces a joint check of shared rooms, and it is why the compositional
+   optimum can cost more than the monolithic one.
+4. **Masks** are derived per robot on its sub-model (:func:`assured_marl.masks.derive_mask`),
+   with C1's and C3's slack split between the robots, and checked by Storm in the worst case;
+   the composed worst case is ``prod Pmin_i`` and ``sum Rmax_i``.
+
+Where the monolithic model still fits (2 and 3 robots), :func:`verify_on_monolithic` runs the
+composed plans one robot after another on it and checks them with Storm: the numbers agree.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+from scipy.optimize import Bounds, LinearConstraint, milp
+
+from .domain import Domain
+from .masks import Mask, derive_mask
+from .model import AMDP, build_amdp
+from .verification import Values, verify_plan
+
+WEIGHTS = (
+    {"energy": 1.0, "fail": 100.0},
+    {"energy": 1.0, "fail": 100.0, "risk": 30.0},
+    {"energy": 1.0, "fail": 300.0, "risk": 100.0},
+    {"energy": 1.0, "fail": 1000.0, "risk": 300.0},
+)
+"""Pricing weights of the options for each room set: cheapest, then safer and more reliable."""
+
+
+@dataclass
+class Option:
+    """One robot's plan for one room set, with Storm's values of it on the robot's sub-model."""
+
+    rooms: frozenset[int]
+    finished: float
+    risk: float
+    energy: float
+    energy_per_run: float
+    weights: dict
+
+
+@dataclass
+class RobotPart:
+    """A robot's share: its rooms, plan, values, and its verified mask."""
+
+    robot: int
+    option: Option
+    amdp: AMDP | None = None
+    plan: np.ndarray | None = None
+    values: Values | None = None
+    mask: Mask | None = None
+    bounds: dict = field(default_factory=dict)
+
+
+@dataclass
+class Composition:
+    """The result of :func:`compose`.
+
+    Attributes:
+        domain: The team's domain.
+        status: ``"optimal"`` (best assignment among the options) or ``"infeasible"``.
+        parts: One entry per robot (idle robots own no rooms).
+        values: The composed values (P product, risk and energy sums, battery per robot).
+        worst: The composed worst case of the per-robot masks.
+        timings: Seconds per step; ``options`` counts the sub-models built.
+    """
+
+    domain: Domain
+    status: str
+    parts: list[RobotPart] = field(default_factory=list)
+    values: dict = field(default_factory=dict)
+    worst: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    options: int = 0
+    sets: int = 0
+
+    @property
+    def feasible(self) -> bool:
+        return self.status == "optimal"
+
+    def partition(self) -> dict[str, list[int]]:
+        return {f"robot_{p.robot}": sorted(p.option.rooms) for p in self.parts}
+
+
+# ------------------------------------------------------------------------------------ sub-models
+
+
+def sub_domain(domain: Domain, rooms: frozenset[int]) -> Domain:
+    """One robot that owns ``rooms``: it must visit each of them and may enter no other."""
+    quota = tuple((k, domain.visits if k in rooms else 0) for k in domain.room_ids)
+    return domain.with_(robots=1, quota=quota)
+
+
+def reachable_through(domain: Domain, rooms: frozenset[int]) -> bool:
+    """Whether a robot starting in the start room can reach every room of ``rooms`` entering
+    only rooms of ``rooms``."""
+    seen, todo = {domain.start}, [domain.start]
+    while todo:
+        r = todo.pop()
+        for m in domain.moves_from(r):
+            if m.dst in rooms and m.dst not in seen:
+                seen.add(m.dst)
+                todo.append(m.dst)
+    return rooms <= seen
+
+
+def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int = 1) -> list[frozenset[int]]:
+    """Room sets a robot could own: reachable through themselves, of a bounded size."""
+    ids = domain.room_ids
+    top = min(len(ids), max_rooms or len(ids))
+    out = []
+    for k in range(min_rooms, top + 1):
+        for combo in combinations(ids, k):
+            s = frozenset(combo)
+            if reachable_through(domain, s):
+                out.append(s)
+    return out
+
+
+def options_for(domain: Domain, rooms: frozenset[int]) -> list[Option]:
+    """Storm's plans for one room set (run in a worker process; returns plain values)."""
+    from .synthesis import _Pricer
+
+    amdp = build_amdp(sub_domain(domain, rooms))
+    pricer = _Pricer(amdp)
+    out, seen = [], set()
+    for w in WEIGHTS:
+        choice = pricer.plan(w)
+        key = choice.tobytes()
+        if key in seen:
+            continue
+        seen.add(key)
+        v = verify_plan(amdp, choice)
+        if v.finished <= 0.0:
+            continue
+        out.append(Option(rooms, v.finished, v.risk, v.energy, v.energy_per_run[0], w))
+    return out
+
+
+# ------------------------------------------------------------------------------------ assignment
+
+
+def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
+    """The MILP: one option per working robot, rooms covered exactly once, bounds composed."""
+    c = domain.constraints
+    ok = [o for o in options if o.energy_per_run <= domain.energy_budget + 1e-9]
+    if not ok:
+        return None
+    ids = domain.room_ids
+    n = len(ok)
+    cover = np.array([[1.0 if k in o.rooms else 0.0 for o in ok] for k in ids])
+    cons = [
+        LinearConstraint(cover, 1.0, 1.0),  # every room owned by exactly one robot
+        LinearConstraint(np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
+        LinearConstraint(np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
+        LinearConstraint(np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf),  # P multiplies
+    ]
+    res = milp(np.array([o.energy for o in ok]), constraints=cons, integrality=np.ones(n), bounds=Bounds(0, 1), options={"time_limit": 60})
+    if res.x is None or res.status not in (0,):
+        return None
+    return [o for o, z in zip(ok, res.x) if z > 0.5]
+
+
+def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1, workers: int | None = None, with_masks: bool = True) -> Composition:
+    """Options, assignment, per-robot plans and masks, and the composed guarantees."""
+    t0 = time.perf_counter()
+    sets = candidate_sets(domain, max_rooms, min_rooms)
+    t = time.perf_counter()
+    if workers and workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            found = list(ex.map(options_for, [domain] * len(sets), sets, chunksize=max(1, len(sets) // (4 * workers))))
+    else:
+        found = [options_for(domain, s) for s in sets]
+    options = [o for opts in found for o in opts]
+    timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
+    t = time.perf_counter()
+    chosen = assign(domain, options)
+    timings["assignment"] = time.perf_counter() - t
+    out = Composition(domain, "infeasible" if chosen is None else "optimal", timings=timings, options=len(options), sets=len(sets))
+    if chosen is None:
+        timings["total"] = time.perf_counter() - t0
+        return out
+    chosen = sorted(chosen, key=lambda o: (-len(o.rooms), sorted(o.rooms)))
+    t = time.perf_counter()
+    for r, o in enumerate(chosen, start=1):
+        out.parts.append(_part(domain, r, o))
+    timings["plans"] = time.perf_counter() - t
+    out.values = _composed([p.values for p in out.parts], domain.robots)
+    if with_masks:
+        t = time.perf_counter()
+        _masks(domain, out)
+        timings["masks"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    return out
+
+
+def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
+    from .synthesis import _Pricer
+
+    amdp = build_amdp(sub_domain(domain, o.rooms))
+    plan = _Pricer(amdp).plan(o.weights)
+    return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
+
+
+def _composed(values: list[Values], robots: int) -> dict:
+    per_run = [v.energy_per_run[0] for v in values] + [0.0] * (robots - len(values))
+    expected = [v.energy_per_robot[0] for v in values] + [0.0] * (robots - len(values))
+    # run one robot after another, the mission stopping at the first failure (how the joint
+    # model counts): robot j's expectations are weighted by the earlier robots' success
+    alive = np.cumprod([1.0] + [v.finished for v in values])[:-1]
+    return {
+        "finished": float(np.prod([v.finished for v in values])),
+        "risk": float(sum(v.risk for v in values)),
+        "energy": float(sum(v.energy for v in values)),
+        "energy_per_robot": expected,
+        "energy_per_run": per_run,
+        "sequential": {
+            "risk": float(sum(a * v.risk for a, v in zip(alive, values))),
+            "energy": float(sum(a * v.energy for a, v in zip(alive, values))),
+            "energy_per_robot": [float(a * v.energy_per_robot[0]) for a, v in zip(alive, values)] + [0.0] * (robots - len(values)),
+        },
+    }
+
+
+def _masks(domain: Domain, comp: Composition) -> None:
+    """Per-robot masks with C1's and C3's slack shared equally between the working robots."""
+    c = domain.constraints
+    parts = comp.parts
+    k = len(parts)
+    risk_slack = c.c3_risk - sum(p.values.risk for p in parts)
+    log_slack = math.log(c.c1_finished) - sum(math.log(p.values.finished) for p in parts)
+    for p in parts:
+        c1 = p.values.finished * math.exp(log_slack / k)
+        c3 = p.values.risk + risk_slack / k
+        p.bounds = {"c1_finished": c1, "c3_risk": c3}
+        d = p.amdp.domain.with_constraints(c1=min(1.0, c1), c3=max(0.0, c3))
+        p.mask = derive_mask(p.amdp, p.plan, "certified", domain=d)
+    worst = [p.mask.worst for p in parts]
+    comp.worst = {
+        "finished": float(np.prod([w.finished for w in worst])),
+        "risk": float(sum(w.risk for w in worst)),
+        "energy_per_run": [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k),
+        "meets": {
+            "C1": float(np.prod([w.finished for w in worst])) >= c.c1_finished - 1e-9,
+            "C3": float(sum(w.risk for w in worst)) <= c.c3_risk + 1e-9,
+            "C2": all(w.energy_per_run[0] <= domain.energy_budget + 1e-9 for w in worst),
+        },
+        "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
+    }
+
+
+# ------------------------------------------------------------------------------------ monolithic check
+
+
+def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
+    """Run the composed plans one robot after another on the joint AMDP and check with Storm.
+
+    Returns Storm's values and the number of joint states where a robot's plan had no joint
+    counterpart (0 means the composed plan is exactly a joint plan).
+    """
+    d = amdp.domain
+    labels = amdp.choice_labels
+    groups = amdp.row_groups
+    P = amdp.matrix
+    done = amdp.state_mask("done")
+    sub_choice = []
+    for part in comp.parts:
+        sa = part.amdp
+        # Storm leaves constant variables (rooms the robot does not own) out of its valuations
+        table = {tuple(sorted(sa.valuation(int(s)).items())): sa.choice_labels[int(part.plan[s])] for s in range(sa.model.nr_states)}
+        sub_choice.append((set(sa.valuation(0)), table))
+    choice = np.full(amdp.model.nr_states, -1, dtype=np.int64)
+    unmapped = 0
+    todo, seen = [amdp.initial_state], {amdp.initial_state}
+    while todo:
+        s = todo.pop()
+        lo, hi = groups[s], groups[s + 1]
+        choice[s] = lo
+        if not done[s]:
+            val = amdp.valuation(int(s))
+            c = _joint_choice(d, comp, sub_choice, val, labels, lo, hi)
+            if c is None:
+                unmapped += 1
+            else:
+                choice[s] = c
+        row = P.getrow(choice[s])
+        for t in row.indices:
+            if t not in seen:
+                seen.add(int(t))
+                todo.append(int(t))
+    for s in np.flatnonzero(choice < 0):
+        choice[s] = groups[s]
+    return verify_plan(amdp, choice), unmapped
+
+
+def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, lo: int, hi: int):
+    rad = set(d.radioactive)
+    for j, part in enumerate(comp.parts, start=1):
+        own = part.option.rooms
+        finished = all(val[f"v{k}"] >= d.visits for k in own) and val[f"r{j}"] not in rad
+        if finished:
+            continue
+        sub_val = {"failed": 0, "r1": val[f"r{j}"], **{f"v{k}": (val[f"v{k}"] if k in own else 0) for k in d.room_ids}}
+        if d.radioactive:
+            sub_val["e1"] = val[f"e{j}"]
+        keys, table = sub_choice[j - 1]
+        label = table.get(tuple(sorted((k, v) for k, v in sub_val.items() if k in keys)))
+        if label is None or not label.endswith("_1"):
+            return None
+        want = label[: -len("_1")] + f"_{j}"
+        for c in range(lo, hi):
+            if labels[c] == want:
+                return c
+        return None
+    return None
+
+
+# ------------------------------------------------------------------------------------ benchmarks
+
+
+def bench_rows() -> list[dict]:
+    """Compositional rows of ``make bench``: 2, 3 and 4 robots on the paper's map, and the
+    10-room plant."""
+    from .domain import load_domain
+    from .paths import DATA
+    from .scaling import peak_rss_gb
+
+    rows = []
+    for name, kwargs in (
+        ("nuclear_plant.yaml", {}),
+        ("nuclear_plant_3robots.yaml", {}),
+        ("nuclear_plant_4robots.yaml", {}),
+        ("plant_10rooms.yaml", {"max_rooms": 6, "min_rooms": 4}),
+    ):
+        d = load_domain(DATA / name)
+        t = time.perf_counter()
+        comp = compose(d, workers=2, **kwargs)
+        rows.append(
+            {
+                "case": f"{d.robots} robots, {len(d.rooms)} rooms (compositional)",
+                "robots": d.robots,
+                "sets": comp.sets,
+                "options": comp.options,
+                "stage2_s": time.perf_counter() - t,
+                "feasible": comp.feasible,
+                "energy": comp.values.get("energy"),
+                "mask_ok": all(comp.worst.get("meets", {}).values()) if comp.worst else None,
+                "peak_gb": peak_rss_gb(),
+            }
+        )
+    return rows
