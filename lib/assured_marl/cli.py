@@ -64,12 +64,58 @@ def _print_infeasible(syn) -> None:
         print(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
 
 
+def cmd_compose(args: argparse.Namespace, d) -> int:
+    import shutil
+    import tempfile
+
+    from .atomic import write_json
+    from .composition import compose, composition_mask_json, composition_policy_json, composition_report, verify_on_monolithic
+    from .stage2 import composition_limits
+
+    comp = compose(d, workers=2, **composition_limits(d))
+    mono = None
+    if comp.feasible and args.check_monolithic:
+        from .model import build_amdp
+
+        amdp = build_amdp(d)
+        values, unmapped = verify_on_monolithic(amdp, comp)
+        mono = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        write_json(tmp / "report.json", composition_report(comp, mono))
+        if comp.feasible:
+            write_json(tmp / "policy.json", composition_policy_json(comp))
+            write_json(tmp / "mask.json", composition_mask_json(comp))
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not comp.feasible:
+        print(f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}/report.json")
+        return EXIT_INFEASIBLE
+    v, w = comp.values, comp.worst
+    print(f"compositional: {comp.sets} room sets, {comp.options} plans priced by Storm; partition {comp.partition()}")
+    print(f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})")
+    print(f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})")
+    print(f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})")
+    if mono:
+        print(f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}")
+    print(f"stage 2 took {comp.timings['total']:.2f} s; wrote {out}/")
+    return 0
+
+
 def cmd_synthesise(args: argparse.Namespace) -> int:
     from .model import build_amdp
-    from .stage2 import partition_summary, run_stage2
+    from .stage2 import needs_composition, partition_summary, run_stage2
     from .synthesis import SynthesisConfig
 
     d = _domain(args)
+    if args.compositional or needs_composition(d):
+        return cmd_compose(args, d)
     amdp = build_amdp(d)
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
     st = run_stage2(amdp, d, cfg, mask_mode=args.mask)
@@ -126,17 +172,12 @@ def cmd_learn(args: argparse.Namespace) -> int:
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
     mask = args.mask
     if "constrained" in conditions and mask is None:
-        from .model import build_amdp
-        from .stage2 import run_stage2
+        from .stage2 import mask_for_learning
 
-        amdp = build_amdp(d)
-        st = run_stage2(amdp, d, compare_with_storm=False)
-        if st.mask is None:
+        mask = mask_for_learning(d)
+        if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
-        from .masks import mask_to_json
-
-        mask = mask_to_json(amdp, st.mask)
     cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate)
     try:
         learning, evaluation = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()))
@@ -151,6 +192,34 @@ def cmd_learn(args: argparse.Namespace) -> int:
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from .generator import write_plant
+
+    try:
+        write_plant(args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    d = load_domain(args.output)
+    print(f"wrote {args.output}: {d.robots} robots, {len(d.rooms)} rooms, radioactive {d.radioactive}, battery {d.battery:g}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .experiments import quiet_by_default
+    from .sweep import SweepError, run_sweep
+
+    try:
+        res = run_sweep(args.config, workers=args.workers, dask_address=args.dask, progress=not (args.quiet or quiet_by_default()))
+    except SweepError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"{res['cells']} cells: {res['done_before']} already done, {res['ran']} ran, {res['failed']} failed; results in {res['output']}/cells/")
+    for e in res["errors"]:
+        print(f"  failed: {e}")
+    return 0 if res["failed"] == 0 else 3
 
 
 def _add_bounds(p: argparse.ArgumentParser) -> None:
@@ -182,6 +251,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mask", choices=["support", "partition", "certified"], default="partition")
     p.add_argument("--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective")
     p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
+    p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")
+    p.add_argument("--check-monolithic", action="store_true", help="with --compositional: also check the composed plans on the joint model")
     _add_bounds(p)
     p.set_defaults(func=cmd_synthesise)
 
@@ -210,6 +281,21 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="build/results.csv")
     _add_bounds(p)
     p.set_defaults(func=cmd_learn)
+
+    p = sub.add_parser("sweep", help="a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, resumable, local or on Dask")
+    p.add_argument("config")
+    p.add_argument("--dask", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: DASK_SCHEDULER_ADDRESS, else a local pool)")
+    p.add_argument("--workers", type=int, default=None, help="local pool size")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("generate", help="write a parameterised plant: n robots, m rooms")
+    p.add_argument("--robots", type=int, required=True)
+    p.add_argument("--rooms", type=int, required=True)
+    p.add_argument("--radioactive", type=int, default=1)
+    p.add_argument("--battery", type=float, default=None)
+    p.add_argument("-o", "--output", required=True)
+    p.set_defaults(func=cmd_generate)
 
     for extra in _EXTRA_COMMANDS:
         extra(sub)

@@ -374,3 +374,49 @@ def bench_rows() -> list[dict]:
             }
         )
     return rows
+
+
+# ------------------------------------------------------------------------------------ files
+
+
+def composition_mask_json(comp: Composition) -> dict:
+    """The per-robot masks in one file: ``{"domain", "mode": "composition", "robots": [{"robot",
+    "rooms", "states": [{"state": {<sub-model variable>: value}, "allowed": [label]}]}]}``.
+    Robot ``i``'s sub-model is single-robot, so its labels end in ``_1`` and its state uses
+    ``r1``, ``e1`` and the counters of its own rooms."""
+    from .masks import mask_to_json
+
+    robots = []
+    for p in comp.parts:
+        robots.append({"robot": p.robot, "rooms": sorted(p.option.rooms), "states": mask_to_json(p.amdp, p.mask)["states"]})
+    for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
+        robots.append({"robot": r, "rooms": [], "states": []})
+    return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
+
+
+def composition_policy_json(comp: Composition) -> dict:
+    from .policy import policy_to_json
+    from .synthesis import plan_probs
+
+    return {
+        "domain": comp.domain.name,
+        "robots": [{"robot": p.robot, "rooms": sorted(p.option.rooms), **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))])} for p in comp.parts],
+    }
+
+
+def composition_report(comp: Composition, monolithic: dict | None = None) -> dict:
+    return {
+        "domain": comp.domain.name,
+        "status": comp.status,
+        "partition": comp.partition(),
+        "values": comp.values,
+        "worst_case": comp.worst,
+        "robots": [
+            {"robot": p.robot, "rooms": sorted(p.option.rooms), "values": p.values.as_dict(), "bounds": p.bounds, "mask_worst_case": p.mask.worst.as_dict() if p.mask else None, "freedom": p.mask.freedom if p.mask else None, "sub_model": p.amdp.summary()}
+            for p in comp.parts
+        ],
+        "sets": comp.sets,
+        "options": comp.options,
+        "monolithic_check": monolithic,
+        "timings": comp.timings,
+    }

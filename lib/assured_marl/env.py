@@ -74,7 +74,11 @@ sample actions without masks; masked learners never do this)."""
 
 
 class MaskTable:
-    """A stage-2 mask as a lookup from AMDP state to each robot's allowed move indices."""
+    """A stage-2 mask as a lookup from AMDP state to each robot's allowed move indices.
+
+    A compositional mask (``"mode": "composition"``) holds one mask per robot over the robot's
+    own sub-model state instead: its room, its entry hallway and the counters of its own rooms.
+    """
 
     def __init__(self, domain: Domain, data: dict, source: str = "<mask>"):
         self.order = _state_vars(domain)
@@ -82,6 +86,10 @@ class MaskTable:
         if data.get("domain", domain.name) != domain.name:
             raise ValueError(f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, env is {domain.name!r})")
         self.table: dict[tuple, dict[int, tuple[int, ...]]] = {}
+        self.per_robot: dict[int, tuple[list[str], dict[tuple, tuple[int, ...]]]] | None = None
+        if data.get("mode") == "composition":
+            self._load_composition(domain, data, source, by_label)
+            return
         for j, row in enumerate(data.get("states", [])):
             try:
                 key = tuple(int(row["state"][v]) for v in self.order)
@@ -95,6 +103,36 @@ class MaskTable:
                 elif lab != "stuck":
                     raise ValueError(f"{source}: states[{j}].allowed: unknown action (got {lab!r})")
             self.table[key] = {i: tuple(v) for i, v in allowed.items()}
+
+    def _load_composition(self, domain: Domain, data: dict, source: str, by_label: dict) -> None:
+        self.per_robot = {}
+        for j, robot in enumerate(data.get("robots", [])):
+            i = int(robot["robot"])
+            rows = robot.get("states", [])
+            order = sorted(rows[0]["state"]) if rows else []
+            table = {}
+            for k, row in enumerate(rows):
+                key = tuple(int(row["state"][v]) for v in order)
+                moves = []
+                for lab in row.get("allowed", []):
+                    if lab == "stuck":
+                        continue
+                    if lab not in by_label or by_label[lab][0] != 1:
+                        raise ValueError(f"{source}: robots[{j}].states[{k}].allowed: unknown action (got {lab!r})")
+                    moves.append(by_label[lab][1])
+                table[key] = tuple(moves)
+            self.per_robot[i] = (order, table)
+
+    def allowed_for(self, i: int, env: "PatrolEnv") -> tuple[int, ...] | None:
+        """Robot ``i``'s allowed moves under a compositional mask (``None`` for a joint mask)."""
+        if self.per_robot is None:
+            return None
+        order, table = self.per_robot.get(i + 1, ([], {}))
+        if not table:
+            return ()  # an idle robot: it owns no rooms
+        value = {"r1": env.dest[i], "e1": env.entry[i], "failed": 0}
+        key = tuple(value[v] if v in value else env.abstract_visits[int(v[1:])] for v in order)
+        return table.get(key, ())  # off its mask only once its own rooms are done: it waits
 
     @classmethod
     def load(cls, domain: Domain, mask) -> "MaskTable | None":
@@ -285,6 +323,9 @@ class PatrolEnv(ParallelEnv):
         physical = self._from[self.room[i]]
         if self.mask is None:
             return physical
+        own = self.mask.allowed_for(i, self)
+        if own is not None:
+            return own or (0,)
         key = self.abstract_key()
         row = self.mask.table.get(key)
         if row is None:

@@ -135,3 +135,35 @@ def partition_summary(partition: dict, threshold: float = 0.5) -> dict:
     robots = list(serves)
     shared = set.intersection(*serves.values()) if serves else set()
     return {"sole": {r: sorted(serves[r] - set().union(*(serves[o] for o in robots if o != r))) for r in robots}, "shared": sorted(shared)}
+
+
+def needs_composition(domain: Domain) -> bool:
+    """Whether the joint model is too large to build here (see README, "Scale")."""
+    return domain.robots >= 4 or len(domain.rooms) >= 8 or (domain.robots >= 3 and len(domain.rooms) >= 7)
+
+
+def mask_for_learning(domain: Domain, *, compositional: bool | None = None) -> dict | None:
+    """The verified mask for constrained learners: joint when the joint model fits, otherwise
+    per robot from the compositional path. None when stage 2 is infeasible."""
+    if compositional is None:
+        compositional = needs_composition(domain)
+    if compositional:
+        from .composition import compose, composition_mask_json
+
+        comp = compose(domain, workers=2, **composition_limits(domain))
+        return composition_mask_json(comp) if comp.feasible else None
+    from .masks import mask_to_json
+    from .model import build_amdp
+
+    amdp = build_amdp(domain)
+    st = run_stage2(amdp, domain, compare_with_storm=False)
+    return mask_to_json(amdp, st.mask) if st.mask is not None else None
+
+
+def composition_limits(domain: Domain) -> dict:
+    """Room-set sizes worth pricing: a robot's share is near rooms / robots, and a single-robot
+    sub-model over more than 6 rooms outgrows the point of composing."""
+    n = len(domain.rooms)
+    if n <= 6:
+        return {}
+    return {"max_rooms": 6, "min_rooms": max(1, -(-n // domain.robots) - 1)}

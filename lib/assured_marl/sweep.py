@@ -1,0 +1,202 @@
+"""Sweeps: a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, each written to a file
+of its own, atomically, so an interrupted sweep loses nothing and a rerun skips what is done.
+
+The grid runs on any ``concurrent.futures`` executor: a local process pool by default, or a
+Dask cluster through ``distributed.Client(address).get_executor()`` (``--dask ADDRESS`` or
+``DASK_SCHEDULER_ADDRESS``). The verified masks are derived once per (domain, bounds) here, with
+Storm, and shipped to the cells, so workers need no model checker.
+
+A configuration file::
+
+    output: build/sweep            # cells go to <output>/cells/<cell id>.csv
+    domains: [data/nuclear_plant.yaml]
+    bounds: [{c1: 0.8, c2: 0.35, c3: 0.2}, {c3: 0.15}]   # each overrides the domain file's
+    alpha: [0.3]
+    gamma: [0.7]
+    epsilon: [0.5, 0.2]
+    seeds: [0, 1, 2]               # root seeds, one cell each
+    episodes: 200
+    conditions: [constrained, unconstrained]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from .atomic import write_json, write_text
+from .domain import Domain, DomainError, load_domain
+from .paths import anchored
+
+
+class SweepError(ValueError):
+    """A sweep configuration that cannot be used (one line)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid."""
+
+    domain: str
+    bounds: tuple[tuple[str, float], ...]
+    alpha: float
+    gamma: float
+    epsilon: float
+    seed: int
+    episodes: int
+    conditions: tuple[str, ...]
+
+    def key(self) -> dict:
+        return {"domain": self.domain, "bounds": dict(self.bounds), "alpha": self.alpha, "gamma": self.gamma, "epsilon": self.epsilon, "seed": self.seed, "episodes": self.episodes, "conditions": list(self.conditions)}
+
+    @property
+    def id(self) -> str:
+        digest = hashlib.sha1(json.dumps(self.key(), sort_keys=True).encode()).hexdigest()[:10]
+        return f"{Path(self.domain).stem}-a{self.alpha:g}-g{self.gamma:g}-e{self.epsilon:g}-s{self.seed}-{digest}"
+
+
+def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
+    src = str(path)
+    try:
+        raw = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise SweepError(f"{src}: cannot read file ({exc.strerror})") from None
+    except yaml.YAMLError:
+        raise SweepError(f"{src}: not valid YAML") from None
+    if not isinstance(raw, dict):
+        raise SweepError(f"{src}: expected a mapping (got {type(raw).__name__})")
+
+    def listed(key, default, kind):
+        v = raw.get(key, default)
+        v = v if isinstance(v, list) else [v]
+        if not v:
+            raise SweepError(f"{src}: {key}: expected a non-empty list (got [])")
+        for x in v:
+            if kind is float and (isinstance(x, bool) or not isinstance(x, (int, float))):
+                raise SweepError(f"{src}: {key}: expected numbers (got {x!r})")
+            if kind is int and (isinstance(x, bool) or not isinstance(x, int)):
+                raise SweepError(f"{src}: {key}: expected integers (got {x!r})")
+        return v
+
+    domains = listed("domains", None, str) if raw.get("domains") is not None else None
+    if not domains:
+        raise SweepError(f"{src}: domains: missing field (got None)")
+    for d in domains:
+        if not anchored(d).exists():
+            raise SweepError(f"{src}: domains: no such file (got {d!r})")
+    bounds = raw.get("bounds", [{}]) or [{}]
+    for b in bounds:
+        if not isinstance(b, dict) or set(b) - {"c1", "c2", "c3"}:
+            raise SweepError(f"{src}: bounds: each entry takes c1, c2 and c3 only (got {b!r})")
+    episodes = raw.get("episodes", 200)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise SweepError(f"{src}: episodes: must be a positive integer (got {episodes!r})")
+    conditions = tuple(raw.get("conditions", ["constrained", "unconstrained"]))
+    cells = [
+        Cell(d, tuple(sorted((k, float(v)) for k, v in b.items())), float(a), float(g), float(e), int(s), episodes, conditions)
+        for d, b, a, g, e, s in itertools.product(domains, bounds, listed("alpha", [0.3], float), listed("gamma", [0.7], float), listed("epsilon", [0.5], float), listed("seeds", [0], int))
+    ]
+    return {"output": raw.get("output", "build/sweep")}, cells
+
+
+def _domain(cell: Cell) -> Domain:
+    d = load_domain(anchored(cell.domain))
+    b = dict(cell.bounds)
+    return d.with_constraints(b.get("c1"), b.get("c2"), b.get("c3")) if b else d
+
+
+def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
+    """Learn for one cell and write its rows to ``<out_dir>/<cell id>.csv`` (atomically)."""
+    from .experiments import ExperimentConfig, run_experiment
+    from .learning import QConfig
+
+    d = _domain(cell)
+    cfg = ExperimentConfig(conditions=cell.conditions, seeds=1, root_seed=cell.seed, q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes), evaluation_episodes=0)
+    learning, _ = run_experiment(d, cfg, mask if "constrained" in cell.conditions else None, workers=1)
+    for k, v in cell.key().items():
+        if k not in ("conditions", "bounds"):
+            learning[k if k != "seed" else "root_seed"] = v
+    for k, v in dict(cell.bounds).items():
+        learning[k] = v
+    path = Path(out_dir) / f"{cell.id}.csv"
+    write_text(path, learning.to_csv(index=False, float_format="%.10g"))
+    return str(path)
+
+
+def _masks(cells: list[Cell]) -> dict[tuple, dict | None]:
+    from .stage2 import mask_for_learning
+
+    out = {}
+    for c in cells:
+        k = (c.domain, c.bounds)
+        if k not in out and "constrained" in c.conditions:
+            out[k] = mask_for_learning(_domain(c))
+    return out
+
+
+def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executor, object]:
+    """A Dask executor when an address is given (or in ``DASK_SCHEDULER_ADDRESS``), otherwise a
+    local process pool. Returns ``(executor, client_or_None)``."""
+    address = dask_address or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if address:
+        from distributed import Client
+
+        client = Client(address)
+        return client.get_executor(), client
+    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
+
+
+def run_sweep(config_path: str | Path, *, executor: Executor | None = None, workers: int | None = None, dask_address: str | None = None, progress: bool = False) -> dict:
+    """Run every cell not done yet. Returns counts: ``done`` before, ``ran``, ``failed``."""
+    conf, cells = load_config(config_path)
+    out = anchored(conf["output"])
+    cell_dir = out / "cells"
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out / "sweep.json", {"config": str(config_path), "cells": [{"id": c.id, **c.key()} for c in cells]})
+    todo = [c for c in cells if not (cell_dir / f"{c.id}.csv").exists()]
+    masks = _masks(todo)
+    for k, m in masks.items():
+        if m is None:
+            raise SweepError(f"{config_path}: bounds: stage 2 is infeasible for {k[0]} with {dict(k[1])}")
+    own = executor is None
+    client = None
+    if own:
+        executor, client = executor_for(dask_address, workers)
+    ran = failed = 0
+    errors = []
+    try:
+        futures = {executor.submit(run_cell, c, masks.get((c.domain, c.bounds)), str(cell_dir)): c for c in todo}
+        it = as_completed(futures)
+        if progress:
+            from tqdm.auto import tqdm
+
+            it = tqdm(it, total=len(futures), desc="cells", unit="cell")
+        for f in it:
+            try:
+                f.result()
+                ran += 1
+            except Exception as exc:  # a lost worker: the cell is simply not done; rerun to finish
+                failed += 1
+                errors.append(f"{futures[f].id}: {type(exc).__name__}: {exc}")
+    finally:
+        if own:
+            executor.shutdown()
+            if client is not None:
+                client.close()
+    return {"cells": len(cells), "done_before": len(cells) - len(todo), "ran": ran, "failed": failed, "errors": errors, "output": str(out)}
+
+
+def collect(config_path: str | Path) -> pd.DataFrame:
+    """All finished cells of a sweep as one table, in grid order."""
+    conf, cells = load_config(config_path)
+    cell_dir = anchored(conf["output"]) / "cells"
+    frames = [pd.read_csv(cell_dir / f"{c.id}.csv").assign(cell=c.id) for c in cells if (cell_dir / f"{c.id}.csv").exists()]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

@@ -1,0 +1,138 @@
+"""Scale: the compositional path against the joint model, the generator, and resumable sweeps
+on a local pool and on a Dask LocalCluster."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pandas as pd
+import pytest
+
+from assured_marl.composition import compose, reachable_through, verify_on_monolithic
+from assured_marl.domain import load_domain, parse_domain
+from assured_marl.generator import generate_plant
+from assured_marl.paths import DATA, ROOT
+from assured_marl.sweep import collect, load_config, run_sweep
+
+
+def test_composition_agrees_with_the_joint_model(paper_amdp):
+    comp = compose(paper_amdp.domain)
+    assert comp.feasible
+    v = comp.values
+    joint, unmapped = verify_on_monolithic(paper_amdp, comp)
+    assert unmapped == 0
+    # P(all finish) is the product of the robots' own probabilities, exactly
+    assert joint.finished == pytest.approx(v["finished"], abs=1e-9)
+    # the joint model stops at the first failure, so a later robot's costs are weighted by the
+    # earlier robots' success: the sequential sums agree; the plain sums are an upper bound
+    assert joint.risk == pytest.approx(v["sequential"]["risk"], abs=1e-9)
+    assert joint.energy == pytest.approx(v["sequential"]["energy"], abs=1e-9)
+    assert joint.risk <= v["risk"] + 1e-12 and joint.energy <= v["energy"] + 1e-12
+    assert joint.energy_per_run == pytest.approx(v["energy_per_run"], abs=1e-9)
+    # every robot's mask holds, and the composed worst case meets the team's bounds
+    assert all(comp.worst["meets"].values())
+
+
+def test_four_robots_compose_and_meet_the_bounds():
+    d = load_domain(DATA / "nuclear_plant_4robots.yaml")
+    comp = compose(d)
+    assert comp.feasible and all(comp.worst["meets"].values())
+    owned = sorted(k for p in comp.parts for k in p.option.rooms)
+    assert owned == d.room_ids  # each room owned exactly once
+
+
+def test_reachable_through_own_rooms(paper_domain):
+    assert reachable_through(paper_domain, frozenset({3, 4, 5}))
+    assert not reachable_through(paper_domain, frozenset({4, 5}))  # room 3 is the way in
+
+
+@pytest.mark.parametrize("robots,rooms,rad", [(2, 10, 2), (3, 7, 1), (1, 4, 0)])
+def test_generated_plants_are_valid(robots, rooms, rad):
+    d = parse_domain(generate_plant(robots, rooms, radioactive=rad), "gen.yaml")
+    assert d.robots == robots and len(d.rooms) == rooms and len(d.radioactive) == rad
+    for e in d.exposures:  # on the line that fits the paper's Table 1
+        assert e.risk == pytest.approx((e.time - 18) / 400, abs=1e-4)
+
+
+def test_cli_synthesise_switches_to_composition(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", "data/nuclear_plant_4robots.yaml", "-o", str(tmp_path / "s")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "compositional" in r.stdout
+    assert {"report.json", "policy.json", "mask.json"} <= {p.name for p in (tmp_path / "s").iterdir()}
+
+
+# -------------------------------------------------------------------------------- sweeps
+
+
+def _config(tmp_path, name, seeds=(0, 1), episodes=15):
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(
+        f"output: {tmp_path / name}\n"
+        "domains: [data/nuclear_plant.yaml]\n"
+        "bounds: [{}, {c3: 0.15}]\n"
+        "epsilon: [0.5, 0.2]\n"
+        f"seeds: {list(seeds)}\n"
+        f"episodes: {episodes}\n"
+    )
+    return p
+
+
+def test_sweep_config_errors(tmp_path):
+    from assured_marl.sweep import SweepError
+
+    p = tmp_path / "bad.yaml"
+    p.write_text("domains: [data/nope.yaml]\n")
+    with pytest.raises(SweepError, match=r"bad.yaml: domains: no such file \(got 'data/nope.yaml'\)"):
+        load_config(p)
+    p.write_text("domains: [data/nuclear_plant.yaml]\nalpha: [fast]\n")
+    with pytest.raises(SweepError, match=r"alpha: expected numbers \(got 'fast'\)"):
+        load_config(p)
+
+
+def test_sweep_resumes_and_dask_matches_local_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = _config(tmp_path, "local")
+    res = run_sweep(local, workers=2)
+    assert res["ran"] == 8 and res["failed"] == 0
+    again = run_sweep(local, workers=2)
+    assert again["done_before"] == 8 and again["ran"] == 0  # a rerun skips finished cells
+
+    remote = _config(tmp_path, "dask")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        res = run_sweep(remote, executor=client.get_executor())
+    assert res["ran"] == 8
+    a, b = collect(local), collect(remote)
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_killing_a_worker_loses_no_finished_cell(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cfg = _config(tmp_path, "kill", seeds=tuple(range(5)), episodes=60)
+    cells = tmp_path / "kill" / "cells"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        result = {}
+        t = threading.Thread(target=lambda: result.update(run_sweep(cfg, executor=client.get_executor())))
+        t.start()
+        deadline = time.time() + 120
+        while time.time() < deadline and not (cells.exists() and any(cells.glob("*.csv"))):
+            time.sleep(0.05)
+        finished_before = {p.name: p.read_bytes() for p in cells.glob("*.csv")}
+        assert finished_before, "no cell finished before the kill"
+        pids = client.run(os.getpid)
+        os.kill(next(iter(pids.values())), signal.SIGKILL)  # a worker dies mid-sweep
+        t.join(timeout=300)
+    # every cell finished before the kill is intact, and none is half-written
+    for name, data in finished_before.items():
+        assert (cells / name).read_bytes() == data
+    assert not list(cells.glob(".*.tmp"))
+    # a rerun (locally) completes the rest and matches a clean local run
+    rerun = run_sweep(cfg, workers=2)
+    assert rerun["done_before"] + rerun["ran"] == 20 and rerun["failed"] == 0
+    clean = _config(tmp_path, "clean", seeds=tuple(range(5)), episodes=60)
+    run_sweep(clean, workers=2)
+    pd.testing.assert_frame_equal(collect(cfg).drop(columns=[]), collect(clean))
