@@ -85,38 +85,30 @@ def bench_stage2(repeats: int = 3) -> list[dict]:
     return rows
 
 
-def _scaling_case(robots: int, with_mask: bool) -> dict:
+def _case(kind: str, name: str, robots: int | None = None) -> dict:
+    from assured_marl import scaling
     from assured_marl.domain import load_domain
-    from assured_marl.model import build_amdp
-    from assured_marl.stage2 import run_stage2
-    from assured_marl.synthesis import synthesise
 
-    d = load_domain(PAPER_DOMAIN).with_(robots=robots)
-    t = time.perf_counter()
-    amdp = build_amdp(d)
-    build = time.perf_counter() - t
-    row = {"case": f"{robots} robots, {len(d.rooms)} rooms (monolithic)", "robots": robots, **amdp.summary(), "build_s": build}
-    t = time.perf_counter()
-    if with_mask:
-        st = run_stage2(amdp, compare_with_storm=False)
-        s = st.synthesis
-        row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
-        row["mask_ok"] = bool(st.mask and all(st.mask.worst.meets(d).values()))
-    else:
-        s = synthesise(amdp)
-    row["stage2_s"] = time.perf_counter() - t
-    row["synthesis_s"] = s.timings.get("synthesis")
-    row["feasible"] = s.feasible
-    row["energy"] = s.verified.energy if s.verified else None
-    row["peak_gb"] = _peak_gb()
-    return row
+    d = load_domain(DATA / name)
+    if kind == "monolithic":
+        return scaling.measure_team(d, robots or d.robots, with_mask=True)
+    if kind == "symbolic":
+        return scaling.measure_symbolic(d)
+    return scaling.measure_composition(d)
 
 
-def bench_scaling(teams: list[int]) -> list[dict]:
+def bench_scaling(teams: list[int], symbolic: bool = True) -> list[dict]:
+    """Monolithic rows for small teams, symbolic builds for all, compositional rows for all."""
+    cases = [("monolithic", "nuclear_plant.yaml", n) for n in teams]
+    big = ["nuclear_plant.yaml", "nuclear_plant_3robots.yaml", "nuclear_plant_4robots.yaml", "plant_10rooms.yaml"]
+    if symbolic:
+        cases += [("symbolic", name, None) for name in big]
+    cases += [("compositional", name, None) for name in big]
     rows = []
-    for n in teams:
-        rows.append(_in_fresh_process(_scaling_case, n, n <= 3))
-        print(f"  scaling: {rows[-1]['case']}: {rows[-1]['states']:,} states in {rows[-1]['build_s']:.1f} s", file=sys.stderr)
+    for kind, name, n in cases:
+        rows.append({"domain": name, **_in_fresh_process(_case, kind, name, n)})
+        r = rows[-1]
+        print(f"  {kind:13s} {name}: {r.get('states', 0):,} states, stage 2 {r.get('stage2_s', float('nan')):.2f} s, peak {r['peak_gb']:.2f} GB", file=sys.stderr)
     return rows
 
 
@@ -190,10 +182,7 @@ def main(argv=None) -> int:
     print("stage 2 ...", file=sys.stderr)
     tables["stage2"] = pd.DataFrame(bench_stage2(1 if args.quick else 3))
     print("scaling ...", file=sys.stderr)
-    tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x]))
-    extra = _extra_scaling()
-    if extra is not None:
-        tables["scaling"] = pd.concat([tables["scaling"], extra], ignore_index=True)
+    tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick))
     print("stage 3 ...", file=sys.stderr)
     tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
     if not args.quick:
@@ -203,15 +192,6 @@ def main(argv=None) -> int:
         print(f"\n== {name} ({out / (name + '.csv')})")
         print(df.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
     return 0
-
-
-def _extra_scaling():
-    """Rows from the compositional path (larger teams and maps), when it is available."""
-    try:
-        from assured_marl.composition import bench_rows
-    except ImportError:
-        return None
-    return pd.DataFrame(bench_rows())
 
 
 if __name__ == "__main__":

@@ -88,8 +88,11 @@ def test_04_explorer(tmp_path):
 def test_05_scaling(tmp_path):
     out, figs = _run("05_scaling", tmp_path)
     rows = _summary(out / "05_scaling_summary.json")["rows"]
-    assert [r["robots"] for r in rows] == [1, 2]
-    assert rows[1]["states"] == 94147 and rows[1]["states"] > rows[0]["states"]
+    mono = [r for r in rows if r["path"] == "monolithic"]
+    assert [r["robots"] for r in mono] == [1, 2]
+    assert mono[1]["states"] == 94147 and mono[1]["states"] > mono[0]["states"]
+    comp = [r for r in rows if r["path"] == "compositional"]
+    assert comp and comp[0]["feasible"] and comp[0]["mask_ok"]
     assert (figs / "scaling.png").exists()
 
 

@@ -340,42 +340,6 @@ def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, l
     return None
 
 
-# ------------------------------------------------------------------------------------ benchmarks
-
-
-def bench_rows() -> list[dict]:
-    """Compositional rows of ``make bench``: 2, 3 and 4 robots on the paper's map, and the
-    10-room plant."""
-    from .domain import load_domain
-    from .paths import DATA
-    from .scaling import peak_rss_gb
-
-    rows = []
-    for name, kwargs in (
-        ("nuclear_plant.yaml", {}),
-        ("nuclear_plant_3robots.yaml", {}),
-        ("nuclear_plant_4robots.yaml", {}),
-        ("plant_10rooms.yaml", {"max_rooms": 6, "min_rooms": 4}),
-    ):
-        d = load_domain(DATA / name)
-        t = time.perf_counter()
-        comp = compose(d, workers=2, **kwargs)
-        rows.append(
-            {
-                "case": f"{d.robots} robots, {len(d.rooms)} rooms (compositional)",
-                "robots": d.robots,
-                "sets": comp.sets,
-                "options": comp.options,
-                "stage2_s": time.perf_counter() - t,
-                "feasible": comp.feasible,
-                "energy": comp.values.get("energy"),
-                "mask_ok": all(comp.worst.get("meets", {}).values()) if comp.worst else None,
-                "peak_gb": peak_rss_gb(),
-            }
-        )
-    return rows
-
-
 # ------------------------------------------------------------------------------------ files
 
 

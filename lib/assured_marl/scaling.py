@@ -1,4 +1,9 @@
-"""How the monolithic AMDP grows with the team: model size and stage-2 cost per team size."""
+"""How the cost grows with the team and the map: the joint (monolithic) model, Storm's symbolic
+engine, and the compositional path, measured side by side.
+
+Each ``measure_*`` function returns one plain row; ``make bench`` runs each in a fresh process,
+so that its peak memory is its own.
+"""
 
 from __future__ import annotations
 
@@ -18,38 +23,89 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
-def measure_team(base: Domain, robots: int) -> dict:
-    """Build the monolithic AMDP for ``robots`` robots and synthesise on it (no mask)."""
+def measure_team(base: Domain, robots: int, *, with_mask: bool = False) -> dict:
+    """The joint AMDP for ``robots`` robots: sparse build, synthesis, and optionally the mask."""
+    from .stage2 import run_stage2
+
     d = base.with_(robots=robots)
     amdp = build_amdp(d)
+    row = {"path": "monolithic", "robots": robots, "rooms": len(d.rooms), **amdp.summary()}
     t = time.perf_counter()
-    s = synthesise(amdp)
+    if with_mask:
+        st = run_stage2(amdp, d, compare_with_storm=False)
+        s = st.synthesis
+        row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
+        row["mask_ok"] = bool(st.mask and all(st.mask.worst.meets(d).values()))
+    else:
+        s = synthesise(amdp)
+    row["stage2_s"] = time.perf_counter() - t
+    row["synthesis_s"] = s.timings.get("synthesis")
+    row["feasible"] = s.feasible
+    row["energy"] = s.verified.energy if s.verified else None
+    row["peak_gb"] = peak_rss_gb()
+    return row
+
+
+def measure_symbolic(d: Domain) -> dict:
+    """Storm's symbolic (dd) engine: build and a qualitative check (P>0 of finishing)."""
+    import stormpy
+
+    from .abstraction import to_prism
+    from .model import parse_program
+
+    prog = parse_program(to_prism(d)).substitute_constants().substitute_formulas()
+    t = time.perf_counter()
+    model = stormpy.build_symbolic_model(prog)
+    build = time.perf_counter() - t
+    prop = stormpy.parse_properties('P>0 [F "finished"]', prog)[0]
+    t = time.perf_counter()
+    stormpy.model_checking(model, prop, only_initial_states=True)
+    return {"path": "symbolic (dd)", "robots": d.robots, "rooms": len(d.rooms), "states": model.nr_states, "transitions": model.nr_transitions, "build_seconds": build, "qualitative_s": time.perf_counter() - t, "peak_gb": peak_rss_gb()}
+
+
+def measure_composition(d: Domain, workers: int = 2) -> dict:
+    """The compositional path: options, assignment, plans and per-robot masks."""
+    from .composition import compose
+    from .stage2 import composition_limits
+
+    t = time.perf_counter()
+    comp = compose(d, workers=workers, **composition_limits(d))
     return {
-        "robots": robots,
+        "path": "compositional",
+        "robots": d.robots,
         "rooms": len(d.rooms),
-        **{k: v for k, v in amdp.summary().items()},
-        "synthesis_seconds": time.perf_counter() - t,
-        "feasible": s.feasible,
-        "energy": s.verified.energy if s.verified else None,
-        "peak_rss_gb": peak_rss_gb(),
+        "states": sum(p.amdp.model.nr_states for p in comp.parts),
+        "sets": comp.sets,
+        "options": comp.options,
+        "stage2_s": time.perf_counter() - t,
+        "feasible": comp.feasible,
+        "energy": comp.values.get("energy"),
+        "working_robots": len(comp.parts),
+        "mask_ok": all(comp.worst["meets"].values()) if comp.worst else None,
+        "peak_gb": peak_rss_gb(),
     }
 
 
 def plot_scaling(table: pd.DataFrame, ax=None):
-    """States, choices and seconds against team size, on a log scale."""
+    """States (solid) and stage-2 seconds (dashed) against team size, log scale, per path."""
     if ax is None:
-        _, ax = plt.subplots(figsize=(5, 3.4))
-    ax.semilogy(table.robots, table.states, marker="o", label="states")
-    ax.semilogy(table.robots, table.choices, marker="s", label="choices")
+        _, ax = plt.subplots(figsize=(5.5, 3.6))
+    six = table[table.rooms == table.rooms.min()]
     ax2 = ax.twinx()
-    ax2.semilogy(table.robots, table.build_seconds, marker="^", color="#2ca02c", linestyle="--", label="build (s)")
-    ax2.semilogy(table.robots, table.synthesis_seconds, marker="v", color="#9467bd", linestyle="--", label="synthesis (s)")
-    ax2.set_ylabel("seconds")
+    colours = {"monolithic": "#d62728", "symbolic (dd)": "#7f7f7f", "compositional": "#1f77b4"}
+    for path, g in six.groupby("path", sort=False):
+        g = g.sort_values("robots")
+        if "states" in g and g.states.notna().any():
+            ax.semilogy(g.robots, g.states, marker="o", color=colours.get(path), label=f"states, {path}")
+        secs = g["stage2_s"] if "stage2_s" in g else None
+        if secs is not None and secs.notna().any():
+            ax2.semilogy(g.robots, secs, marker="v", linestyle="--", color=colours.get(path), label=f"stage 2 (s), {path}")
     ax.set_xlabel("robots")
-    ax.set_ylabel("size")
-    ax.set_xticks(list(table.robots))
-    lines = ax.get_legend_handles_labels()
-    lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper left", fontsize=7)
-    ax.set_title("Scaling of the monolithic AMDP")
+    ax.set_ylabel("states")
+    ax2.set_ylabel("seconds")
+    ax.set_xticks(sorted(six.robots.unique()))
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=6.5)
+    ax.set_title(f"Scaling on the {int(six.rooms.min())}-room plant")
     return ax
