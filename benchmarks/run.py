@@ -30,9 +30,11 @@ def _peak_gb() -> float:
 
 
 def _in_fresh_process(fn, *args):
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(1) as pool:
-        return pool.apply(fn, args)
+    """Run ``fn`` in a new process (its peak memory is its own; it may start workers itself)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(fn, *args).result()
 
 
 def bench_stage2(repeats: int = 3) -> list[dict]:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import NamedTuple
 
 from .domain import Domain, Move
 
@@ -78,8 +79,18 @@ def _hall_index(domain: Domain, via: str) -> int:
     return domain.hallways.index(via) + 1
 
 
-def _commands(domain: Domain, robot: int) -> list[tuple[str, str, str, Fraction, Move, str | None]]:
-    """(label, guard without !done, updates on success, failure probability, move, entry)."""
+class Command(NamedTuple):
+    """One PRISM command of a robot."""
+
+    label: str
+    guard: str  # without the leading !done
+    update: str  # on success
+    p_fail: Fraction
+    move: Move
+    entry: str | None  # the entry hallway, for a move out of a radioactive room
+
+
+def _commands(domain: Domain, robot: int) -> list[Command]:
     rad = set(domain.radioactive)
     out = []
     for m in domain.moves:
@@ -100,10 +111,10 @@ def _commands(domain: Domain, robot: int) -> list[tuple[str, str, str, Fraction,
                 if not ex:
                     continue
                 guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}"
-                out.append((label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
+                out.append(Command(label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
         else:
             guard = f"r{robot}={m.src}" if m.dst in rad else f"r{robot}={m.src} & v{m.dst}<{V}"
-            out.append((label, guard, update, fault, m, None))
+            out.append(Command(label, guard, update, fault, m, None))
     return out
 
 
@@ -133,7 +144,7 @@ def to_prism(domain: Domain) -> str:
     ]
     per_robot = {i: _commands(domain, i) for i in range(1, n + 1)}
     for i, cmds in per_robot.items():
-        guards = sorted({g for _, g, *_ in cmds})
+        guards = sorted({c.guard for c in cmds})
         lines.append(f"formula can_move_{i} = " + (" | ".join(f"({g})" for g in guards) or "false") + ";")
     lines += ["", "module plant"]
     for i in range(1, n + 1):
@@ -149,10 +160,11 @@ def to_prism(domain: Domain) -> str:
     lines.append("")
     for i, cmds in per_robot.items():
         lines.append(f"  // robot {i}")
-        for label, guard, update, p_fail, m, entry in cmds:
-            via = f" via {m.via}" + (f", entered by {entry}" if entry else "")
-            body = update if p_fail == 0 else f"{_frac(p_fail)}:(failed'=true) + {_frac(1 - p_fail)}:{update}"
-            lines.append(f"  [{label}] !done & {guard} -> {body}; // {m.src} -> {m.dst}{via}")
+        for c in cmds:
+            m = c.move
+            via = f" via {m.via}" + (f", entered by {c.entry}" if c.entry else "")
+            body = c.update if c.p_fail == 0 else f"{_frac(c.p_fail)}:(failed'=true) + {_frac(1 - c.p_fail)}:{c.update}"
+            lines.append(f"  [{c.label}] !done & {c.guard} -> {body}; // {m.src} -> {m.dst}{via}")
     can = " | ".join(f"can_move_{i}" for i in range(1, n + 1))
     lines += [
         "",
@@ -171,12 +183,10 @@ def to_prism(domain: Domain) -> str:
     return "\n".join(lines)
 
 
-def _rewards(domain: Domain, per_robot: dict) -> list[str]:
+def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
     out = []
     all_moves = [(i, c) for i, cmds in per_robot.items() for c in cmds]
-    energy = {}
-    for i, (label, *_rest) in all_moves:
-        energy[label] = (i, _rest[3].energy)
+    energy = {c.label: (i, c.move.energy) for i, c in all_moves}
     out.append('rewards "energy" // battery used by all robots, worst case per move')
     out += [f"  [{lab}] true : {_num(e)};" for lab, (_, e) in energy.items()] or ["  true : 0;"]
     out += ["endrewards", ""]
@@ -184,22 +194,22 @@ def _rewards(domain: Domain, per_robot: dict) -> list[str]:
         out.append(f'rewards "energy_{r}" // battery used by robot {r}')
         out += [f"  [{lab}] true : {_num(e)};" for lab, (i, e) in energy.items() if i == r] or ["  true : 0;"]
         out += ["endrewards", ""]
-    risky = [(i, c) for i, c in all_moves if c[5] is not None]
+    risky = [(i, c) for i, c in all_moves if c.entry is not None]
     for name, who in [("risk", None)] + [(f"risk_{r}", r) for r in range(1, domain.robots + 1)]:
         what = "joint risk of all robots" if who is None else f"risk of robot {who}"
         out.append(f'rewards "{name}" // {what}: Table 1, charged on leaving a radioactive room')
         if not risky:
             out.append("  true : 0; // no radioactive room")
-        for i, (label, _g, _u, _p, m, entry) in risky:
+        for i, c in risky:
             if who is not None and i != who:
                 continue
-            ex = domain.exposure(m.src, entry, m.via)
-            out.append(f"  [{label}] e{i}={_hall_index(domain, entry)} : {_num(ex.risk)};")
+            ex = domain.exposure(c.move.src, c.entry, c.move.via)
+            out.append(f"  [{c.label}] e{i}={_hall_index(domain, c.entry)} : {_num(ex.risk)};")
         out += ["endrewards", ""]
     out.append('rewards "fail" // probability that the move ends the mission in failure: P(F failed) = R{"fail"}[F "done"]')
-    for i, (label, guard, _u, p_fail, m, entry) in all_moves:
-        if p_fail > 0:
-            out.append(f"  [{label}] !done & {guard} : {_num(float(p_fail))};")
+    for _i, c in all_moves:
+        if c.p_fail > 0:
+            out.append(f"  [{c.label}] !done & {c.guard} : {_num(float(c.p_fail))};")
     out += ["  [stuck] true : 1;", "endrewards", ""]
     return out
 

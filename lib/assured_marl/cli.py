@@ -65,10 +65,7 @@ def _print_infeasible(syn) -> None:
 
 
 def cmd_compose(args: argparse.Namespace, d) -> int:
-    import shutil
-    import tempfile
-
-    from .atomic import write_json
+    from .atomic import replaced_directory, write_json
     from .composition import compose, composition_mask_json, composition_policy_json, composition_report, verify_on_monolithic
     from .stage2 import composition_limits
 
@@ -81,19 +78,11 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
         values, unmapped = verify_on_monolithic(amdp, comp)
         mono = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
     out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with replaced_directory(out) as tmp:
         write_json(tmp / "report.json", composition_report(comp, mono))
         if comp.feasible:
             write_json(tmp / "policy.json", composition_policy_json(comp))
             write_json(tmp / "mask.json", composition_mask_json(comp))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     if not comp.feasible:
         print(f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}/report.json")
         return EXIT_INFEASIBLE

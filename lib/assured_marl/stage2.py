@@ -6,8 +6,6 @@ The command line (``assured-marl synthesise``) and the notebooks both call
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .atomic import write_json, write_text
+from .atomic import replaced_directory, write_json, write_text
 from .domain import Domain
 from .masks import Mask, derive_mask, expected_visits, mask_to_json
 from .model import AMDP
@@ -86,9 +84,7 @@ class Stage2:
     def write(self, amdp: AMDP, outdir: str | Path) -> Path:
         """Write policy.json, policy.txt, mask.json and report.json; all or nothing."""
         outdir = Path(outdir)
-        outdir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=outdir.parent, prefix=f".{outdir.name}."))
-        try:
+        with replaced_directory(outdir) as tmp:
             s = self.synthesis
             if s.feasible:
                 comps = [(c.weight, c.probs) for c in s.components]
@@ -100,12 +96,6 @@ class Stage2:
             if self.mask:
                 write_json(tmp / "mask.json", mask_to_json(amdp, self.mask))
             write_json(tmp / "report.json", self.report(amdp))
-            if outdir.exists():
-                shutil.rmtree(outdir)
-            tmp.rename(outdir)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return outdir
 
 
