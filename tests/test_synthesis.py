@@ -163,3 +163,20 @@ def test_every_synthesised_policy_reverifies_within_bounds(d):
     assert mix.finished >= d.constraints.c1_finished - 1e-9
     if st.mask is not None:
         assert all(st.mask.worst.meets(d).values())
+
+
+@pytest.mark.parametrize("kind", ["sound", "exact"])
+def test_sound_and_exact_rechecks_agree(hallways, kind):
+    from assured_marl.model import storm_environment
+
+    s = synthesise(hallways)
+    comps = [(c.weight, c.probs) for c in s.components]
+    default, _ = verify_components(hallways, comps)
+    env = hallways.env
+    try:
+        hallways.env = storm_environment(**{kind: True})
+        checked, _ = verify_components(hallways, comps)
+    finally:
+        hallways.env = env
+    assert checked.energy == pytest.approx(default.energy, abs=1e-9)
+    assert checked.finished == pytest.approx(0.85, abs=1e-9)  # half A/A (0.8), half A/B (0.9)
