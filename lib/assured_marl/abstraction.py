@@ -106,11 +106,14 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
         update = "&".join(upd)
         fault = domain.fault_probability(m)
         if m.src in rad:
+            # leaving the hazard is always allowed, except into a room whose visits this robot
+            # shares with another and has made its part of: that would spend the other's visits
+            shared = domain.quota is not None and V < domain.visits
             for h in domain.hallways:
                 ex = [e for e in domain.exposures if (e.room, e.entry, e.exit) == (m.src, h, m.via)]
                 if not ex:
                     continue
-                guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}"
+                guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}" + (f" & v{m.dst}<{V}" if shared else "")
                 out.append(Command(label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
         else:
             guard = f"r{robot}={m.src}" if m.dst in rad else f"r{robot}={m.src} & v{m.dst}<{V}"

@@ -54,14 +54,22 @@ WEIGHTS = (
 
 @dataclass
 class Option:
-    """One robot's plan for one room set, with Storm's values of it on the robot's sub-model."""
+    """One robot's plan for one share of the visits, with Storm's values of it on the robot's
+    sub-model. ``quota`` maps each room the robot serves to how many of its visits it makes."""
 
-    rooms: frozenset[int]
+    quota: tuple[tuple[int, int], ...]
     finished: float
     risk: float
     energy: float
     energy_per_run: float
     weights: dict
+
+    @property
+    def rooms(self) -> frozenset[int]:
+        return frozenset(k for k, q in self.quota if q > 0)
+
+    def visits(self, room: int) -> int:
+        return dict(self.quota).get(room, 0)
 
 
 @dataclass
@@ -103,17 +111,31 @@ class Composition:
     def feasible(self) -> bool:
         return self.status == "optimal"
 
-    def partition(self) -> dict[str, list[int]]:
-        return {f"robot_{p.robot}": sorted(p.option.rooms) for p in self.parts}
+    def partition(self) -> dict[str, dict[int, int]]:
+        """Visits each robot makes to each room it serves."""
+        return {f"robot_{p.robot}": dict(p.option.quota) for p in self.parts}
 
 
 # ------------------------------------------------------------------------------------ sub-models
 
 
-def sub_domain(domain: Domain, rooms: frozenset[int]) -> Domain:
-    """One robot that owns ``rooms``: it must visit each of them and may enter no other."""
-    quota = tuple((k, domain.visits if k in rooms else 0) for k in domain.room_ids)
-    return domain.with_(robots=1, quota=quota)
+def sub_domain(domain: Domain, quota) -> Domain:
+    """One robot with a share of the visits (``{room: visits}``, or a set of rooms it owns
+    whole): it must make them and may enter no other room."""
+    share = dict(quota) if not isinstance(quota, (set, frozenset)) else {k: domain.visits for k in quota}
+    return domain.with_(robots=1, quota=tuple((k, share.get(k, 0)) for k in domain.room_ids))
+
+
+def quota_variants(domain: Domain, rooms: frozenset[int], share: bool) -> list[tuple[tuple[int, int], ...]]:
+    """The shares of a room set: every room whole, and, with ``share``, one room of the set
+    served only in part (1 .. visits-1 of its visits), the rest left to another robot."""
+    base = {k: domain.visits for k in rooms}
+    out = [tuple(sorted(base.items()))]
+    if share:
+        for k in sorted(rooms):
+            for q in range(1, domain.visits):
+                out.append(tuple(sorted({**base, k: q}.items())))
+    return out
 
 
 def reachable_through(domain: Domain, rooms: frozenset[int]) -> bool:
@@ -142,11 +164,12 @@ def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int 
     return out
 
 
-def options_for(domain: Domain, rooms: frozenset[int]) -> list[Option]:
-    """Storm's plans for one room set (run in a worker process; returns plain values)."""
+def options_for(domain: Domain, quota) -> list[Option]:
+    """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
     from .synthesis import _Pricer
 
-    amdp = build_amdp(sub_domain(domain, rooms))
+    amdp = build_amdp(sub_domain(domain, quota))
+    quota = tuple(sorted(dict(quota).items()))
     pricer = _Pricer(amdp)
     out, seen = [], set()
     for w in WEIGHTS:
@@ -158,7 +181,7 @@ def options_for(domain: Domain, rooms: frozenset[int]) -> list[Option]:
         v = verify_plan(amdp, choice)
         if v.finished <= 0.0:
             continue
-        out.append(Option(rooms, v.finished, v.risk, v.energy, v.energy_per_run[0], w))
+        out.append(Option(quota, v.finished, v.risk, v.energy, v.energy_per_run[0], w))
     return out
 
 
@@ -173,9 +196,9 @@ def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
         return None
     ids = domain.room_ids
     n = len(ok)
-    cover = np.array([[1.0 if k in o.rooms else 0.0 for o in ok] for k in ids])
+    cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
     cons = [
-        LinearConstraint(cover, 1.0, 1.0),  # every room owned by exactly one robot
+        LinearConstraint(cover, domain.visits, domain.visits),  # every visit made by exactly one robot
         LinearConstraint(np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
         LinearConstraint(np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
         LinearConstraint(np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf),  # P multiplies
@@ -186,16 +209,21 @@ def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
     return [o for o, z in zip(ok, res.x) if z > 0.5]
 
 
-def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1, workers: int | None = None, with_masks: bool = True) -> Composition:
-    """Options, assignment, per-robot plans and masks, and the composed guarantees."""
+def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1, share: bool = False, workers: int | None = None, with_masks: bool = True) -> Composition:
+    """Options, assignment, per-robot plans and masks, and the composed guarantees.
+
+    With ``share``, a robot may also serve one room of its set in part, so that two robots can
+    share a room (and pass through it) as in the paper's partition.
+    """
     t0 = time.perf_counter()
     sets = candidate_sets(domain, max_rooms, min_rooms)
+    quotas = [q for s in sets for q in quota_variants(domain, s, share)]
     t = time.perf_counter()
     if workers and workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as ex:
-            found = list(ex.map(options_for, [domain] * len(sets), sets, chunksize=max(1, len(sets) // (4 * workers))))
+            found = list(ex.map(options_for, [domain] * len(quotas), quotas, chunksize=max(1, len(quotas) // (4 * workers))))
     else:
-        found = [options_for(domain, s) for s in sets]
+        found = [options_for(domain, q) for q in quotas]
     options = [o for opts in found for o in opts]
     timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
     t = time.perf_counter()
@@ -205,7 +233,7 @@ def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1,
     if chosen is None:
         timings["total"] = time.perf_counter() - t0
         return out
-    chosen = sorted(chosen, key=lambda o: (-len(o.rooms), sorted(o.rooms)))
+    chosen = sorted(chosen, key=lambda o: (-len(o.rooms), o.quota))
     t = time.perf_counter()
     for r, o in enumerate(chosen, start=1):
         out.parts.append(_part(domain, r, o))
@@ -222,7 +250,7 @@ def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1,
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
     from .synthesis import _Pricer
 
-    amdp = build_amdp(sub_domain(domain, o.rooms))
+    amdp = build_amdp(sub_domain(domain, o.quota))
     plan = _Pricer(amdp).plan(o.weights)
     return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
 
@@ -320,12 +348,16 @@ def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
 
 def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, lo: int, hi: int):
     rad = set(d.radioactive)
+    before = {k: 0 for k in d.room_ids}  # visits made by the robots that went first (all done)
     for j, part in enumerate(comp.parts, start=1):
-        own = part.option.rooms
-        finished = all(val[f"v{k}"] >= d.visits for k in own) and val[f"r{j}"] not in rad
+        q = dict(part.option.quota)
+        own = {k: min(q.get(k, 0), max(0, val[f"v{k}"] - before[k])) for k in d.room_ids}
+        finished = all(own[k] >= q.get(k, 0) for k in d.room_ids) and val[f"r{j}"] not in rad
         if finished:
+            for k in d.room_ids:
+                before[k] += q.get(k, 0)
             continue
-        sub_val = {"failed": 0, "r1": val[f"r{j}"], **{f"v{k}": (val[f"v{k}"] if k in own else 0) for k in d.room_ids}}
+        sub_val = {"failed": 0, "r1": val[f"r{j}"], **{f"v{k}": own[k] for k in d.room_ids}}
         if d.radioactive:
             sub_val["e1"] = val[f"e{j}"]
         keys, table = sub_choice[j - 1]
@@ -352,9 +384,9 @@ def composition_mask_json(comp: Composition) -> dict:
 
     robots = []
     for p in comp.parts:
-        robots.append({"robot": p.robot, "rooms": sorted(p.option.rooms), "states": mask_to_json(p.amdp, p.mask)["states"]})
+        robots.append({"robot": p.robot, "rooms": sorted(p.option.rooms), "quota": {str(k): q for k, q in p.option.quota}, "states": mask_to_json(p.amdp, p.mask)["states"]})
     for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
-        robots.append({"robot": r, "rooms": [], "states": []})
+        robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
     return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
 
 
@@ -364,7 +396,7 @@ def composition_policy_json(comp: Composition) -> dict:
 
     return {
         "domain": comp.domain.name,
-        "robots": [{"robot": p.robot, "rooms": sorted(p.option.rooms), **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))])} for p in comp.parts],
+        "robots": [{"robot": p.robot, "quota": {str(k): q for k, q in p.option.quota}, **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))])} for p in comp.parts],
     }
 
 
@@ -376,7 +408,7 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         "values": comp.values,
         "worst_case": comp.worst,
         "robots": [
-            {"robot": p.robot, "rooms": sorted(p.option.rooms), "values": p.values.as_dict(), "bounds": p.bounds, "mask_worst_case": p.mask.worst.as_dict() if p.mask else None, "freedom": p.mask.freedom if p.mask else None, "sub_model": p.amdp.summary()}
+            {"robot": p.robot, "quota": {str(k): q for k, q in p.option.quota}, "values": p.values.as_dict(), "bounds": p.bounds, "mask_worst_case": p.mask.worst.as_dict() if p.mask else None, "freedom": p.mask.freedom if p.mask else None, "sub_model": p.amdp.summary()}
             for p in comp.parts
         ],
         "sets": comp.sets,

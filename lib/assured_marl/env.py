@@ -106,8 +106,10 @@ class MaskTable:
 
     def _load_composition(self, domain: Domain, data: dict, source: str, by_label: dict) -> None:
         self.per_robot = {}
+        self.quota: dict[int, dict[int, int]] = {}
         for j, robot in enumerate(data.get("robots", [])):
             i = int(robot["robot"])
+            self.quota[i] = {int(k): int(q) for k, q in robot.get("quota", {str(k): domain.visits for k in robot.get("rooms", [])}).items()}
             rows = robot.get("states", [])
             order = sorted(rows[0]["state"]) if rows else []
             table = {}
@@ -131,7 +133,8 @@ class MaskTable:
         if not table:
             return ()  # an idle robot: it owns no rooms
         value = {"r1": env.dest[i], "e1": env.entry[i], "failed": 0}
-        key = tuple(value[v] if v in value else env.abstract_visits[int(v[1:])] for v in order)
+        quota = self.quota.get(i + 1, {})
+        key = tuple(value[v] if v in value else min(env.own_visits[i][int(v[1:])], quota.get(int(v[1:]), 0)) for v in order)
         return table.get(key, ())  # off its mask only once its own rooms are done: it waits
 
     @classmethod
@@ -244,6 +247,7 @@ class PatrolEnv(ParallelEnv):
         self.risk = [0.0] * n
         self.visits = {r: 0 for r in self._rooms}
         self.abstract_visits = {r: 0 for r in self._rooms}
+        self.own_visits = [{r: 0 for r in self._rooms} for _ in range(n)]  # committed, per robot
         self.last_visit = {r: 0.0 for r in self._rooms}
         self.decisions = 0
         self.failure: str | None = None
@@ -347,6 +351,7 @@ class PatrolEnv(ParallelEnv):
         self.dest[i] = m.dst
         self.entry[i] = self._hall[m.via] if m.dst in self._rad else 0
         self.abstract_visits[m.dst] = min(self.abstract_visits[m.dst] + 1, self.domain.visits)
+        self.own_visits[i][m.dst] += 1
         self._changed(abstract=True)
         heapq.heappush(self._events, (self.time + duration, i))
 

@@ -155,5 +155,5 @@ def composition_limits(domain: Domain) -> dict:
     sub-model over more than 6 rooms outgrows the point of composing."""
     n = len(domain.rooms)
     if n <= 6:
-        return {}
+        return {"share": True}  # few enough sets to also price shared rooms
     return {"max_rooms": 6, "min_rooms": max(1, -(-n // domain.robots) - 1)}
