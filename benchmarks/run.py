@@ -30,10 +30,15 @@ def _peak_gb() -> float:
 
 
 def _in_fresh_process(fn, *args):
-    """Run ``fn`` in a new process (its peak memory is its own; it may start workers itself)."""
+    """Run ``fn`` in a new process; it may start workers itself.
+
+    Linux keeps a process's peak RSS across fork and exec, so a child forked from this process
+    would report this process's peak as its own floor. The children come from a fork server
+    started before anything is loaded (see ``main``), so each case's peak memory is its own.
+    """
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("forkserver")) as ex:
         return ex.submit(fn, *args).result()
 
 
@@ -168,6 +173,7 @@ def main(argv=None) -> int:
     ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
     args = ap.parse_args(argv)
+    _in_fresh_process(int)  # start the fork server while this process is still small
     out = BUILD / "bench"
     out.mkdir(parents=True, exist_ok=True)
 

@@ -20,8 +20,9 @@ from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep
 
 
-def test_composition_agrees_with_the_joint_model(paper_amdp):
-    comp = compose(paper_amdp.domain)
+@pytest.mark.parametrize("share", [False, True])
+def test_composition_agrees_with_the_joint_model(paper_amdp, share):
+    comp = compose(paper_amdp.domain, share=share, workers=2 if share else None)
     assert comp.feasible
     v = comp.values
     joint, unmapped = verify_on_monolithic(paper_amdp, comp)
@@ -36,6 +37,9 @@ def test_composition_agrees_with_the_joint_model(paper_amdp):
     assert joint.energy_per_run == pytest.approx(v["energy_per_run"], abs=1e-9)
     # every robot's mask holds, and the composed worst case meets the team's bounds
     assert all(comp.worst["meets"].values())
+    # every room's visits are made exactly once between the robots
+    for k in paper_amdp.domain.room_ids:
+        assert sum(p.option.visits(k) for p in comp.parts) == paper_amdp.domain.visits
 
 
 def test_four_robots_compose_and_meet_the_bounds():
