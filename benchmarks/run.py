@@ -17,7 +17,6 @@ import multiprocessing as mp
 import resource
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd

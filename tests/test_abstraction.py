@@ -13,7 +13,7 @@ from assured_marl.abstraction import multi_objective_query, to_prism
 from assured_marl.model import CheckError, build_amdp
 from assured_marl.paths import DATA, ROOT
 
-from .conftest import domain_from, example
+from .conftest import example
 from .reference import reachable_states
 from .strategies import small_domains
 

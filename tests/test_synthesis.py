@@ -7,17 +7,15 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from assured_marl.abstraction import multi_objective_query
 from assured_marl.model import build_amdp
 from assured_marl.occupation import solve_deterministic_milp, solve_occupation_lp
 from assured_marl.paths import ROOT
 from assured_marl.policy import PolicyError, load_policy, policy_to_json, verify_components
 from assured_marl.stage2 import run_stage2
-from assured_marl.synthesis import SynthesisConfig, synthesise
+from assured_marl.synthesis import synthesise
 from assured_marl.verification import verify_randomised
 
 from .conftest import example

@@ -93,7 +93,6 @@ def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn
     :func:`episode_summary`)."""
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
-    arrivals: list[float] = []
     steps = 0
     while env.agents:
         actions = {}

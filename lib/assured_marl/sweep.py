@@ -33,7 +33,7 @@ import pandas as pd
 import yaml
 
 from .atomic import write_json, write_text
-from .domain import Domain, DomainError, load_domain
+from .domain import Domain, load_domain
 from .paths import anchored
 
 
