@@ -13,7 +13,7 @@ export PYTHONHASHSEED := 0
 .PHONY: help setup test figures lab bench clean
 
 help: ## list the targets
-	@grep -E '^[a-z%/._-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
+	@awk -F ':.*## ' '/^[a-z%\/._-]+:.*## / {printf "  %-8s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
 setup: $(STAMP) ## create .venv (Python 3.11) and install the project with all extras
 
