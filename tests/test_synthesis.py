@@ -178,3 +178,17 @@ def test_sound_and_exact_rechecks_agree(hallways, kind):
         hallways.env = env
     assert checked.energy == pytest.approx(default.energy, abs=1e-9)
     assert checked.finished == pytest.approx(0.85, abs=1e-9)  # half A/A (0.8), half A/B (0.9)
+
+
+def test_pareto_front_by_hand(hallways):
+    from assured_marl.synthesis import pareto_sweep, storm_pareto
+
+    # Storm's front (no C1): the plans B/B (6, 0) and A/A (2, 0.2); A/B lies on the segment
+    front = storm_pareto(hallways)
+    assert sorted(map(tuple, front[["energy", "risk"]].round(9).to_numpy())) == [(2.0, 0.2), (6.0, 0.0)]
+    # the sweep under C1 with C2 on every run: B/B (6 > 5.2) is out, so risk 0 is infeasible,
+    # then A/B alone (4), a half-and-half mix with A/A (3), and A/A alone (2)
+    table, results = pareto_sweep(hallways, [0.0, 0.1, 0.15, 0.2])
+    assert table.feasible.tolist() == [False, True, True, True]
+    assert table.energy.iloc[1:].tolist() == pytest.approx([4.0, 3.0, 2.0], abs=1e-9)
+    assert results[2].verified.risk == pytest.approx(0.15, abs=1e-9)

@@ -483,5 +483,5 @@ def storm_pareto(amdp: AMDP):
 
     prop = stormpy.parse_properties('multi(R{"energy"}min=? [F "done"], R{"risk"}min=? [F "done"])')[0]
     res = stormpy.model_checking(amdp.model, prop, environment=amdp.env)
-    pts = [[float(v) for v in p] for p in res.get_underapproximation().vertices] if hasattr(res, "get_underapproximation") else [[float(v) for v in p] for p in res.get_under_approximation().vertices]
+    pts = [[float(v) for v in p] for p in res.get_under_approximation().vertices]
     return pd.DataFrame(pts, columns=["energy", "risk"]).drop_duplicates().sort_values("risk").reset_index(drop=True)
