@@ -211,6 +211,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if res["failed"] == 0 else 3
 
 
+def _domain_command(sub, name: str, help: str, func) -> argparse.ArgumentParser:
+    """A subcommand that takes a domain file and the C1-C3 overrides."""
+    p = sub.add_parser(name, help=help)
+    p.add_argument("domain")
+    _add_bounds(p)
+    p.set_defaults(func=func)
+    return p
+
+
 def _add_bounds(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default: the domain file's)")
     p.add_argument("--c2", type=float, help="battery fraction that must remain (default: the domain file's)")
@@ -221,20 +230,13 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="assured-marl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("abstract", help="stage 1: export the AMDP as PRISM text and print its size")
-    p.add_argument("domain")
+    p = _domain_command(sub, "abstract", "stage 1: export the AMDP as PRISM text and print its size", cmd_abstract)
     p.add_argument("-o", "--output", default="build/model.prism")
-    _add_bounds(p)
-    p.set_defaults(func=cmd_abstract)
 
-    p = sub.add_parser("check", help="model-check PCTL properties on the AMDP with Storm")
-    p.add_argument("domain")
+    p = _domain_command(sub, "check", "model-check PCTL properties on the AMDP with Storm", cmd_check)
     p.add_argument("property", nargs="+")
-    _add_bounds(p)
-    p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("synthesise", help="stage 2: synthesise a policy and a verified mask")
-    p.add_argument("domain")
+    p = _domain_command(sub, "synthesise", "stage 2: synthesise a policy and a verified mask", cmd_synthesise)
     p.add_argument("-o", "--output", default="build/synthesis")
     p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
     p.add_argument("--mask", choices=["support", "partition", "certified"], default="partition")
@@ -242,20 +244,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
     p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")
     p.add_argument("--check-monolithic", action="store_true", help="with --compositional: also check the composed plans on the joint model")
-    _add_bounds(p)
-    p.set_defaults(func=cmd_synthesise)
 
-    p = sub.add_parser("verify", help="re-check a saved policy (or a mask's worst case) with Storm")
-    p.add_argument("domain")
+    p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")
     p.add_argument("--mask", help="check the worst case of this mask.json instead")
     p.add_argument("--sound", action="store_true", help="Storm's sound solvers")
     p.add_argument("--exact", action="store_true", help="exact arithmetic")
-    _add_bounds(p)
-    p.set_defaults(func=cmd_verify)
 
-    p = sub.add_parser("learn", help="stage 3: independent Q-learning, constrained and unconstrained")
-    p.add_argument("domain")
+    p = _domain_command(sub, "learn", "stage 3: independent Q-learning, constrained and unconstrained", cmd_learn)
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--seed", type=int, default=2021, help="root of the SeedSequence")
@@ -268,8 +264,6 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
-    _add_bounds(p)
-    p.set_defaults(func=cmd_learn)
 
     p = sub.add_parser("sweep", help="a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, resumable, local or on Dask")
     p.add_argument("config")
