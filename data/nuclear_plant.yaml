@@ -53,7 +53,11 @@ routes:
 robots:
   count: 2
   start: 0
-  battery: 42.0        # choice, calibrated: see README, "Calibration"
+  # choice, calibrated (README, "Calibration"): C2 allows 0.65 x 60 = 39 per robot on every run.
+  # The energy-minimal plan under C1 and C3 uses 13.25 and 23.0 of it, so the verified mask can
+  # leave each robot a real choice at over half of its decisions; a learner that wanders still
+  # drains it (about a third of unconstrained episodes break C2), so C2 keeps its teeth.
+  battery: 60.0
 
 mission:
   visits: 3
@@ -62,8 +66,11 @@ mission:
 # With damage probability equal to the risk and no other failure, expected risk = P(damaged) <=
 # 1 - P(finished), so C1 >= 0.8 would imply C3 <= 0.2.
 faults:
-  navigation_per_metre: 0.0002   # a fault on a move of L metres has probability L * 0.0002
-  damage_per_risk: 0.5           # a pass of risk r damages the robot with probability r / 2
+  # choice, calibrated: a good plan finishes with probability about 0.96 (Pmax 0.9696), so C1's
+  # 0.8 leaves real slack and the mission can be learned; README, "Calibration", shows how the
+  # headline results move at the earlier, harsher level (0.0002 and 0.5).
+  navigation_per_metre: 0.00005  # a fault on a move of L metres has probability L * 0.00005
+  damage_per_risk: 0.2           # a pass of risk r damages the robot with probability r / 5
 
 constraints:           # the paper's Table 2
   c1_finished: 0.8

@@ -8,17 +8,21 @@ Dynamics, and why:
 
 * Robots move one at a time (interleaving, as in the paper's fragment): in each state the
   scheduler picks one robot and one of its moves.
-* A robot may move into an ordinary room only while it still needs visits (the fragment's
-  ``visits1<3``). A radioactive room can always be entered and left: it is also a junction
-  between hallways, and a robot must never be trapped in it. Passing through it again after its
-  visits are done is the shortcut that makes risk a real trade-off against battery. Such passes
-  can form cycles (3 -> 4 -> 3 -> ...), but every move costs battery, so no cycle is free.
+* A robot can always move on: every move of the map is enabled in every state, at that move's
+  energy. A move into a room that still needs visits counts one (the fragment's ``visits1<3``:
+  the counter is capped at the target); a move into a room whose visits are done is a pass
+  through it, which counts nothing. So no robot can trap itself, and a mission fails only by
+  chance (a navigation fault or radiation damage), never as a choice. Passing through the
+  radioactive room after its visits are done is the shortcut that makes risk a real trade-off
+  against battery. Moves can form cycles, but every move costs battery, so no cycle is free.
 * ``finished`` means every counter is at the target *and* no robot is still inside a radioactive
   room, because a patrol that leaves a robot in the reactor is not done.
 * Each move fails the mission with the probability of a navigation fault (``length x rate``);
   leaving a radioactive room adds the probability of damage (``damage_per_risk x risk``). These are
   two independent causes of failure, so C1 (P finished) and C3 (expected risk) differ.
-* If no robot can move and the mission is not finished, the ``stuck`` action fails the mission.
+* A robot's sub-model on the compositional path (``domain.quota`` set) is the exception: there a
+  robot enters only the rooms it serves, and no more often than its share, so that no robot
+  spends another's visits; if it can no longer move, ``stuck`` fails its mission.
 
 All probabilities are written as exact fractions, because Storm's exploration checks reject
 decimal literals that do not sum to 1 in floating point. Every identifier in the text is
@@ -116,7 +120,9 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
                 guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}" + (f" & v{m.dst}<{V}" if shared else "")
                 out.append(Command(label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
         else:
-            guard = f"r{robot}={m.src}" if m.dst in rad else f"r{robot}={m.src} & v{m.dst}<{V}"
+            # the joint model lets a robot pass through a finished room (the counter is capped);
+            # a compositional sub-model keeps it out of rooms it has no visits left in
+            guard = f"r{robot}={m.src}" if m.dst in rad or domain.quota is None else f"r{robot}={m.src} & v{m.dst}<{V}"
             out.append(Command(label, guard, update, fault, m, None))
     return out
 
@@ -146,7 +152,8 @@ def to_prism(domain: Domain) -> str:
         "formula done = finished | failed;",
     ]
     per_robot = {i: _commands(domain, i) for i in range(1, n + 1)}
-    for i, cmds in per_robot.items():
+    stuck = can_get_stuck(domain)
+    for i, cmds in per_robot.items() if stuck else ():
         guards = sorted({c.guard for c in cmds})
         lines.append(f"formula can_move_{i} = " + (" | ".join(f"({g})" for g in guards) or "false") + ";")
     lines += ["", "module plant"]
@@ -159,7 +166,7 @@ def to_prism(domain: Domain) -> str:
         names = ", ".join(f"{j + 1}={h}" for j, h in enumerate(domain.hallways))
         for i in range(1, n + 1):
             lines.append(f"  e{i} : [0..{H}] init 0; // hallway robot {i} entered a radioactive room by ({names}), 0 outside")
-    lines.append("  failed : bool init false; // navigation fault, radiation damage or stuck")
+    lines.append("  failed : bool init false; // navigation fault or radiation damage" + (" or stuck" if stuck else ""))
     lines.append("")
     for i, cmds in per_robot.items():
         lines.append(f"  // robot {i}")
@@ -168,11 +175,14 @@ def to_prism(domain: Domain) -> str:
             via = f" via {m.via}" + (f", entered by {c.entry}" if c.entry else "")
             body = c.update if c.p_fail == 0 else f"{_frac(c.p_fail)}:(failed'=true) + {_frac(1 - c.p_fail)}:{c.update}"
             lines.append(f"  [{c.label}] !done & {c.guard} -> {body}; // {m.src} -> {m.dst}{via}")
-    can = " | ".join(f"can_move_{i}" for i in range(1, n + 1))
+    if stuck:
+        can = " | ".join(f"can_move_{i}" for i in range(1, n + 1))
+        lines += [
+            "",
+            "  // no robot can move and rooms still need visits: the plan cannot complete",
+            f"  [stuck] !done & !({can}) -> (failed'=true);",
+        ]
     lines += [
-        "",
-        "  // no robot can move and rooms still need visits: the plan cannot complete",
-        f"  [stuck] !done & !({can}) -> (failed'=true);",
         "  // finished and failed are absorbing",
         "  [] done -> true;",
         "endmodule",
@@ -213,8 +223,14 @@ def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
     for _i, c in all_moves:
         if c.p_fail > 0:
             out.append(f"  [{c.label}] !done & {c.guard} : {_num(float(c.p_fail))};")
-    out += ["  [stuck] true : 1;", "endrewards", ""]
+    out += (["  [stuck] true : 1;"] if can_get_stuck(domain) else []) + ["endrewards", ""]
     return out
+
+
+def can_get_stuck(domain: Domain) -> bool:
+    """Whether a robot can run out of moves: only in a compositional sub-model, whose robot
+    enters only the rooms it serves (in the joint model every move is always enabled)."""
+    return domain.quota is not None
 
 
 def properties(domain: Domain) -> dict[str, str]:

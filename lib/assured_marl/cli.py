@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .domain import DomainError, load_domain
+from .vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
 EXIT_INFEASIBLE = 2
@@ -239,7 +240,7 @@ def parser() -> argparse.ArgumentParser:
     p = _domain_command(sub, "synthesise", "stage 2: synthesise a policy and a verified mask", cmd_synthesise)
     p.add_argument("-o", "--output", default="build/synthesis")
     p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
-    p.add_argument("--mask", choices=["support", "partition", "certified"], default="partition")
+    p.add_argument("--mask", choices=list(MASK_MODES), default=DEFAULT_MASK_MODE)
     p.add_argument("--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective")
     p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
     p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")

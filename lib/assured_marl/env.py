@@ -25,14 +25,24 @@ after every *committed* move (a travelling robot counts as at its destination). 
 from stage 2 is looked up there and becomes each robot's ``action_mask``; with no mask, every
 physically possible move is allowed, including moves into rooms whose visits are done.
 
-**Episodes end** on success (every room has its visits and no robot is in a radioactive room),
-a battery running empty, a navigation fault, radiation damage, a deadlock, or the time limit
-(truncation).
+**Observation.** Each agent sees ``[room, entry hallway, needs visits of room 0, ...]``: its own
+room, the hallway it entered a radioactive room by (0 outside one), and one flag per room that
+is 1 while the room still needs visits. The full visit counts are in ``infos``; the flags keep a
+learner's table small (about 230 states instead of 1,100 after 200 episodes).
 
-**Reward** (the paper's, with its free numbers fixed here), to the robot that arrives:
-``min(idleness / idleness_scale, 1)`` if the room still needs visits, plus
-``battery_bonus x (1 - used / worst_case_energy_of_the_dearest_move)``; every robot gets
-``failure_penalty`` when the episode fails.
+**Episodes end** on success (every room has its visits and no robot is in a radioactive room),
+a navigation fault, radiation damage, every robot's battery running empty, a deadlock, or the
+time limit (truncation). A robot whose battery runs empty during a move stops there, short of
+the room, and is out for the rest of the episode (a C2 violation); the others carry on.
+
+**Reward** (the paper's, with its free numbers fixed here), to the robot that arrives. At a room
+that still needs visits: the room's idleness relative to the most idle room's (1 for the most
+neglected room; relative, so that wasting time never raises it) plus
+``battery_bonus x (1 - used / worst_case_energy_of_the_dearest_move)``, more for a cheaper move.
+A move that serves no visit earns only the battery part without the bonus,
+``-battery_bonus x used / worst_case_energy_of_the_dearest_move``, so wandering never pays. A
+robot whose battery runs out gets ``failure_penalty``, and so does every robot when the mission
+fails.
 """
 
 from __future__ import annotations
@@ -56,17 +66,17 @@ class RewardConfig:
     """The learners' reward.
 
     Attributes:
-        idleness_scale: Seconds of idleness that earn the full arrival reward of 1.
-        battery_bonus: Weight of the bonus for a move that uses little battery.
-        failure_penalty: Reward to every robot when the episode fails.
+        battery_bonus: Weight of the battery term: a move that serves a visit earns
+            ``battery_bonus x (1 - used / dearest move)``, any other move costs
+            ``battery_bonus x used / dearest move``.
+        failure_penalty: Reward to every robot when the mission fails, and to a robot whose
+            battery runs out.
     """
 
-    idleness_scale: float = 300.0
     battery_bonus: float = 0.5
     failure_penalty: float = -10.0
 
 
-FAILURES = ("battery", "fault", "damage", "deadlock", "time")
 _STALE = object()
 WAIT_SECONDS = 10.0
 """How long a robot idles when it is given an action outside its mask (PettingZoo's API tests
@@ -209,10 +219,9 @@ class PatrolEnv(ParallelEnv):
         self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._rng = np.random.default_rng()
-        nv = domain.visits + 1
         self._obs_space = spaces.Dict(
             {
-                "observation": spaces.MultiDiscrete([max(self._rooms) + 1, len(domain.hallways) + 1] + [nv] * len(self._rooms)),
+                "observation": spaces.MultiDiscrete([max(self._rooms) + 1, len(domain.hallways) + 1] + [2] * len(self._rooms) + [max(self._rooms) + 2]),
                 "action_mask": spaces.MultiBinary(self.n_actions),
             }
         )
@@ -243,6 +252,7 @@ class PatrolEnv(ParallelEnv):
         self.travelling = [False] * n
         self.current: list[tuple | None] = [None] * n
         self.battery = [d.battery] * n
+        self.out = [False] * n  # battery ran empty: the robot takes no further part
         self.exposure = [0.0] * n
         self.risk = [0.0] * n
         self.visits = {r: 0 for r in self._rooms}
@@ -322,7 +332,7 @@ class PatrolEnv(ParallelEnv):
             self._abstract = None
 
     def _allowed(self, i: int) -> tuple[int, ...]:
-        if not self._ready[i] or self._done():
+        if not self._ready[i] or self.out[i] or self._done():
             return (0,)
         physical = self._from[self.room[i]]
         if self.mask is None:
@@ -376,18 +386,25 @@ class PatrolEnv(ParallelEnv):
         self.battery[i] -= energy
         self.exposure[i] += exposure
         self.risk[i] += risk
+        cfg = self.reward_config
         if failure is not None:
             self.failure = failure
             return
         if self.battery[i] <= 0.0:
-            self.failure = "battery"
+            # it stops short of the room, in the hallway (so never inside a radioactive room)
+            self.out[i] = True
+            self.room[i] = -1
+            self._pending[i] += cfg.failure_penalty
+            if all(self.out):
+                self.failure = "battery"
             return
         self.room[i] = m.dst
-        cfg = self.reward_config
-        needed = self.visits[m.dst] < self.domain.visits
-        idle = t - self.last_visit[m.dst]
-        reward = (min(idle / cfg.idleness_scale, 1.0) if needed else 0.0) + cfg.battery_bonus * (1.0 - energy / self._max_energy)
-        self._pending[i] += reward
+        used = cfg.battery_bonus * energy / self._max_energy
+        if self.visits[m.dst] < self.domain.visits:
+            most = max(t - self.last_visit[r] for r in self._rooms)
+            self._pending[i] += (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used if most > 0 else cfg.battery_bonus - used
+        else:
+            self._pending[i] -= used
         self.visits[m.dst] += 1
         self.last_visit[m.dst] = t
         self._ready[i] = True
@@ -416,9 +433,12 @@ class PatrolEnv(ParallelEnv):
         return self._key
 
     def observe(self, i: int) -> tuple:
-        """The local features as a tuple: own room, entry hallway, visits per room (capped)."""
+        """The local features as a tuple: own room, entry hallway, and whether each room still
+        needs visits (a robot that is out reports room 0)."""
         V = self.domain.visits
-        return (self.room[i], self.entry[i] if not self.travelling[i] else 0, *(min(self.visits[r], V) for r in self._rooms))
+        need = [r for r in self._rooms if self.visits[r] < V]
+        most = max(need, key=lambda r: (self.time - self.last_visit[r], -r)) + 1 if need else 0
+        return (max(self.room[i], 0), self.entry[i] if not self.travelling[i] else 0, *(int(self.visits[r] < V) for r in self._rooms), most)
 
     def action_mask(self, i: int) -> np.ndarray:
         allowed = self._allowed(i) if self._decider() == i else (0,)

@@ -21,7 +21,7 @@ from scipy.stats import beta
 from .atomic import write_json, write_text
 from .domain import Domain, load_domain
 from .env import MaskTable, PatrolEnv, RewardConfig
-from .learning import QConfig, QLearner, run_episode
+from .learning import QConfig, QLearner, greedy_rollouts, run_episode
 
 CONDITIONS = ("unconstrained", "constrained")
 
@@ -37,6 +37,8 @@ class ExperimentConfig:
         q: Q-learning hyperparameters (episodes included).
         reward: The learners' reward.
         evaluation_episodes: Greedy episodes per condition after learning, spread over the seeds.
+        greedy_rollouts: Greedy rollouts of the joint policy after every learning episode (with
+            seeds of their own), which give ``greedy_finished`` and ``greedy_return``.
     """
 
     conditions: tuple[str, ...] = CONDITIONS
@@ -45,6 +47,7 @@ class ExperimentConfig:
     q: QConfig = field(default_factory=QConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     evaluation_episodes: int = 1000
+    greedy_rollouts: int = 10
 
 
 def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
@@ -54,12 +57,17 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
     seq = np.random.SeedSequence(cfg.root_seed, spawn_key=(seed_index,))
     table = MaskTable(domain, mask) if (condition == "constrained" and mask is not None) else None
     env = PatrolEnv(domain, table, cfg.reward)
-    learn_seq, eval_seq, env_seq = seq.spawn(3)
+    learn_seq, eval_seq, env_seq, greedy_seq = seq.spawn(4)
     learners = [QLearner(env.n_actions, cfg.q, np.random.default_rng(s)) for s in learn_seq.spawn(domain.robots)]
     env_seeds = env_seq.generate_state(cfg.q.episodes + 1, dtype=np.uint32)
+    k = cfg.greedy_rollouts
+    greedy_seeds = greedy_seq.generate_state(max(cfg.q.episodes * k, 1), dtype=np.uint32).reshape(-1, max(k, 1))
+    greedy_rng = np.random.default_rng(greedy_seq.spawn(1)[0])
     rows = []
     for ep in range(cfg.q.episodes):
         row = run_episode(env, learners, seed=int(env_seeds[ep]))
+        if k > 0:
+            row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
         rows.append({"condition": condition, "seed": seed_index, "episode": ep, **row})
     n_eval = cfg.evaluation_episodes // cfg.seeds + (1 if seed_index < cfg.evaluation_episodes % cfg.seeds else 0)
     eval_rng = np.random.default_rng(eval_seq)

@@ -90,16 +90,21 @@ class QLearner:
 
 def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn: bool = True) -> dict:
     """One episode of ``env`` with ``learners``; returns the episode's summary (see
-    :func:`episode_summary`)."""
+    :func:`episode_summary`), with the learners' summed reward and how often they had a choice."""
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
     steps = 0
+    total = 0.0
+    decisions = np.zeros(len(agents), dtype=np.int64)
+    choices = np.zeros(len(agents), dtype=np.int64)
     while env.agents:
         actions = {}
         for i, a in enumerate(agents):
             o = obs[a]
             if infos[a]["deciding"]:
                 allowed = np.flatnonzero(o["action_mask"])
+                decisions[i] += 1
+                choices[i] += len(allowed) >= 2
                 actions[a] = learners[i].decide(tuple(o["observation"]), allowed, explore=learn)
             else:
                 actions[a] = 0
@@ -107,12 +112,48 @@ def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn
         steps += 1
         for i, a in enumerate(agents):
             learners[i].collect(rewards[a])
+            total += rewards[a]
     for lr in learners:
         lr.end_episode(learn)
-    return episode_summary(env, steps)
+    row = episode_summary(env, steps)
+    row["return"] = total
+    row["choice_share"] = float(choices.sum() / decisions.sum()) if decisions.sum() else 0.0
+    for i in range(len(agents)):
+        row[f"choice_share_robot_{i + 1}"] = float(choices[i] / decisions[i]) if decisions[i] else 0.0
+    return row
+
+
+def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generator) -> dict:
+    """The learners' greedy joint policy on one rollout per seed, without learning.
+
+    Ties are broken with ``rng``, so the rollouts leave the learners' own random streams as
+    they were. Returns ``greedy_finished`` (share of rollouts that finish the mission) and
+    ``greedy_return`` (their mean summed learner reward).
+    """
+    own = [lr.rng for lr in learners]
+    for lr in learners:
+        lr.rng = rng
+    try:
+        rows = [run_episode(env, learners, seed=int(s), learn=False) for s in seeds]
+    finally:
+        for lr, r in zip(learners, own):
+            lr.rng = r
+    return {"greedy_finished": float(np.mean([r["c1_ok"] for r in rows])), "greedy_return": float(np.mean([r["return"] for r in rows]))}
 
 
 def episode_summary(env, steps: int) -> dict:
+    """One row of ``results.csv``: what an episode did, measured in the simulator.
+
+    Columns: ``battery_robot_i`` (battery left, as a fraction of capacity, 0 once empty),
+    ``battery_min``, ``joint_risk`` (realised risk summed over robots), ``exposure_robot_i``
+    (seconds in radioactive rooms), ``visits_room_k``, ``c1_ok`` (the mission finished),
+    ``c2_ok`` (every robot kept at least C2's fraction), ``c3_ok`` (this episode's realised risk
+    is within C3's bound: a per-episode exceedance; C3 itself bounds the *mean*, see
+    :func:`assured_marl.experiments.claims`), ``robots_out`` (batteries that ran empty),
+    ``failure`` (``none``, ``fault``, ``damage``, ``battery``, ``deadlock`` or ``time``),
+    ``decisions``, ``steps``, ``sim_time`` (seconds), ``idleness_mean`` and ``idleness_max``
+    (seconds since each room's last visit, at the end).
+    """
     d = env.domain
     c = d.constraints
     battery = [max(b, 0.0) / d.battery for b in env.battery]
@@ -125,6 +166,7 @@ def episode_summary(env, steps: int) -> dict:
     row["c1_ok"] = bool(env.success)
     row["c2_ok"] = bool(min(battery) >= c.c2_battery)
     row["c3_ok"] = bool(joint <= c.c3_risk)
+    row["robots_out"] = int(sum(env.out))
     row["failure"] = env.failure or "none"
     row["decisions"] = env.decisions
     row["steps"] = steps

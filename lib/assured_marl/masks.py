@@ -2,45 +2,52 @@
 
 A mask is safe only if **every** scheduler inside it meets the constraints (a learner that
 settles on a greedy policy cannot randomise), so the support of a randomised optimum is not
-enough. Masks are grown from a feasible deterministic plan with an inductive certificate:
+enough. Masks are grown from a feasible deterministic plan with a certificate on the
+*failure-free runs*, where every choice has one successor and a cost in each constrained
+quantity: each robot's battery, the joint risk and the failure probability of the move.
 
-* Budgets ``B_k(s)`` for each constrained quantity: each robot's battery on every run (``max``
-  over branches), the expected risk and the failure probability (expectations). They start from
-  the plan's own values ``W_k(s)`` plus a share of the slack at the initial state, spread by the
-  work still to do: ``B_k(s) = W_k(s) + (bound_k - W_k(s0)) * g(s)``, with ``B_k = 0`` in done
-  states. ``g(s)`` is the plan's battery still to spend from ``s`` on its failure-free run, as a
-  fraction of all it spends (capped at 1); it never grows along the plan's own moves, which is
-  all the certificate needs.
-* A choice ``a`` at ``s`` is admitted when ``r_k(s,a) + agg_{s'} B_k(s') <= B_k(s)`` for every k
-  (``agg`` is ``max`` for the battery, the expectation otherwise). The plan's own choice always
-  passes, so every reachable state keeps at least one action.
-* Every scheduler inside then meets the bounds, randomised or with memory, by induction; and
-  since every move costs battery, every run terminates. Storm checks the final mask anyway
-  (:func:`assured_marl.verification.worst_case`).
+* Every run's total of each quantity bounds what the constraints bound: C2 is a bound on every
+  run; the expected risk is at most the largest risk of a run (a failure only ends a run early);
+  and ``P(failed)`` is at most the largest sum of the moves' failure probabilities along a run
+  (a union bound). So a mask whose every run keeps every total within its bound meets C1-C3.
+* States are admitted forwards from the initial state in an order in which every admitted
+  choice makes progress (fewer visits to go, or, between visits, less of the plan's battery to
+  go), so no run inside the mask can cycle. ``F_k(s)`` is the largest total of quantity ``k``
+  on any admitted run from the start to ``s``; it is final when ``s`` is reached in that order.
+* A choice ``c`` at ``s`` leading to ``t`` is admitted when, for every ``k``,
+  ``F_k(s) + cost_k(c) + W_k(t) <= W_k(s0) + slack_k * share(t)``, where ``W_k`` is the plan's
+  own total from a state to the end and ``slack_k = bound_k - W_k(s0)``. ``share`` grows from 0 at
+  the start to 1 when every visit is made, so the slack is spread over the mission instead of
+  being spent by the first few moves. The plan's own choice always passes, so every admitted
+  state keeps an action, and every run inside the mask finishes or fails within its budgets.
+
+Storm checks the final mask anyway (:func:`assured_marl.verification.worst_case`) and
+:func:`refine` removes what it finds, never a state's last action.
 
 Modes restrict which choices may be admitted:
 
 * ``support``: the choices the synthesised policy uses;
 * ``partition``: the paper's partitioned responsibilities: each robot may move into the rooms it
   serves in the synthesised policy, along the routes that policy uses, in any order;
-* ``certified``: any choice the certificate admits (the most freedom).
+* ``certified``: any choice the certificate admits (the most freedom; the default).
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
 from .atomic import write_json
 from .model import AMDP
+from .vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
+from .vocabulary import MASK_MODES as MODES
 from .verification import Values, restrict, worst_case
 
-MODES = ("support", "partition", "certified")
 
 
 class MaskError(ValueError):
@@ -71,15 +78,6 @@ class Mask:
 
 
 # ---------------------------------------------------------------------------- helpers
-
-
-def _remaining_work(amdp: AMDP, plan: np.ndarray, nxt: np.ndarray) -> np.ndarray:
-    """The plan's battery still to spend from each state, as a fraction of what it spends from
-    the start (capped at 1; 0 in done states)."""
-    W = _plan_per_run(amdp, plan, amdp.reward_vector("energy"), nxt)
-    w0 = W[amdp.initial_state]
-    g = np.minimum(1.0, W / w0) if w0 > 0 else np.zeros_like(W)
-    return np.where(amdp.state_mask("done"), 0.0, g)
 
 
 def _nominal_successor(amdp: AMDP) -> np.ndarray:
@@ -114,27 +112,6 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
         W = new
     new = np.where(done, 0.0, r + np.where(succ >= 0, W[np.maximum(succ, 0)], 0.0))
     return np.where(new > W + 1e-12, np.inf, W)
-
-
-def _plan_expectation(amdp: AMDP, choice: np.ndarray, name: str) -> np.ndarray:
-    """Expected total of reward ``name`` under a deterministic plan, from every state (Storm)."""
-    import stormpy
-
-    allowed = np.zeros(amdp.model.nr_choices, dtype=bool)
-    allowed[choice] = True
-    opts = stormpy.transformations.SubsystemBuilderOptions()
-    res = stormpy.transformations.build_submodel(
-        amdp.model, stormpy.datastructures.BitVector(amdp.model.nr_states, True), stormpy.datastructures.BitVector(len(allowed), [int(i) for i in np.flatnonzero(allowed)]), keep_unreachable_states=True, options=opts
-    )
-    return amdp.check_vector(f'R{{"{name}"}}max=? [F "done"]', res.model)
-
-
-def _agg_max(P: sp.csr_matrix, B: np.ndarray) -> np.ndarray:
-    vals = B[P.indices]
-    out = np.full(P.shape[0], -np.inf)
-    nz = np.diff(P.indptr) > 0
-    out[nz] = np.maximum.reduceat(vals, P.indptr[:-1][nz])
-    return out
 
 
 def freedom(amdp: AMDP, allowed: np.ndarray) -> dict:
@@ -210,45 +187,27 @@ def candidates(amdp: AMDP, mode: str, policy_choices: list[np.ndarray]) -> np.nd
     return out | used
 
 
-def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = "partition", policy_choices: list[np.ndarray] | None = None, domain=None) -> Mask:
+def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = DEFAULT_MODE, policy_choices: list[np.ndarray] | None = None, domain=None, spread: float = 0.0) -> Mask:
     """Grow a verified mask from a feasible deterministic ``plan`` (see the module docstring).
 
     Args:
         amdp: The AMDP.
-        plan: Global choice index per state of a deterministic plan that meets every bound.
+        plan: Global choice index per state of a deterministic plan that meets every bound on
+            its failure-free run.
         mode: ``support``, ``partition`` or ``certified``.
         policy_choices: Plans of the synthesised policy that define ``support`` and ``partition``
             (default: the plan alone).
         domain: The domain with the bounds to certify (default: the AMDP's).
+        spread: Exponent of the slack's share of the mission done, ``share = done^spread``
+            (0 lets the first moves spend all the slack).
     """
     d = domain or amdp.domain
     t0 = time.perf_counter()
     cand = candidates(amdp, mode, policy_choices or [plan])
-    P = amdp.matrix.tocsr()
-    nxt = _nominal_successor(amdp)
-    g = _remaining_work(amdp, plan, nxt)
-    s0 = amdp.initial_state
-    cs = amdp.choice_state
-    admitted = cand.copy()
-    checks = []
-    for i in range(1, d.robots + 1):
-        r = amdp.reward_vector(f"energy_{i}")
-        W = _plan_per_run(amdp, plan, r, nxt)
-        B = W + (d.energy_budget - W[s0]) * g
-        B[amdp.state_mask("done")] = 0.0
-        checks.append(r + _agg_max(P, B) <= B[cs] + 1e-9)
-    for name, bound in (("risk", d.constraints.c3_risk), ("fail", 1.0 - d.constraints.c1_finished)):
-        r = amdp.reward_vector(name)
-        W = _plan_expectation(amdp, plan, name)
-        B = W + (bound - W[s0]) * g
-        B[amdp.state_mask("done")] = 0.0
-        checks.append(r + P @ B <= B[cs] + 1e-9)
-    for ok in checks:
-        admitted &= ok
-    admitted[plan] = True
+    admitted = _certify(amdp, plan, cand, d, spread)
     t_cert = time.perf_counter() - t0
     mask = Mask(admitted, mode)
-    refine(amdp, mask, d)
+    refine(amdp, mask, d, keep=plan)
     mask.timings["certificate"] = t_cert
     t = time.perf_counter()
     mask.freedom = freedom(amdp, mask.allowed)
@@ -256,10 +215,89 @@ def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = "partition", policy_ch
     return mask
 
 
-def refine(amdp: AMDP, mask: Mask, domain=None, max_rounds: int = 50) -> Mask:
+def run_costs(amdp: AMDP, domain) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The quantities a run's totals are bounded in: names, cost per (quantity, choice), bounds."""
+    names = [f"energy_{i}" for i in range(1, domain.robots + 1)] + ["risk", "fail"]
+    costs = np.vstack([amdp.reward_vector(n) for n in names])
+    bounds = np.array([domain.energy_budget] * domain.robots + [domain.constraints.c3_risk, 1.0 - domain.constraints.c1_finished])
+    return names, costs, bounds
+
+
+def visits_to_go(amdp: AMDP) -> np.ndarray:
+    """Visits still to make in each state (the AMDP's counters against their targets)."""
+    d = amdp.domain
+    cols = amdp.variables
+    n = amdp.model.nr_states
+    return sum((d.visits_of(k) - cols[f"v{k}"] if f"v{k}" in cols else np.zeros(n, dtype=np.int64)) for k in d.room_ids)
+
+
+def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -> np.ndarray:
+    """The admitted choices of the forward run certificate (module docstring)."""
+    _, costs, bounds = run_costs(amdp, d)
+    nxt = _nominal_successor(amdp)
+    done = amdp.state_mask("done")
+    W = np.vstack([_plan_per_run(amdp, plan, c, nxt) for c in costs])  # plan's totals to the end
+    s0 = amdp.initial_state
+    if np.any(W[:, s0] > bounds + 1e-9):
+        raise MaskError(f"plan: its failure-free run breaks a bound ({W[:, s0].round(4).tolist()} > {bounds.tolist()})")
+    togo = visits_to_go(amdp)
+    total = max(int(togo[s0]), 1)
+    share = (1.0 - togo / total) ** spread if spread > 0 else np.ones(len(togo))
+    share[done] = 1.0
+    cap = W[:, [s0]] + (bounds - W[:, s0])[:, None] * share[None, :]  # budget of a run's total by state
+    # progress order: fewer visits to go first, then less of the plan's battery to go
+    energy_to_go = W[: d.robots].sum(axis=0)
+    groups = amdp.row_groups
+    admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
+    in_order = np.zeros(amdp.model.nr_choices, dtype=bool)  # the choice leads forward in the order
+    safe = np.maximum(nxt, 0)
+    in_order[:] = (nxt >= 0) & (
+        done[safe] | (togo[safe] < togo[amdp.choice_state]) | ((togo[safe] == togo[amdp.choice_state]) & (energy_to_go[safe] < energy_to_go[amdp.choice_state] - 1e-12))
+    )
+    usable = cand & in_order
+    slack_at = cap - W  # how much a run's total may exceed the plan's from each state on
+    F = {s0: np.zeros(len(bounds))}
+    heap = [(-togo[s0], -energy_to_go[s0], s0)]
+    seen = {s0}
+    while heap:
+        _, _, s = heapq.heappop(heap)
+        if done[s]:
+            continue
+        f = F.pop(s)
+        lo, hi = groups[s], groups[s + 1]
+        ts = nxt[lo:hi]
+        ok = usable[lo:hi] & np.all(f[:, None] + costs[:, lo:hi] <= slack_at[:, np.maximum(ts, 0)] + 1e-9, axis=0)
+        ok[plan[s] - lo] = True
+        admitted[lo:hi] = ok
+        for c in np.flatnonzero(ok):
+            t = ts[c]
+            if t < 0:
+                continue  # the plan's own move, where it can only fail
+            ft = f + costs[:, lo + c]
+            if t in F:
+                F[t] = np.maximum(F[t], ft)
+            elif t not in seen:
+                F[t] = ft
+                seen.add(t)
+                heapq.heappush(heap, (-togo[t], -energy_to_go[t], t))
+    # states the mask never reaches keep every choice (an unlisted state is unrestricted)
+    reached = np.zeros(amdp.model.nr_states, dtype=bool)
+    reached[list(seen)] = True
+    admitted |= ~reached[amdp.choice_state] | done[amdp.choice_state]
+    return admitted
+
+
+def refine(amdp: AMDP, mask: Mask, domain=None, max_rounds: int = 50, keep: np.ndarray | None = None) -> Mask:
     """Check the worst case with Storm; while it breaks a bound, remove the choices Storm's
-    worst-case scheduler uses where the mask offers a choice, and check again."""
+    worst-case scheduler uses where the mask offers a choice, and check again.
+
+    A removal never takes a state's last allowed action, nor a choice in ``keep`` (the plan the
+    mask grew from), so the mask never deadlocks.
+    """
     d = domain or amdp.domain
+    protected = np.zeros(amdp.model.nr_choices, dtype=bool)
+    if keep is not None:
+        protected[keep[keep >= 0]] = True
     for rnd in range(max_rounds):
         t = time.perf_counter()
         worst = worst_case(amdp, mask.allowed)
@@ -267,11 +305,23 @@ def refine(amdp: AMDP, mask: Mask, domain=None, max_rounds: int = 50) -> Mask:
         mask.worst, mask.rounds = worst, rnd
         if all(worst.meets(d).values()):
             return mask
-        bad = _offending_choices(amdp, mask.allowed, worst, d)
+        bad = _offending_choices(amdp, mask.allowed, worst, d) & ~protected
+        mask.allowed &= ~bad
+        restore_last_actions(amdp, mask.allowed, bad)
         if not bad.any():
             break
-        mask.allowed &= ~bad
     return mask
+
+
+def restore_last_actions(amdp: AMDP, allowed: np.ndarray, removed: np.ndarray) -> None:
+    """Give back a removed choice to every state that ``removed`` left without one."""
+    groups = amdp.row_groups
+    left = np.add.reduceat(allowed.astype(np.int64), groups[:-1])
+    for s in np.flatnonzero(left == 0):
+        cut = np.flatnonzero(removed[groups[s] : groups[s + 1]])
+        if cut.size:
+            allowed[groups[s] + cut[0]] = True
+            removed[groups[s] + cut[0]] = False
 
 
 def _offending_choices(amdp: AMDP, allowed: np.ndarray, worst: Values, d) -> np.ndarray:

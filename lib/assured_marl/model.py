@@ -156,10 +156,25 @@ class AMDP:
         """State-action reward of each choice (the models only carry action rewards)."""
         return action_rewards(self.model, name)
 
+    @cached_property
+    def variables(self) -> dict[str, np.ndarray]:
+        """Each PRISM variable's value in every state, read from Storm in one call per variable
+        (booleans as 0/1, so the form is uniform), in Storm's sorted order of names."""
+        sv = self.model.state_valuations
+        cols = {}
+        for module in self.program.modules:
+            for v in module.integer_variables:
+                cols[v.name] = np.asarray(sv.get_int64_values(v.expression_variable), dtype=np.int64)
+            for v in module.boolean_variables:
+                col = np.zeros(self.model.nr_states, dtype=np.int64)
+                col[list(sv.get_boolean_values(v.expression_variable))] = 1  # a BitVector: its set bits
+                cols[v.name] = col
+        present = set(json.loads(str(sv.to_json(self.initial_state))))  # Storm drops constants
+        return {k: cols[k] for k in sorted(cols) if k in present}
+
     def valuation(self, s: int) -> dict[str, int]:
-        """The PRISM variables of state ``s``; booleans become 0/1 so the form is uniform."""
-        v = json.loads(str(self.model.state_valuations.to_json(s)))
-        return {k: int(x) for k, x in v.items()}
+        """The PRISM variables of state ``s``."""
+        return {k: int(col[s]) for k, col in self.variables.items()}
 
     @cached_property
     def valuations(self) -> list[dict[str, int]]:
@@ -167,13 +182,11 @@ class AMDP:
 
     @cached_property
     def state_index(self) -> dict[tuple, int]:
-        keys = list(self.valuations[0])
-        return {tuple(v[k] for k in keys): s for s, v in enumerate(self.valuations)}
+        return {key: s for s, key in enumerate(zip(*(c.tolist() for c in self.variables.values())))}
 
     def find_state(self, valuation: dict[str, int]) -> int | None:
-        keys = list(self.valuations[0])
         try:
-            return self.state_index.get(tuple(int(valuation[k]) for k in keys))
+            return self.state_index.get(tuple(int(valuation[k]) for k in self.variables))
         except KeyError:
             return None
 

@@ -15,7 +15,7 @@ import pandas as pd
 
 from .atomic import replaced_directory, write_json, write_text
 from .domain import Domain
-from .masks import Mask, derive_mask, expected_visits, mask_to_json
+from .masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
 from .model import AMDP
 from .policy import policy_to_json, rin_rto_lines
 from .synthesis import Synthesis, SynthesisConfig, synthesise
@@ -103,7 +103,7 @@ def plan_choices(probs: np.ndarray) -> np.ndarray:
     return np.flatnonzero(probs > 0.5)
 
 
-def run_stage2(amdp: AMDP, domain: Domain | None = None, config: SynthesisConfig | None = None, *, mask_mode: str = "partition", compare_with_storm: bool = True) -> Stage2:
+def run_stage2(amdp: AMDP, domain: Domain | None = None, config: SynthesisConfig | None = None, *, mask_mode: str = DEFAULT_MODE, compare_with_storm: bool = True) -> Stage2:
     """Synthesise, re-verify with Storm, and derive and verify the mask."""
     t0 = time.perf_counter()
     syn = synthesise(amdp, config, domain=domain, compare_with_storm=compare_with_storm)
