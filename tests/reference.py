@@ -17,12 +17,11 @@ def reachable_states(d) -> set[tuple]:
         return all(v == V for v in visits) and not any(r in rad for r in rooms)
 
     def moves(s):
+        # every move of the map is enabled in every state; a move into a finished room is a pass
         rooms, visits, entries, failed = s
         out = []
         for i in range(n):
             for m in d.moves_from(rooms[i]):
-                if m.dst not in rad and m.src not in rad and visits[pos[m.dst]] >= V:
-                    continue
                 if m.src in rad:
                     ex = [e for e in d.exposures if (e.room, e.entry, e.exit) == (m.src, d.hallways[entries[i] - 1], m.via)]
                     p_fail = d.fault_probability(m) + d.damage_probability(ex[0])

@@ -35,8 +35,8 @@ def test_two_robots_three_rooms_by_hand():
     d = example("two_robots_three_rooms")
     a = build_amdp(d)
     assert a.check(PMAX) == pytest.approx(1.0)
-    assert a.check(EMIN) == pytest.approx(6.0)  # 1 + 4 + 1, see the file's comment
-    assert a.check('R{"energy"}max=? [F "done"]') == pytest.approx(9.0)  # 0->2, 0->1, 2->0: 4 + 1 + 4
+    assert a.check(EMIN) == pytest.approx(5.0)  # 0->1->2 and 0->1->0: 1 + 2 + 1 + 1, see the file's comment
+    assert a.check('R{"energy"}max=? [F "done"]') == float("inf")  # shuttling through finished rooms
     assert a.model.nr_states == len(reachable_states(d))
 
 
@@ -91,7 +91,8 @@ def test_committed_prism_file_is_current(paper_domain):
 
 
 def test_paper_values(paper_amdp):
-    assert 0.9 < paper_amdp.check(PMAX) < 0.92
+    # the calibration: a good plan finishes with probability about 0.97, so C1's 0.8 has slack
+    assert 0.96 < paper_amdp.check(PMAX) < 0.975
     # the constrained optimum exists and costs more energy than ignoring every constraint
     assert paper_amdp.check(multi_objective_query(paper_amdp.domain)) > paper_amdp.check(EMIN)
 
@@ -118,7 +119,7 @@ def test_risk_minimising_policy_breaks_c2(paper_amdp):
 
 
 def test_c1_binds_where_c3_does_not(paper_amdp):
-    d = paper_amdp.domain.with_constraints(c1=0.88)
+    d = paper_amdp.domain.with_constraints(c1=0.96)  # near Pmax = 0.9696
     both = paper_amdp.check(multi_objective_query(d))
     without_c3 = paper_amdp.check(multi_objective_query(d, c3=False))
     without_c1 = paper_amdp.check(multi_objective_query(d, c1=False))

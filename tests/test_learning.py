@@ -26,12 +26,12 @@ def test_q_values_converge_to_hand_computed_values():
     for ep in range(400):
         run_episode(env, [learner], seed=ep)
     k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
-    start, room1 = (0, 0, 0, 0), (1, 0, 0, 1)
-    back_a, back_b = 40 / 300 + 0.25, 40 / 300
+    start, room1 = (0, 0, 1, 1, 1), (1, 0, 1, 0, 1)
+    back_a, back_b = 1.25, 1.0
     assert learner.q[room1][k["1_0A"]] == pytest.approx(back_a, abs=1e-9)
     assert learner.q[room1][k["1_0B"]] == pytest.approx(back_b, abs=1e-9)
-    assert learner.q[start][k["0_1A"]] == pytest.approx(20 / 300 + 0.25 + 0.7 * back_a, abs=1e-9)
-    assert learner.q[start][k["0_1B"]] == pytest.approx(20 / 300 + 0.7 * back_a, abs=1e-9)
+    assert learner.q[start][k["0_1A"]] == pytest.approx(1.25 + 0.7 * back_a, abs=1e-9)
+    assert learner.q[start][k["0_1B"]] == pytest.approx(1.0 + 0.7 * back_a, abs=1e-9)
 
 
 @settings(max_examples=10, deadline=None)

@@ -81,3 +81,46 @@ def test_paper_partition_mask(paper_amdp, paper_stage2):
     plan = plan_choices(st.synthesis.deterministic.probs)
     assert m.allowed[plan].all()
     assert m.freedom["with_choice"] > 0 and m.freedom["log10_plans"] > 5
+
+
+def _plan_by_labels(amdp, pick):
+    """A deterministic plan: in each state the choice whose label ``pick(valuation)`` names
+    (the first choice where it names none)."""
+    labels = amdp.choice_labels
+    groups = amdp.row_groups
+    plan = np.empty(amdp.model.nr_states, dtype=np.int64)
+    for s in range(amdp.model.nr_states):
+        want = pick(amdp.valuation(s))
+        here = [c for c in range(groups[s], groups[s + 1]) if labels[c] == want]
+        plan[s] = here[0] if here else groups[s]
+    return plan
+
+
+def test_certificate_admits_exactly_the_plans_within_every_bound():
+    from assured_marl.masks import derive_mask
+
+    a = build_amdp(example("two_hallways"))
+    # the plan A/B: in by A, out by B (and out by A after coming in by B)
+    plan = _plan_by_labels(a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1"))
+    mask = derive_mask(a, plan, "certified")
+    data = {(row["state"]["r1"], row["state"]["e1"]): sorted(row["allowed"]) for row in mask_to_json(a, mask)["states"]}
+    # by hand (the file's comment): A/A breaks C3 (0.2 > 0.15), B/B breaks C2 (6 > 5.2), so from
+    # the dock both hallways are allowed and each entry leaves by the other one
+    assert data == {(0, 0): ["visit0_1A_1", "visit0_1B_1"], (1, 1): ["visit1_0B_1"], (1, 2): ["visit1_0A_1"]}
+    assert mask.worst.risk == pytest.approx(0.1) and mask.worst.energy_per_run == [4.0]
+    assert mask.worst.finished == pytest.approx(0.9)
+
+
+def test_refinement_never_removes_a_states_last_action():
+    a = build_amdp(example("two_hallways"))
+    # everything allowed: the risk adversary takes A/A, the battery adversary B/B, and between
+    # them they flag both choices of every state; removing them all would deadlock the model
+    mask = refine(a, Mask(np.ones(a.model.nr_choices, dtype=bool), "all"))
+    per_state = np.add.reduceat(mask.allowed.astype(int), a.row_groups[:-1])
+    assert (per_state >= 1).all()
+    assert mask.worst == worst_case(a, mask.allowed)  # what is reported is what is left
+    # with the plan it grew from protected, refinement ends at that plan: A/B, by hand
+    plan = _plan_by_labels(a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1"))
+    mask = refine(a, Mask(np.ones(a.model.nr_choices, dtype=bool), "all"), keep=plan)
+    assert all(mask.worst.meets(a.domain).values())
+    assert mask.worst.risk == pytest.approx(0.1) and mask.worst.energy_per_run == [4.0]

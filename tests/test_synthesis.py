@@ -112,11 +112,13 @@ def test_paper_synthesis_meets_every_bound(paper_amdp, paper_stage2):
     det = s.deterministic.values
     d = paper_amdp.domain
     assert det.finished > d.constraints.c1_finished + 0.05
-    assert det.risk < d.constraints.c3_risk - 0.03
+    assert det.risk < d.constraints.c3_risk - 0.02
+    # every plan of the delivered mix tries to finish: it meets C1 on its own
+    assert all(c.values.finished >= d.constraints.c1_finished for c in s.components)
     assert max(det.energy_per_run) < d.energy_budget - 1.0
     # the delivered mask passes Storm's worst case and leaves real freedom
     assert all(st.mask.worst.meets(d).values())
-    assert st.mask.freedom["with_choice"] >= 20
+    assert st.mask.freedom["with_choice"] >= 1000
 
 
 def test_policy_file_round_trip(hallways, tmp_path):

@@ -1,7 +1,9 @@
-# 2 robots, 3 rooms in a triangle, 1 visit each, no faults. By hand: Pmax = 1 and
-# Rmin(energy) = 6 (e.g. one robot 0 -> 1 -> 0 -> 2, costs 1 + 1 + 4; a robot cannot re-enter a
-# visited room, so 0 -> 1 -> 2 -> 0 = 7 is dearer). Rmax(energy) = 9 (robot 1: 0 -> 2,
-# robot 2: 0 -> 1, robot 1: 2 -> 0, costs 4 + 1 + 4).
+# 2 robots, 3 rooms in a triangle, 1 visit each, no faults. A robot may pass through a room whose
+# visit is done (it counts nothing). By hand: Pmax = 1 and Rmin(energy) = 5: robot 1 goes
+# 0 -> 1 -> 2 (visits 1 and 2, costs 1 + 2), robot 2 goes 0 -> 1 -> 0 (passes 1, visits 0,
+# costs 1 + 1). Every other order is dearer: a robot that visits 0 by 1 -> 0 and then 2 from 0
+# pays 1 + 1 + 4 = 6. Rmax(energy) is infinite: a robot can shuttle between finished rooms for
+# ever, and nothing fails here, so some runs never end.
 name: two_robots_three_rooms
 rooms:
   - {id: 0, name: dock, x: 0.0, y: 0.0}

@@ -220,10 +220,9 @@ def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
             out.append(f"  [{c.label}] e{i}={_hall_index(domain, c.entry)} : {_num(ex.risk)};")
         out += ["endrewards", ""]
     out.append('rewards "fail" // probability that the move ends the mission in failure: P(F failed) = R{"fail"}[F "done"]')
-    for _i, c in all_moves:
-        if c.p_fail > 0:
-            out.append(f"  [{c.label}] !done & {c.guard} : {_num(float(c.p_fail))};")
-    out += (["  [stuck] true : 1;"] if can_get_stuck(domain) else []) + ["endrewards", ""]
+    fails = [f"  [{c.label}] !done & {c.guard} : {_num(float(c.p_fail))};" for _i, c in all_moves if c.p_fail > 0]
+    fails += ["  [stuck] true : 1;"] if can_get_stuck(domain) else []
+    out += (fails or ["  true : 0; // nothing can fail"]) + ["endrewards", ""]
     return out
 
 

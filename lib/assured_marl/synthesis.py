@@ -10,7 +10,8 @@ Two methods, chosen by measurement (see README, "Stage 2"):
   weighted reward ``energy + y_risk*risk + sum_i y_i*energy_i + y_fail*fail`` and returns a
   deterministic memoryless plan. The optimum is a mix of a few plans drawn once at the start of a
   run (this is how PRISM exports multi-objective strategies). Each plan is exported and checked on
-  its own, and C2 can be enforced *on every run*: a mix meets it iff each plan in it does.
+  its own, and C2 can be enforced *on every run*: a mix meets it iff each plan in it does. Each
+  delivered plan also meets C1 on its own, so that no plan in the mix gives up the mission.
 * ``lp``: the occupation-measure LP over every (state, action) pair (:mod:`.occupation`). Exact
   and randomised-memoryless, but slow at the paper's size; kept as the cross-check.
 
@@ -44,8 +45,9 @@ class SynthesisConfig:
     Attributes:
         method: ``"colgen"`` (column generation with Storm pricing) or ``"lp"`` (full LP).
         risk_weight: Weight of expected risk in the objective, added to expected energy.
-        per_run_battery: Make C2 hold on every run, not only in expectation (colgen only: the
-            LP's randomised policy is reported with both readings).
+        per_run_battery: Make C2 hold on every run, not only in expectation, and C1 hold for
+            every plan of the mix (colgen only: the LP's randomised policy is reported with both
+            readings).
         max_iterations: Cap on pricing rounds.
         tolerance: Reduced-cost tolerance that ends column generation.
     """
@@ -170,6 +172,11 @@ class _Column:
     def per_run_ok(self, budget: float) -> bool:
         return max(self.values.energy_per_run) <= budget + 1e-9
 
+    def deliverable(self, d: Domain) -> bool:
+        """Whether the plan may be drawn on its own: C2 on every run, and C1 by itself, so that
+        no plan in a delivered mix gives up the mission (whichever plan is drawn meets C1)."""
+        return self.per_run_ok(d.energy_budget) and self.values.finished >= d.constraints.c1_finished - 1e-9
+
 
 BIG = 1e4  # cost of the artificial column that makes the first master feasible
 BANNED_COST = 1e6  # price of a choice that no plan meeting C2 on every run can use
@@ -195,8 +202,8 @@ def _master(cols: list[_Column], domain: Domain, risk_weight: float):
     return res.x, duals, float(res.fun)
 
 
-def _price_weights(duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None) -> dict[str, float]:
-    w = {"energy": 1.0, "risk": risk_weight + duals["risk"], "fail": duals["finished"]}
+def _price_weights(duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None, fail_penalty: float = 0.0) -> dict[str, float]:
+    w = {"energy": 1.0, "risk": risk_weight + duals["risk"], "fail": duals["finished"] + fail_penalty}
     for i in range(n):
         w[f"energy_{i + 1}"] = duals["energy"][i] + (0.0 if penalty is None else penalty[i])
     return w
@@ -253,13 +260,14 @@ def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pric
     """Price until no column improves the master. Returns (columns, weights, objective, rounds)."""
     budget = d.energy_budget
     penalty = np.zeros(d.robots)
+    fail_penalty = 0.0
     banned = per_run_banned(amdp, budget) if only_per_run else None
     seen = {col.choice.tobytes() for col in cols}
     it = 0
     for it in range(1, cfg.max_iterations + 1):
-        usable = [c for c in cols if c.per_run_ok(budget)] if only_per_run else cols
+        usable = [c for c in cols if c.deliverable(d)] if only_per_run else cols
         x, duals, obj = _master(usable, d, cfg.risk_weight)
-        choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty), banned)
+        choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty, fail_penalty), banned)
         key = choice.tobytes()
         known = key in seen
         col = next((c for c in cols if c.choice.tobytes() == key), None) if known else None
@@ -267,18 +275,21 @@ def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pric
             col = _Column(choice, verify_plan(amdp, choice))
             cols.append(col)
             seen.add(key)
-        if only_per_run and not col.per_run_ok(budget):
-            # The price led to a plan that drains a battery on some run: make that robot's
-            # battery dearer in the pricing step (a Lagrangian heuristic) and try again.
+        if only_per_run and not col.deliverable(d):
+            # The price led to a plan that drains a battery on some run, or that finishes less
+            # often than C1 asks: make that robot's battery (or failing) dearer in the pricing
+            # step (a Lagrangian heuristic) and try again.
             over = np.array(col.values.energy_per_run) > budget + 1e-9
             scale = max(1.0, max(duals["energy"]), duals["risk"], duals["finished"])
             penalty = np.where(over, np.maximum(2 * penalty, 0.01 * scale), penalty)
-            if penalty.max() > 1e3 * scale:
+            if col.values.finished < d.constraints.c1_finished - 1e-9:
+                fail_penalty = max(2 * fail_penalty, 0.01 * scale * d.total_visits)
+            if max(penalty.max(), fail_penalty) > 1e3 * scale * max(1, d.total_visits):
                 break
             continue
         if known or _reduced_cost(col, duals, cfg.risk_weight) >= -cfg.tolerance * max(1.0, abs(obj)):
             break
-    usable = [c for c in cols if c.per_run_ok(budget)] if only_per_run else cols
+    usable = [c for c in cols if c.deliverable(d)] if only_per_run else cols
     x, duals, obj = _master(usable, d, cfg.risk_weight)
     return usable, x, obj, it
 
@@ -358,13 +369,15 @@ def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis
     relaxation = obj
     budget = d.energy_budget
     it2 = 0
-    if cfg.per_run_battery and any(x[k] > 1e-9 and not c.per_run_ok(budget) for k, c in enumerate(usable)):
+    if cfg.per_run_battery and any(x[k] > 1e-9 and not c.deliverable(d) for k, c in enumerate(usable)):
         t = time.perf_counter()
         usable, x, obj, it2 = _column_generation(amdp, d, cols, pricer, cfg, only_per_run=True)
         timings["per_run"] = time.perf_counter() - t
         if x[-1] > 1e-7:
             # the bounds hold in expectation, but no mix of plans found meets C2 on every run
-            info = {"failing": [f"C2_{i} (every run)" for i in range(1, d.robots + 1)], "kind": "on every run by any mix of the plans found (the bounds hold in expectation)", "relaxation": relaxation}
+            x_c2, _, _ = _master([c for c in cols if c.per_run_ok(budget)], d, cfg.risk_weight)
+            failing = ["C1 (every plan)"] if x_c2[-1] <= 1e-7 else [f"C2_{i} (every run)" for i in range(1, d.robots + 1)]
+            info = {"failing": failing, "kind": "by any mix of the plans found whose every plan meets C1 and C2 on every run (the bounds hold in expectation)", "relaxation": relaxation}
             return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=info)
     comps = [Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > 1e-9]
     total = sum(c.weight for c in comps)
