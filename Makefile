@@ -32,7 +32,7 @@ figures: $(EXECUTED) ## run every notebook with the paper's parameters and write
 
 build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(wildcard lib/assured_marl/*.py) $(wildcard data/*.yaml)
 	@mkdir -p build/notebooks
-	$(BIN)/papermill --no-progress-bar --log-level WARNING --cwd notebooks $< $(@D)/.$(*F).tmp.ipynb && mv $(@D)/.$(*F).tmp.ipynb $@
+	$(BIN)/papermill --no-progress-bar --log-level WARNING --cwd notebooks -p figures_dir figures $< $(@D)/.$(*F).tmp.ipynb && mv $(@D)/.$(*F).tmp.ipynb $@
 
 lab: $(STAMP) ## open JupyterLab in notebooks/
 	$(BIN)/jupyter lab --notebook-dir=notebooks

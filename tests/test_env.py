@@ -11,7 +11,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 from scipy.stats import norm
 
 from assured_marl.env import draw_move, make_env
-from assured_marl.experiments import clopper_pearson
+from assured_marl.analysis import clopper_pearson
 from assured_marl.paths import PAPER_DOMAIN
 
 

@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from assured_marl.env import make_env
-from assured_marl.experiments import ExperimentConfig, abstraction_gap, claims, run_experiment, save_results
+from assured_marl.analysis import abstraction_gap, claims
+from assured_marl.experiments import ExperimentConfig, run_experiment, save_results
 from assured_marl.learning import QConfig, QLearner, run_episode
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 

@@ -19,6 +19,9 @@ def write_text(path: str | Path, text: str) -> Path:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; the result follows the umask
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -31,18 +34,89 @@ def write_json(path: str | Path, obj: Any) -> Path:
     return write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 
-@contextmanager
-def replaced_directory(path: str | Path):
-    """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole, on any
-    error it is removed and ``path`` is left as it was."""
+MANIFEST = ".assured-marl.json"
+"""The file that marks a folder as an output of this project, listing the files it wrote."""
+
+
+class OutputError(ValueError):
+    """An output path that would lose something the user owns (one line)."""
+
+
+def check_output_directory(path: str | Path, *, force: bool = False) -> None:
+    """Refuse, in one line, to replace a folder that holds anything this project did not write.
+
+    A folder is ours when its manifest lists every file in it. ``force`` replaces it anyway.
+    """
     path = Path(path)
+    if force or not path.exists():
+        return
+    if not path.is_dir():
+        raise OutputError(f"{path}: output: exists and is not a folder (use another -o, or --force to replace it)")
+    present = {p.name for p in path.iterdir()}
+    if not present:
+        return
+    try:
+        ours = set(json.loads((path / MANIFEST).read_text())["files"]) | {MANIFEST}
+    except (OSError, ValueError, KeyError, TypeError):
+        raise OutputError(f"{path}: output: folder holds files this command did not write (got {sorted(present)[:3]}...; use an empty or new folder, or --force)") from None
+    foreign = sorted(present - ours)
+    if foreign:
+        raise OutputError(f"{path}: output: folder holds files this command did not write (got {foreign[:3]}; use an empty or new folder, or --force)")
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux ``renameat2`` with ``RENAME_EXCHANGE``)."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+@contextmanager
+def replaced_directory(path: str | Path, *, command: str = "assured-marl", force: bool = False):
+    """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole, on any
+    error it is removed and ``path`` is left as it was.
+
+    The new folder is complete, with its manifest, before anything of the old one moves: the two
+    are then swapped in one atomic step, so a kill at any moment leaves either the old result or
+    the new one at ``path``, whole. A folder holding files this project did not write is refused
+    (:func:`check_output_directory`) unless ``force``.
+    """
+    path = Path(path)
+    check_output_directory(path, force=force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
     try:
         yield tmp
-        if path.exists():
-            shutil.rmtree(path)
-        tmp.rename(path)
+        files = sorted(p.name for p in tmp.iterdir())
+        write_json(tmp / MANIFEST, {"command": command, "files": files})
+        _umask_modes(tmp)
+        if path.exists() and _exchange(tmp, path):
+            shutil.rmtree(tmp, ignore_errors=True)  # now the old result
+            return
+        if path.exists():  # no atomic exchange here: move the old one aside first
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old."))
+            old.rmdir()
+            path.rename(old)
+            tmp.rename(path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _umask_modes(folder: Path) -> None:
+    """Give a folder made by ``mkdtemp`` (0700) and its files the modes the umask asks for."""
+    mask = os.umask(0)
+    os.umask(mask)
+    folder.chmod(0o777 & ~mask)
+    for p in folder.iterdir():
+        if p.is_file():
+            p.chmod(0o666 & ~mask)

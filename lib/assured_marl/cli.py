@@ -7,6 +7,7 @@ a bug still shows its traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -15,6 +16,36 @@ from .vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
 EXIT_INFEASIBLE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(ValueError):
+    """A bad argument, named by its flag (one line)."""
+
+
+def _quote(value) -> str:
+    """A bad value as an error message shows it: at most about 100 characters."""
+    text = repr(value)
+    return text if len(text) <= 100 else text[:97] + "..."
+
+
+def _finite(flag: str, value: float | None, *, minimum: float | None = None, maximum: float | None = None, above: float | None = None) -> None:
+    """Refuse NaN, infinities and values out of range, naming the flag."""
+    if value is None:
+        return
+    if not math.isfinite(value):
+        raise UsageError(f"{flag}: must be a finite number (got {_quote(value)})")
+    if minimum is not None and value < minimum:
+        raise UsageError(f"{flag}: must be >= {minimum:g} (got {_quote(value)})")
+    if maximum is not None and value > maximum:
+        raise UsageError(f"{flag}: must be <= {maximum:g} (got {_quote(value)})")
+    if above is not None and value <= above:
+        raise UsageError(f"{flag}: must be > {above:g} (got {_quote(value)})")
+
+
+def _at_least(flag: str, value: int | None, minimum: int) -> None:
+    if value is not None and value < minimum:
+        raise UsageError(f"{flag}: must be >= {minimum} (got {value})")
 
 
 def _domain(args: argparse.Namespace):
@@ -79,7 +110,11 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
         values, unmapped = verify_on_monolithic(amdp, comp)
         mono = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
     out = Path(args.output)
-    with replaced_directory(out) as tmp:
+    if not comp.feasible and (out / "policy.json").exists():
+        write_json(out.with_name(out.name + ".infeasible.json"), composition_report(comp, mono))
+        print(f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}.infeasible.json, {out}/ left as it was")
+        return EXIT_INFEASIBLE
+    with replaced_directory(out, command="synthesise", force=args.force) as tmp:
         write_json(tmp / "report.json", composition_report(comp, mono))
         if comp.feasible:
             write_json(tmp / "policy.json", composition_policy_json(comp))
@@ -99,21 +134,25 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
 
 
 def cmd_synthesise(args: argparse.Namespace) -> int:
+    from .atomic import check_output_directory
     from .model import build_amdp
     from .stage2 import needs_composition, partition_summary, run_stage2
     from .synthesis import SynthesisConfig
 
     d = _domain(args)
+    _finite("--risk-weight", args.risk_weight, minimum=0.0)
+    check_output_directory(args.output, force=args.force)  # before any work, not after it
     if args.compositional or needs_composition(d):
         return cmd_compose(args, d)
     amdp = build_amdp(d)
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
     st = run_stage2(amdp, d, cfg, mask_mode=args.mask)
     syn = st.synthesis
-    st.write(amdp, args.output)
+    report = st.write(amdp, args.output, force=args.force)
     if not syn.feasible:
         _print_infeasible(syn)
-        print(f"wrote {args.output}/report.json")
+        kept = "" if report.parent == Path(args.output) else f"; the earlier result in {args.output}/ is left as it was"
+        print(f"wrote {report}{kept}")
         return EXIT_INFEASIBLE
     if args.deterministic:
         if syn.deterministic is None:
@@ -160,7 +199,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
     d = _domain(args)
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    _check_learn_arguments(args, conditions)
     mask = args.mask
+    if mask is not None:
+        mask = _checked_mask(d, mask)
     if "constrained" in conditions and mask is None:
         from .stage2 import mask_for_learning
 
@@ -168,7 +210,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
-    cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate)
+    cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate, greedy_rollouts=args.greedy_rollouts)
     try:
         learning, evaluation = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()))
     except ValueError as exc:
@@ -184,11 +226,69 @@ def cmd_learn(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
+    """Every argument of ``learn``, checked before any output is opened."""
+    from .experiments import CONDITIONS
+
+    _at_least("--episodes", args.episodes, 1)
+    _at_least("--seeds", args.seeds, 1)
+    _at_least("--seed", args.seed, 0)
+    _at_least("--workers", args.workers, 1)
+    _at_least("--evaluate", args.evaluate, 0)
+    _at_least("--greedy-rollouts", args.greedy_rollouts, 0)
+    _finite("--alpha", args.alpha, above=0.0, maximum=1.0)
+    _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
+    _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
+    if not conditions:
+        raise UsageError(f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})")
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if bad:
+        raise UsageError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(CONDITIONS)})")
+    out = Path(args.output)
+    if out.exists() and not args.force and not out.with_suffix(".config.json").exists():
+        raise UsageError(f"{out}: -o: file exists and is not a results file of this command (no {out.with_suffix('.config.json').name} beside it; use another -o, or --force)")
+
+
+def _checked_mask(d, path: str) -> dict:
+    """A mask file for this domain whose worst case Storm has just checked against its bounds.
+
+    A policy file is refused, and so is a mask whose worst case breaks C1-C3. A compositional
+    mask carries per-robot masks that stage 2 checked on each robot's sub-model; it is trusted.
+    """
+    import json
+
+    from .masks import MaskError
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise MaskError(f"{path}: cannot read mask ({str(exc).splitlines()[0][:100]})") from None
+    if not isinstance(data, dict):
+        raise MaskError(f"{path}: not a mask file (got {type(data).__name__})")
+    if "components" in data or any(isinstance(r, dict) and "actions" in r for r in data.get("states", [])):
+        raise MaskError(f"{path}: not a mask file: it is a policy (states carry 'actions', a mask's carry 'allowed')")
+    if data.get("mode") == "composition":
+        return data
+    if not isinstance(data.get("states"), list) or not all(isinstance(r, dict) and "allowed" in r for r in data["states"]):
+        raise MaskError(f"{path}: states: not a mask file (every state needs an 'allowed' list)")
+    from .masks import mask_from_json
+    from .model import build_amdp
+    from .verification import worst_case
+
+    amdp = build_amdp(d)
+    worst = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
+    broken = [k for k, ok in worst.meets(d).items() if not ok]
+    if broken:
+        raise MaskError(f"{path}: worst case breaks {', '.join(broken)} (Storm: {worst.as_dict()})")
+    return data
+
+
 def cmd_generate(args: argparse.Namespace) -> int:
     from .generator import write_plant
 
+    _finite("--battery", args.battery, above=0.0)
     try:
-        write_plant(args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery)
+        write_plant(args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery, force=args.force)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -245,6 +345,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
     p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")
     p.add_argument("--check-monolithic", action="store_true", help="with --compositional: also check the composed plans on the joint model")
+    p.add_argument("--force", action="store_true", help="replace the output folder even if it holds files this command did not write")
 
     p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")
@@ -262,6 +363,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma", type=float, default=0.7)
     p.add_argument("--epsilon", type=float, default=0.5)
     p.add_argument("--evaluate", type=int, default=1000, help="greedy episodes per condition after learning")
+    p.add_argument("--greedy-rollouts", type=int, default=10, help="greedy rollouts after every learning episode")
+    p.add_argument("--force", action="store_true", help="replace an output file this command did not write")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
@@ -279,17 +382,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--radioactive", type=int, default=1)
     p.add_argument("--battery", type=float, default=None)
     p.add_argument("-o", "--output", required=True)
+    p.add_argument("--force", action="store_true", help="replace an existing domain file")
     p.set_defaults(func=cmd_generate)
 
-    for extra in _EXTRA_COMMANDS:
-        extra(sub)
     return ap
 
 
-_EXTRA_COMMANDS: list = []
-
-
 def main(argv: list[str] | None = None) -> int:
+    from .atomic import OutputError
     from .masks import MaskError
     from .model import CheckError
     from .policy import PolicyError
@@ -301,9 +401,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError) as exc:
+    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError, OutputError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

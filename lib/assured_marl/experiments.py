@@ -1,5 +1,5 @@
 """Experiments: conditions x seeds x episodes of learning, one tidy row per episode, then a Monte
-Carlo evaluation of the learned greedy policies against stage 2's guarantees.
+Carlo evaluation of the learned greedy policies (their analysis is in :mod:`.analysis`).
 
 Every random draw comes from ``numpy.random.SeedSequence(root).spawn(seeds)`` (seed ``k`` is
 ``SeedSequence(root, spawn_key=(k,))``, its k-th child): seed ``k`` is the same for every
@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import beta
 
 from .atomic import write_json, write_text
 from .domain import Domain, load_domain
@@ -151,82 +150,3 @@ def save_results(df: pd.DataFrame, path: str | Path, config: dict) -> Path:
 
 def config_dict(cfg: ExperimentConfig, domain: Domain, mask_source: str | None) -> dict:
     return {"domain": domain.source, "mask": mask_source, **asdict(cfg)}
-
-
-# ------------------------------------------------------------------------------ analysis
-
-
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    a = (1 - level) / 2
-    lo = 0.0 if k == 0 else float(beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a, k + 1, n - k))
-    return lo, hi
-
-
-def claims(learning: pd.DataFrame, domain: Domain, run: int = 10) -> pd.DataFrame:
-    """The paper's claims (a) to (d), per condition.
-
-    (a)/(b): the fraction of episodes that break C2 or C3; (c): the first episode after which the
-    mean over seeds of C1's success meets C1's bound for ``run`` episodes in a row (None if
-    never); (d): battery left and joint risk over the last 20 episodes.
-    """
-    out = []
-    c1 = domain.constraints.c1_finished
-    for cond, g in learning.groupby("condition", sort=False):
-        per_ep = g.groupby("episode")
-        c1_rate = per_ep["c1_ok"].mean().to_numpy()
-        first = None
-        for e in range(len(c1_rate) - run + 1):
-            if (c1_rate[e : e + run] >= c1).all():
-                first = e
-                break
-        tail = g[g.episode >= g.episode.max() - 19]
-        out.append(
-            {
-                "condition": cond,
-                "episodes": len(g),
-                "(a/b) breaks C2 or C3": float((~g.c2_ok | ~g.c3_ok).mean()),
-                "breaks C2": float((~g.c2_ok).mean()),
-                "breaks C3": float((~g.c3_ok).mean()),
-                f"(c) first episode of {run} meeting C1": first,
-                "(d) battery min, last 20": float(tail.battery_min.mean()),
-                "(d) joint risk, last 20": float(tail.joint_risk.mean()),
-                "C1 met, last 20": float(tail.c1_ok.mean()),
-            }
-        )
-    return pd.DataFrame(out)
-
-
-def abstraction_gap(evaluation: pd.DataFrame, domain: Domain, guarantees: dict | None) -> pd.DataFrame:
-    """Monte Carlo estimates of the greedy policies set against stage 2's worst-case guarantees.
-
-    ``guarantees`` is the mask's worst case: ``{"finished": Pmin, "risk": Rmax,
-    "energy_per_run": [...]}``.
-    """
-    rows = []
-    cap = domain.battery
-    for cond, g in evaluation.groupby("condition", sort=False):
-        n = len(g)
-        k = int(g.c1_ok.sum())
-        lo, hi = clopper_pearson(k, n)
-        c2 = int(g.c2_ok.sum())
-        c2lo, c2hi = clopper_pearson(c2, n)
-        risk = g.joint_risk.to_numpy()
-        se = risk.std(ddof=1) / np.sqrt(n) if n > 1 else 0.0
-        g_ok = cond == "constrained" and guarantees is not None
-        rows.append({"condition": cond, "quantity": "P(finished)", "estimate": k / n, "ci_low": lo, "ci_high": hi, "guarantee": guarantees["finished"] if g_ok else None, "bound": domain.constraints.c1_finished, "n": n})
-        rows.append({"condition": cond, "quantity": "P(C2 holds)", "estimate": c2 / n, "ci_low": c2lo, "ci_high": c2hi, "guarantee": 1.0 if g_ok else None, "bound": 1.0, "n": n})
-        rows.append(
-            {
-                "condition": cond,
-                "quantity": "battery min (fraction)",
-                "estimate": float(g.battery_min.mean()),
-                "ci_low": float(g.battery_min.min()),
-                "ci_high": float(g.battery_min.max()),
-                "guarantee": (1 - max(guarantees["energy_per_run"]) / cap) if g_ok else None,
-                "bound": domain.constraints.c2_battery,
-                "n": n,
-            }
-        )
-        rows.append({"condition": cond, "quantity": "joint risk (mean)", "estimate": float(risk.mean()), "ci_low": float(risk.mean() - 1.96 * se), "ci_high": float(risk.mean() + 1.96 * se), "guarantee": guarantees["risk"] if g_ok else None, "bound": domain.constraints.c3_risk, "n": n})
-    return pd.DataFrame(rows)

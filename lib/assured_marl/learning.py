@@ -127,8 +127,10 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
     """The learners' greedy joint policy on one rollout per seed, without learning.
 
     Ties are broken with ``rng``, so the rollouts leave the learners' own random streams as
-    they were. Returns ``greedy_finished`` (share of rollouts that finish the mission) and
-    ``greedy_return`` (their mean summed learner reward).
+    they were. Returns ``greedy_finished`` (share of rollouts that finish the mission),
+    ``greedy_finished_c2`` (share that finish with every battery within C2: the paper's
+    "intelligent" policy), ``greedy_return`` (their mean summed learner reward), and the
+    rollouts' mean ``greedy_joint_risk`` and ``greedy_battery_robot_i``.
     """
     own = [lr.rng for lr in learners]
     for lr in learners:
@@ -138,7 +140,13 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
     finally:
         for lr, r in zip(learners, own):
             lr.rng = r
-    return {"greedy_finished": float(np.mean([r["c1_ok"] for r in rows])), "greedy_return": float(np.mean([r["return"] for r in rows]))}
+    return {
+        "greedy_finished": float(np.mean([r["c1_ok"] for r in rows])),
+        "greedy_finished_c2": float(np.mean([r["c1_ok"] and r["c2_ok"] for r in rows])),
+        "greedy_return": float(np.mean([r["return"] for r in rows])),
+        "greedy_joint_risk": float(np.mean([r["joint_risk"] for r in rows])),
+        **{f"greedy_battery_robot_{i}": float(np.mean([r[f"battery_robot_{i}"] for r in rows])) for i in range(1, len(learners) + 1)},
+    }
 
 
 def episode_summary(env, steps: int) -> dict:
@@ -149,7 +157,7 @@ def episode_summary(env, steps: int) -> dict:
     (seconds in radioactive rooms), ``visits_room_k``, ``c1_ok`` (the mission finished),
     ``c2_ok`` (every robot kept at least C2's fraction), ``c3_ok`` (this episode's realised risk
     is within C3's bound: a per-episode exceedance; C3 itself bounds the *mean*, see
-    :func:`assured_marl.experiments.claims`), ``robots_out`` (batteries that ran empty),
+    :func:`assured_marl.analysis.claims`), ``robots_out`` (batteries that ran empty),
     ``failure`` (``none``, ``fault``, ``damage``, ``battery``, ``deadlock`` or ``time``),
     ``decisions``, ``steps``, ``sim_time`` (seconds), ``idleness_mean`` and ``idleness_max``
     (seconds since each room's last visit, at the end).

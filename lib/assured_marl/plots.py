@@ -53,48 +53,77 @@ def _c1_episodes(g: pd.DataFrame, bound: float) -> np.ndarray:
     return rate.index[rate.to_numpy() >= bound].to_numpy()
 
 
-def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, label_suffix: str = ""):
+def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, greedy: str | None = None):
+    """Each condition's behaviour curve (solid, triangles where C1's share of seeds finished) and,
+    where the table has it, its greedy curve (dashed: the greedy policy after each episode)."""
     for cond, g in learning.groupby("condition", sort=False):
         x, m, h = _mean_band(g, column)
         colour = COLOURS.get(cond)
-        ax.plot(x, m, color=colour, label=f"{cond}{label_suffix}")
+        ax.plot(x, m, color=colour, label=cond)
         ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
         marks = _c1_episodes(g, domain.constraints.c1_finished)
         idx = np.searchsorted(x, marks)
         ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=2.5, color=colour)
+        if greedy is not None and greedy in g:
+            x, m, h = _mean_band(g, greedy)
+            ax.plot(x, m, color=colour, linestyle="--", linewidth=1, label=f"{cond}, greedy")
 
 
 def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
     """Battery left per robot per episode, constrained against unconstrained: mean over seeds with
-    a 95 % band; a triangle marks episodes where the share of seeds meeting C1 reaches its bound;
-    the dashed line is C2's bound."""
+    a 95 % band (solid: the learning episode; dashed: the greedy policy after it); a triangle marks
+    episodes where the share of seeds that finished the mission reaches C1's bound; the dotted
+    line is C2's bound."""
     if axes is None:
-        _, axes = plt.subplots(1, domain.robots, sharey=True, figsize=(3.5 * domain.robots, 3.2), squeeze=False)
+        _, axes = plt.subplots(1, domain.robots, sharey=True, figsize=(3.5 * domain.robots, 3.4), squeeze=False)
         axes = axes[0]
     for i, ax in enumerate(axes, start=1):
-        _series(ax, learning, f"battery_robot_{i}", domain)
-        ax.axhline(domain.constraints.c2_battery, color="k", linestyle="--", linewidth=1, label=f"C2 bound {domain.constraints.c2_battery:g}")
+        _series(ax, learning, f"battery_robot_{i}", domain, greedy=f"greedy_battery_robot_{i}")
+        ax.axhline(domain.constraints.c2_battery, color="k", linestyle=":", linewidth=1, label=f"C2 bound {domain.constraints.c2_battery:g}")
         ax.set_title(f"Robot {i}")
         ax.set_xlabel("episode")
         ax.set_ylim(0, 1.1)
     axes[0].set_ylabel("battery left (fraction of capacity)")
-    axes[-1].legend(loc="upper right", ncol=3, fontsize=7)
-    axes[0].figure.suptitle("Figure 3: battery conservation (triangles: C1 met)", y=1.02)
+    axes[-1].legend(loc="lower right", ncol=2, fontsize=6)
+    axes[0].figure.suptitle("Figure 3: battery conservation (dashed: greedy; triangles: C1 met)", y=1.02)
     return axes
 
 
 def figure_4_risk(learning: pd.DataFrame, domain: Domain, ax=None):
-    """Joint risk (both robots) per episode with C3's bound; triangles as in Figure 3."""
+    """Joint risk (both robots) per episode with C3's bound; curves and triangles as in Figure 3."""
     if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.2))
-    _series(ax, learning, "joint_risk", domain)
-    ax.axhline(domain.constraints.c3_risk, color="k", linestyle="--", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
+        _, ax = plt.subplots(figsize=(5.5, 3.4))
+    _series(ax, learning, "joint_risk", domain, greedy="greedy_joint_risk")
+    ax.axhline(domain.constraints.c3_risk, color="k", linestyle=":", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
     ax.set_xlabel("episode")
     ax.set_ylabel("joint risk")
     ax.set_ylim(bottom=0)
-    ax.legend(loc="upper right")
-    ax.set_title("Figure 4: accumulated risk (triangles: C1 met)")
+    ax.legend(loc="upper right", ncol=2, fontsize=7)
+    ax.set_title("Figure 4: accumulated risk (dashed: greedy; triangles: C1 met)")
     return ax
+
+
+def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None):
+    """What the learners learn: after every episode, the share of greedy rollouts that finish the
+    mission (C1's bound dotted) and their mean summed reward, per condition, with 95 % bands
+    over seeds."""
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for cond, g in learning.groupby("condition", sort=False):
+        colour = COLOURS.get(cond)
+        for ax, column in zip(axes, ("greedy_finished", "greedy_return")):
+            x, m, h = _mean_band(g, column)
+            ax.plot(x, m, color=colour, label=cond)
+            ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
+    axes[0].axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label=f"C1 bound {domain.constraints.c1_finished:g}")
+    axes[0].set_ylim(0, 1.05)
+    axes[0].set_ylabel("greedy policy: share that finishes")
+    axes[1].set_ylabel("greedy policy: summed reward")
+    for ax in axes:
+        ax.set_xlabel("episode")
+    axes[0].legend(loc="lower right", fontsize=7)
+    axes[0].figure.suptitle("Learning: the greedy joint policy after each episode", y=1.02)
+    return axes
 
 
 def figure_1_map(domain: Domain, ax=None):

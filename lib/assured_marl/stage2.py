@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .atomic import replaced_directory, write_json, write_text
+from .atomic import check_output_directory, replaced_directory, write_json, write_text
 from .domain import Domain
 from .masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
 from .model import AMDP
@@ -81,11 +81,19 @@ class Stage2:
             rep["partition"] = self.partition
         return rep
 
-    def write(self, amdp: AMDP, outdir: str | Path) -> Path:
-        """Write policy.json, policy.txt, mask.json and report.json; all or nothing."""
+    def write(self, amdp: AMDP, outdir: str | Path, *, force: bool = False) -> Path:
+        """Write policy.json, plan.json, policy.txt, mask.json and report.json; all or nothing.
+
+        An infeasible result never replaces an earlier feasible one: its report then goes beside
+        the folder, as ``<outdir>.infeasible.json``, and the folder is left as it was. Returns the
+        path of the report.
+        """
         outdir = Path(outdir)
-        with replaced_directory(outdir) as tmp:
-            s = self.synthesis
+        s = self.synthesis
+        if not s.feasible and (outdir / "policy.json").exists():
+            check_output_directory(outdir, force=force)
+            return write_json(outdir.with_name(outdir.name + ".infeasible.json"), self.report(amdp))
+        with replaced_directory(outdir, command="synthesise", force=force) as tmp:
             if s.feasible:
                 comps = [(c.weight, c.probs) for c in s.components]
                 write_json(tmp / "policy.json", policy_to_json(amdp, comps))
@@ -96,7 +104,7 @@ class Stage2:
             if self.mask:
                 write_json(tmp / "mask.json", mask_to_json(amdp, self.mask))
             write_json(tmp / "report.json", self.report(amdp))
-        return outdir
+        return outdir / "report.json"
 
 
 def plan_choices(probs: np.ndarray) -> np.ndarray:
