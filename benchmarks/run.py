@@ -91,6 +91,36 @@ def bench_stage2(repeats: int = 3) -> list[dict]:
     return rows
 
 
+STORM_ONLY = """
+import sys, stormpy
+from assured_marl.abstraction import multi_objective_query
+from assured_marl.domain import load_domain
+from assured_marl.model import storm_environment
+prog = stormpy.parse_prism_program(sys.argv[1])
+model = stormpy.build_model(prog, options=stormpy.BuilderOptions(build_full=True))
+prop = stormpy.parse_properties(multi_objective_query(load_domain(sys.argv[2])), prog)[0]
+print(stormpy.model_checking(model, prop, environment=storm_environment()).get_value(model.initial_states[0]))
+"""
+
+
+def bench_stage2_processes(repeats: int = 3) -> list[dict]:
+    """Whole processes: ``assured-marl synthesise`` (build, stage 2, mask, files) against a
+    script that only builds the same PRISM file and runs Storm's numerical ``multi(...)``."""
+    import subprocess
+
+    rows = []
+    out = BUILD / "bench" / "synthesis"
+    for r in range(repeats):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", STORM_ONLY, str(DATA / "nuclear_plant.prism"), str(PAPER_DOMAIN)], check=True, capture_output=True)
+        storm = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", str(PAPER_DOMAIN), "-o", str(out), "--force"], check=True, capture_output=True)
+        ours = time.perf_counter() - t
+        rows.append({"repeat": r, "storm_process_s": storm, "synthesise_process_s": ours, "ratio": ours / storm})
+    return rows
+
+
 def _case(kind: str, name: str, robots: int | None = None) -> dict:
     from assured_marl import scaling
     from assured_marl.domain import load_domain
@@ -171,7 +201,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
+    ap.add_argument("--only", default="stage2,scaling,stage3,learning_run", help="which tables to measure, comma-separated")
     args = ap.parse_args(argv)
+    only = set(args.only.split(","))
     _in_fresh_process(int)  # start the fork server while this process is still small
     out = BUILD / "bench"
     out.mkdir(parents=True, exist_ok=True)
@@ -186,13 +218,17 @@ def main(argv=None) -> int:
     write_json(out / "mask.json", mask_to_json(amdp, run_stage2(amdp, compare_with_storm=False).mask))
 
     tables = {}
-    print("stage 2 ...", file=sys.stderr)
-    tables["stage2"] = pd.DataFrame(bench_stage2(1 if args.quick else 3))
-    print("scaling ...", file=sys.stderr)
-    tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick))
-    print("stage 3 ...", file=sys.stderr)
-    tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
-    if not args.quick:
+    if "stage2" in only:
+        print("stage 2 ...", file=sys.stderr)
+        tables["stage2"] = pd.DataFrame(bench_stage2(1 if args.quick else 3))
+        tables["stage2_processes"] = pd.DataFrame(bench_stage2_processes(1 if args.quick else 3))
+    if "scaling" in only:
+        print("scaling ...", file=sys.stderr)
+        tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick))
+    if "stage3" in only:
+        print("stage 3 ...", file=sys.stderr)
+        tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
+    if "learning_run" in only and not args.quick:
         tables["learning_run"] = pd.DataFrame(bench_full_learning())
     for name, df in tables.items():
         write_text(out / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))

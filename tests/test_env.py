@@ -101,3 +101,48 @@ def test_masked_robots_only_take_masked_moves(paper_mask_json, paper_domain, see
                 if acts[a] != 0:
                     assert acts[a] in table.table[key][i + 1]
             obs, _, _, _, infos = env.step(acts)
+
+
+def test_an_empty_battery_stops_only_its_robot():
+    from .conftest import example
+
+    # no noise: 20 s a move, battery use equal to the AMDP's. Robot 1 goes 0 -> 1 by B (2) and
+    # back by A (1): 3 > 2.5, so it stops short of room 0 and is out; robot 2 goes by A both
+    # ways and makes the last visit, so the mission finishes without robot 1
+    d = example("q_two_routes").with_(robots=2, battery=2.5)
+    env = make_env(d)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    plans = {"robot_1": [k["0_1B"], k["1_0A"]], "robot_2": [k["0_1A"], k["1_0A"]]}
+    obs, infos = env.reset(seed=0)
+    rewards = {a: 0.0 for a in env.possible_agents}
+    while env.agents:
+        actions = {a: plans[a].pop(0) if infos[a]["deciding"] else 0 for a in env.possible_agents}
+        obs, r, _, _, infos = env.step(actions)
+        rewards = {a: rewards[a] + r[a] for a in r}
+        assert not (env.out[0] and infos["robot_1"]["deciding"])  # a robot that is out never decides
+    assert env.success and env.failure is None
+    assert env.out == [True, False] and env.battery[0] == pytest.approx(-0.5)
+    # robot 1: room 1 first (relative idleness 1, 0.5 x (1 - 2/2) = 0), then the penalty
+    assert rewards["robot_1"] == pytest.approx(1.0 - 10.0)
+    # robot 2: passes room 1 (charged 0.5 x 1/2), then room 0 at 40 s, the most idle: 1 + 0.25
+    assert rewards["robot_2"] == pytest.approx(-0.25 + 1.25)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_actions_outside_the_mask_are_never_executed(paper_mask_json, paper_domain, seed):
+    from assured_marl.env import MaskTable
+
+    table = MaskTable(paper_domain, paper_mask_json)
+    env = make_env(paper_domain, mask=table)
+    rng = np.random.default_rng(seed)
+    obs, infos = env.reset(seed=seed)
+    while env.agents:
+        key, dest = env.abstract_key(), list(env.dest)
+        allowed = {i: table.table.get(key, {}).get(i + 1) for i in range(paper_domain.robots)}
+        actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}  # any action at all
+        obs, _, _, _, infos = env.step(actions)
+        for i, a in enumerate(env.possible_agents):
+            if env.dest[i] != dest[i]:  # robot i committed a move this step: it was its own choice, and allowed
+                assert allowed[i] is not None and actions[a] in allowed[i]
+                assert env.moves[actions[a] - 1].dst == env.dest[i]

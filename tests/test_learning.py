@@ -108,3 +108,36 @@ def test_cli_learn_bad_condition(tmp_path):
     assert r.returncode == 1
     assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_results_gain_greedy_and_choice_columns(paper_mask_json):
+    learning, _ = run_experiment(PAPER_DOMAIN, _tiny(), paper_mask_json, workers=1)
+    for col in ("greedy_finished", "greedy_finished_c2", "greedy_return", "choice_share", "choice_share_robot_1", "robots_out"):
+        assert col in learning
+    assert learning.greedy_finished.between(0, 1).all() and (learning.greedy_finished_c2 <= learning.greedy_finished).all()
+    by = learning.groupby("condition").choice_share.mean()
+    assert by["unconstrained"] == 1.0  # every physical move is allowed: always a choice from any room
+    assert 0.3 <= by["constrained"] < 1.0
+
+
+def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_domain):
+    from assured_marl.analysis import mask_freedom_in_simulator
+
+    f = mask_freedom_in_simulator(paper_domain, paper_mask_json, episodes=60, seed=1)
+    assert (f["choice share"] >= 0.3).all()  # the stage-3 goal: a real choice at 30 % of each robot's decisions
+    assert (f["room orders"] > 10).all()
+
+
+def test_claims_by_hand():
+    from assured_marl.analysis import claims, first_consistent_episode
+
+    assert first_consistent_episode(np.array([0.9, 0.7, 0.8, 0.8, 0.9]), 0.8, run=3) == 2
+    assert first_consistent_episode(np.array([0.9, 0.7]), 0.8, run=3) is None
+    rows = []
+    for seed in range(2):
+        for ep in range(4):
+            rows.append({"condition": "constrained", "seed": seed, "episode": ep, "c2_ok": True, "c3_ok": True, "c1_ok": True, "joint_risk": 0.1 + 0.1 * seed, "greedy_finished": 1.0, "greedy_return": ep + seed, "choice_share": 0.5})
+    c = claims(pd.DataFrame(rows), example("q_two_routes"), run=2, window=2).iloc[0]
+    assert c["(a/b) mean joint risk"] == pytest.approx(0.15)  # seeds' means 0.1 and 0.2
+    assert c["(d) gain"] == pytest.approx(2.0)  # (2.5 - 0.5) for each seed
+    assert c["(d) gain, 95% low"] == pytest.approx(2.0)  # no spread between seeds

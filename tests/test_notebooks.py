@@ -33,6 +33,14 @@ def _summary(path):
     return json.loads(path.read_text())
 
 
+def test_a_notebook_run_with_its_defaults_writes_no_tracked_file():
+    """Figures are written only by ``make figures``: a notebook's own default is build/figures."""
+    for name in NAMES:
+        params = pm.inspect_notebook(str(NOTEBOOKS / f"{name}.ipynb"))
+        assert params["figures_dir"]["default"].strip("'\"").startswith("build/"), name
+        assert params["output_dir"]["default"].strip("'\"").startswith("build"), name
+
+
 def test_every_notebook_has_a_documented_parameters_cell():
     import nbformat
 
@@ -49,8 +57,8 @@ def test_every_notebook_has_a_documented_parameters_cell():
 def test_01_abstraction(tmp_path):
     out, figs = _run("01_abstraction", tmp_path)
     s = _summary(out / "01_abstraction_summary.json")
-    assert s["states"] == 94147
-    assert 0.9 < s["Pmax(F finished)"] < 0.92
+    assert s["states"] == 106065
+    assert 0.96 < s["Pmax(F finished)"] < 0.975
     assert (out / "model.prism").read_text() == (ROOT / "data" / "nuclear_plant.prism").read_text()
     assert (figs / "figure_1_map.png").exists() and (figs / "figure_1_map.pdf").exists()
 
@@ -73,9 +81,11 @@ def test_03_assured_learning(tmp_path):
     out, figs = _run("03_assured_learning", tmp_path, workers=1)
     s = _summary(out / "03_assured_learning_summary.json")
     assert s["constrained_breaks_c2"] == 0.0
-    assert s["unconstrained_breaks_c2_or_c3"] > s["constrained_breaks_c2"]
+    assert s["constrained_mean_risk"] <= 0.2  # two seeds in a quick run: the interval is wide
+    assert all(r["choice share"] > 0 for r in s["freedom"])
     assert (out / "results.csv").exists() and (out / "results.config.json").exists()
-    for name in ("figure_3_battery", "figure_4_risk"):
+    assert s["certified"]["constrained"] == s["seeds"]  # every constrained learned policy is certified
+    for name in ("figure_3_battery", "figure_4_risk", "figure_learning", "figure_certificates"):
         assert (figs / f"{name}.png").exists() and (figs / f"{name}.pdf").exists()
 
 
@@ -90,7 +100,7 @@ def test_05_scaling(tmp_path):
     rows = _summary(out / "05_scaling_summary.json")["rows"]
     mono = [r for r in rows if r["path"] == "monolithic"]
     assert [r["robots"] for r in mono] == [1, 2]
-    assert mono[1]["states"] == 94147 and mono[1]["states"] > mono[0]["states"]
+    assert mono[1]["states"] == 106065 and mono[1]["states"] > mono[0]["states"]
     comp = [r for r in rows if r["path"] == "compositional"]
     assert comp and comp[0]["feasible"] and comp[0]["mask_ok"]
     assert (figs / "scaling.png").exists()

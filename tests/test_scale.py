@@ -82,6 +82,7 @@ def _config(tmp_path, name, seeds=(0, 1), episodes=15):
         "epsilon: [0.5, 0.2]\n"
         f"seeds: {list(seeds)}\n"
         f"episodes: {episodes}\n"
+        "greedy_rollouts: 1\n"
     )
     return p
 

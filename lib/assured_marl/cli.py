@@ -212,7 +212,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             return EXIT_INFEASIBLE
     cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate, greedy_rollouts=args.greedy_rollouts)
     try:
-        learning, evaluation = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()))
+        learning, evaluation, tables = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()), keep_tables=True)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -220,9 +220,47 @@ def cmd_learn(args: argparse.Namespace) -> int:
     out = save_results(learning, args.output, conf)
     if len(evaluation):
         save_results(evaluation, Path(args.output).with_name(Path(args.output).stem + "_evaluation.csv"), conf)
+    folder = _save_policies(d, tables, mask, args.output)
+    if folder is not None:
+        print(f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})")
     summary = learning.groupby("condition").agg(c1=("c1_ok", "mean"), c2=("c2_ok", "mean"), c3=("c3_ok", "mean"), battery_min=("battery_min", "mean"), joint_risk=("joint_risk", "mean"))
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
     print(f"wrote {out} ({len(learning)} episodes)")
+    return 0
+
+
+def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | None:
+    """Each condition's and seed's greedy policy, as a mask over the AMDP, in
+    ``<results>.policies/<condition>_seed<k>.json``. Only where the joint model is built (the
+    compositional path has per-robot masks and no joint model)."""
+    from .atomic import replaced_directory, write_json
+    from .certification import greedy_mask, policies_folder
+    from .model import build_amdp
+    from .stage2 import needs_composition
+
+    if needs_composition(d):
+        return None
+    amdp = build_amdp(d)
+    folder = policies_folder(results)
+    with replaced_directory(folder, command="learn", force=True) as tmp:
+        for (condition, seed), q in sorted(tables.items()):
+            write_json(tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None))
+    return folder
+
+
+def cmd_certify(args: argparse.Namespace) -> int:
+    from .certification import certificates_path, certify_results
+
+    d = _domain(args)
+    table = certify_results(d, args.results)
+    out = certificates_path(args.results)
+    from .atomic import write_text
+
+    write_text(out, table.to_csv(index=False, float_format="%.10g"))
+    for cond, g in table.groupby("condition", sort=False):
+        broken = {k: int((~g[k]).sum()) for k in ("C1", "C2", "C3")}
+        print(f"{cond}: {int(g.certified.sum())} of {len(g)} learned policies certified; break C1 {broken['C1']}, C2 {broken['C2']}, C3 {broken['C3']}")
+    print(f"wrote {out}")
     return 0
 
 
@@ -368,6 +406,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
+
+    p = _domain_command(sub, "certify", "check every learned policy of a results CSV with Storm, in the worst case on the AMDP", cmd_certify)
+    p.add_argument("results", help="results CSV written by `assured-marl learn` (its policies are in <results>.policies/)")
 
     p = sub.add_parser("sweep", help="a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, resumable, local or on Dask")
     p.add_argument("config")

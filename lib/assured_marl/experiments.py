@@ -77,7 +77,7 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
     for k in range(n_eval):
         row = run_episode(env, learners, seed=int(eval_seeds[k]), learn=False)
         evals.append({"condition": condition, "seed": seed_index, "episode": k, **row})
-    return rows, evals
+    return rows, evals, [lr.q for lr in learners]
 
 
 def _check_conditions(conditions) -> tuple[str, ...]:
@@ -87,7 +87,7 @@ def _check_conditions(conditions) -> tuple[str, ...]:
     return tuple(conditions)
 
 
-def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dict | str | Path | None = None, *, executor: Executor | None = None, workers: int | None = None, progress: bool = False):
+def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dict | str | Path | None = None, *, executor: Executor | None = None, workers: int | None = None, progress: bool = False, keep_tables: bool = False):
     """Learn under every condition and seed; returns ``(learning, evaluation)`` DataFrames.
 
     Args:
@@ -97,6 +97,8 @@ def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dic
         executor: A ``concurrent.futures`` executor (a Dask client's executor works too);
             default: a local process pool of ``workers`` processes.
         progress: Show a tqdm bar.
+        keep_tables: Also return the learners' Q-tables at the end of learning, as a third
+            value: ``{(condition, seed): [one table per robot]}``.
     """
     d = domain if isinstance(domain, Domain) else load_domain(domain)
     conditions = _check_conditions(cfg.conditions)
@@ -120,8 +122,11 @@ def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dic
     finally:
         if own and executor is not None:
             executor.shutdown()
-    learning = pd.DataFrame([r for rows, _ in results for r in rows])
-    evaluation = pd.DataFrame([r for _, evs in results for r in evs])
+    learning = pd.DataFrame([r for rows, _, _ in results for r in rows])
+    evaluation = pd.DataFrame([r for _, evs, _ in results for r in evs])
+    if keep_tables:
+        tables = {(c, k): q for (_, _, c, k, _), (_, _, q) in zip(tasks, results)}
+        return learning, evaluation, tables
     return learning, evaluation
 
 

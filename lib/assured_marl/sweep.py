@@ -17,6 +17,7 @@ A configuration file::
     seeds: [0, 1, 2]               # root seeds, one cell each
     episodes: 200
     conditions: [constrained, unconstrained]
+    greedy_rollouts: 10            # greedy rollouts after every learning episode
 """
 
 from __future__ import annotations
@@ -53,9 +54,10 @@ class Cell:
     seed: int
     episodes: int
     conditions: tuple[str, ...]
+    greedy_rollouts: int = 10
 
     def key(self) -> dict:
-        return {"domain": self.domain, "bounds": dict(self.bounds), "alpha": self.alpha, "gamma": self.gamma, "epsilon": self.epsilon, "seed": self.seed, "episodes": self.episodes, "conditions": list(self.conditions)}
+        return {"domain": self.domain, "bounds": dict(self.bounds), "alpha": self.alpha, "gamma": self.gamma, "epsilon": self.epsilon, "seed": self.seed, "episodes": self.episodes, "conditions": list(self.conditions), "greedy_rollouts": self.greedy_rollouts}
 
     @property
     def id(self) -> str:
@@ -100,8 +102,11 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise SweepError(f"{src}: episodes: must be a positive integer (got {episodes!r})")
     conditions = tuple(raw.get("conditions", ["constrained", "unconstrained"]))
+    rollouts = raw.get("greedy_rollouts", 10)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 0:
+        raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {rollouts!r})")
     cells = [
-        Cell(d, tuple(sorted((k, float(v)) for k, v in b.items())), float(a), float(g), float(e), int(s), episodes, conditions)
+        Cell(d, tuple(sorted((k, float(v)) for k, v in b.items())), float(a), float(g), float(e), int(s), episodes, conditions, rollouts)
         for d, b, a, g, e, s in itertools.product(domains, bounds, listed("alpha", [0.3], float), listed("gamma", [0.7], float), listed("epsilon", [0.5], float), listed("seeds", [0], int))
     ]
     return {"output": raw.get("output", "build/sweep")}, cells
@@ -119,10 +124,10 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
     from .learning import QConfig
 
     d = _domain(cell)
-    cfg = ExperimentConfig(conditions=cell.conditions, seeds=1, root_seed=cell.seed, q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes), evaluation_episodes=0)
+    cfg = ExperimentConfig(conditions=cell.conditions, seeds=1, root_seed=cell.seed, q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes), evaluation_episodes=0, greedy_rollouts=cell.greedy_rollouts)
     learning, _ = run_experiment(d, cfg, mask if "constrained" in cell.conditions else None, workers=1)
     for k, v in cell.key().items():
-        if k not in ("conditions", "bounds"):
+        if k not in ("conditions", "bounds", "greedy_rollouts"):
             learning[k if k != "seed" else "root_seed"] = v
     for k, v in dict(cell.bounds).items():
         learning[k] = v

@@ -1,0 +1,186 @@
+"""Certify what was learned: a learned greedy policy, checked by Storm on the AMDP.
+
+A greedy joint policy is itself a mask: in each abstract state, each robot may take its greedy
+action. A learner does not see the abstract state but its own observation (room, entry hallway,
+"needs visits" flags, the most idle room needing visits), and an abstract state can come with
+several observations: the most idle room depends on timing, and a robot still travelling has
+not yet made the visit its committed move counts. So a robot's allowed set in an abstract state
+is its greedy action under *every* observation that state can come with, and every action tied
+for the best (ties are broken at random). Storm's worst case over that mask covers everything
+the simulator decides (timing, which robot moves next), so it certifies the learned policy on
+the AMDP: for every seed, which of C1-C3 hold and by how much.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .analysis import clopper_pearson, mean_interval
+from .domain import Domain
+from .env import MaskTable, PatrolEnv
+from .masks import mask_from_json
+from .model import AMDP
+from .verification import worst_case
+
+
+def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tuple]:
+    """Every observation robot ``i`` (from 0) can have when it decides in an abstract state.
+
+    Two things the abstract state does not fix: another robot may still be travelling into its
+    room (its committed visit is not made yet), and which room is most idle depends on timing.
+    Only rooms never visited are sure to be the most idle (they have waited since the start, and
+    ties go to the lowest id); otherwise any room that needs visits may be.
+    """
+    V = domain.visits
+    rooms = domain.room_ids
+    rad = set(domain.radioactive)
+    room = valuation[f"r{i + 1}"]
+    entry = valuation.get(f"e{i + 1}", 0) if room in rad else 0
+    visits = {k: valuation.get(f"v{k}", V) for k in rooms}
+    others = {valuation[f"r{j + 1}"] for j in range(domain.robots) if j != i}
+    unsure = sorted(k for k in others if visits[k] == V)  # the in-flight visit may be the last one
+    maybe_new = {k for k in others if visits[k] == 1}  # the in-flight visit may be the first one
+    never = [k for k in rooms if visits[k] == 0]
+    out = []
+    for flips in product(*[(0, 1)] * len(unsure)):
+        flags = {k: int(visits[k] < V) for k in rooms}
+        for k, f in zip(unsure, flips):
+            flags[k] = max(flags[k], f)
+        needed = [k for k in rooms if flags[k]]
+        if never or maybe_new:
+            first = min(never) if never else None
+            idle = {first} if first is not None else set()
+            idle |= {k for k in maybe_new if first is None or k < first}
+            idle = sorted(k for k in idle if flags[k]) or needed
+        else:
+            idle = needed
+        out += [(room, entry, *(flags[k] for k in rooms), m + 1) for m in idle] or [(room, entry, *(flags[k] for k in rooms), 0)]
+    return out
+
+
+def _greedy_set(q: dict, obs: tuple, allowed: np.ndarray) -> set[int]:
+    values = q.get(obs)
+    if values is None:
+        return set(int(a) for a in allowed)  # never seen: every allowed action ties at 0
+    v = values[allowed]
+    return set(int(a) for a in allowed[v == v.max()])
+
+
+def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dict:
+    """The mask of a greedy joint policy: one Q-table per robot (observation -> values per
+    action), inside ``mask`` if the learners were constrained. Lists every state the policy can
+    reach in the AMDP, in the ``mask.json`` format."""
+    d = amdp.domain
+    env = PatrolEnv(d, MaskTable(d, mask) if mask is not None else None)
+    table = env.mask
+    labels = amdp.choice_labels
+    groups = amdp.row_groups
+    P = amdp.matrix.tocsr()
+    done = amdp.state_mask("done")
+    failed = amdp.state_mask("failed")
+    order = list(amdp.variables)
+    s0 = amdp.initial_state
+    seen, todo, rows = {s0}, deque([s0]), []
+    while todo:
+        s = todo.popleft()
+        if done[s]:
+            continue
+        val = amdp.valuation(s)
+        key = tuple(val[k] for k in env._order) if table is not None else None
+        allowed_labels = []
+        for i in range(d.robots):
+            if table is not None:
+                row = table.table.get(key)
+                candidates = np.array(row.get(i + 1, ()) if row is not None else env._from[val[f"r{i + 1}"]], dtype=np.int64)
+            else:
+                candidates = np.array(env._from[val[f"r{i + 1}"]], dtype=np.int64)
+            if candidates.size == 0:
+                continue
+            chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in observations(d, val, i)))
+            allowed_labels += [f"visit{env.moves[a - 1].stem}_{i + 1}" for a in sorted(chosen)]
+        here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in set(allowed_labels)]
+        rows.append({"state": {k: (bool(val[k]) if k == "failed" else val[k]) for k in order}, "allowed": [labels[c] for c in here]})
+        for c in here:
+            for t in P.indices[P.indptr[c] : P.indptr[c + 1]]:
+                if t not in seen and not failed[t]:
+                    seen.add(int(t))
+                    todo.append(int(t))
+    return {"domain": d.name, "mode": "learned", "states": rows}
+
+
+def certify_mask(amdp: AMDP, data: dict, source: str = "<policy>") -> dict:
+    """Storm's worst case of a learned policy's mask, and which of C1-C3 hold."""
+    worst = worst_case(amdp, mask_from_json(amdp, data, source).allowed)
+    meets = worst.meets(amdp.domain)
+    row = {"P(finished)": worst.finished, "risk": worst.risk}
+    row.update({f"battery_robot_{i + 1}": e for i, e in enumerate(worst.energy_per_run)})
+    row["C1"] = meets["C1"]
+    row["C2"] = all(v for k, v in meets.items() if k.startswith("C2"))
+    row["C3"] = meets["C3"]
+    row["certified"] = all(meets.values())
+    return row
+
+
+def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
+    """The same seed's greedy evaluation in the simulator: 95 % intervals beside Storm's values."""
+    g = evaluation[(evaluation.condition == condition) & (evaluation.seed == seed)]
+    if g.empty:
+        return {}
+    lo, hi = clopper_pearson(int(g.c1_ok.sum()), len(g))
+    r, rlo, rhi = mean_interval(g.joint_risk)
+    return {"simulated episodes": len(g), "simulated P(finished)": g.c1_ok.mean(), "simulated P(finished) 95% low": lo, "simulated P(finished) 95% high": hi, "simulated risk": r, "simulated risk 95% low": rlo, "simulated risk 95% high": rhi}
+
+
+def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Certificates of learned Q-tables straight from :func:`~assured_marl.experiments.run_experiment`
+    (``keep_tables=True``), without files: one row per condition and seed, as in
+    :func:`certify_results`."""
+    rows = []
+    for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
+        data = greedy_mask(amdp, q, mask if condition == "constrained" else None)
+        mc = monte_carlo(evaluation, condition, seed) if evaluation is not None else {}
+        rows.append({"condition": condition, "seed": seed, "states": len(data["states"]), **certify_mask(amdp, data, f"{condition}_seed{seed}"), **mc})
+    return pd.DataFrame(rows)
+
+
+def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
+    """One row per learned policy of a results CSV: Storm's worst case, which of C1-C3 hold, and
+    the Monte Carlo interval of the same seed's greedy evaluation beside it."""
+    import json
+
+    from .masks import MaskError
+    from .model import build_amdp
+
+    folder = policies_folder(results)
+    files = sorted(folder.glob("*_seed*.json")) if folder.is_dir() else []
+    if not files:
+        raise MaskError(f"{folder}: no learned policies (run `assured-marl learn ... -o {results}` first)")
+    amdp = build_amdp(domain)
+    ev_path = Path(results).with_name(Path(results).stem + "_evaluation.csv")
+    evaluation = pd.read_csv(ev_path) if ev_path.exists() else pd.DataFrame(columns=["condition", "seed"])
+    rows = []
+    for f in files:
+        condition, seed = f.stem.rsplit("_seed", 1)
+        try:
+            data = json.loads(f.read_text(encoding="utf-8"))
+        except ValueError as exc:
+            raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
+        rows.append({"condition": condition, "seed": int(seed), "states": len(data.get("states", [])), **certify_mask(amdp, data, str(f)), **monte_carlo(evaluation, condition, int(seed))})
+    order = {"constrained": 0, "unconstrained": 1}
+    return pd.DataFrame(rows).sort_values(["condition", "seed"], key=lambda c: c.map(order) if c.name == "condition" else c).reset_index(drop=True)
+
+
+def policies_folder(results: str | Path) -> Path:
+    """Where ``learn`` writes the learned policies of a results CSV."""
+    results = Path(results)
+    return results.with_name(results.stem + ".policies")
+
+
+def certificates_path(results: str | Path) -> Path:
+    results = Path(results)
+    return results.with_name(results.stem + ".certificates.csv")

@@ -1,0 +1,199 @@
+"""A catalogue of bad inputs and faults, run as a new user would run the commands: each gets a
+one-line error naming the file, field or flag, exit code 1 (2 for infeasible bounds, 130 for an
+interrupt), no traceback, and whatever the user had before is byte-identical afterwards."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from assured_marl.paths import DATA, ROOT
+
+HALLWAYS = str(DATA / "examples" / "two_hallways.yaml")
+PAPER = str(DATA / "nuclear_plant.yaml")
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "assured_marl.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+def _snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _one_line_error(r, *words, code=1):
+    assert r.returncode == code, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def good_result(tmp_path_factory):
+    """A feasible synthesis of the hand-solved example, to be protected."""
+    out = tmp_path_factory.mktemp("good") / "synthesis"
+    r = _cli("synthesise", HALLWAYS, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+# ------------------------------------------------------------------------- output folders
+
+
+def test_synthesise_refuses_a_folder_with_the_users_files(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("my notes")
+    before = _snapshot(out)
+    _one_line_error(_cli("synthesise", HALLWAYS, "-o", out), str(out), "output", "--force")
+    assert _snapshot(out) == before
+
+
+def test_synthesise_refuses_the_current_folder(tmp_path):
+    (tmp_path / "data.csv").write_text("1,2\n")
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("synthesise", HALLWAYS, "-o", ".", cwd=tmp_path), "output")
+    assert _snapshot(tmp_path) == before
+
+
+def test_synthesise_replaces_its_own_result_and_force_replaces_any(tmp_path, good_result):
+    out = tmp_path / "s"
+    assert _cli("synthesise", HALLWAYS, "-o", out).returncode == 0
+    assert _cli("synthesise", HALLWAYS, "-o", out).returncode == 0  # its own: replaced
+    (out / "extra.txt").write_text("x")
+    assert _cli("synthesise", HALLWAYS, "-o", out).returncode == 1
+    assert _cli("synthesise", HALLWAYS, "-o", out, "--force").returncode == 0
+    assert not (out / "extra.txt").exists() and (out / "policy.json").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no stranded temporary folders
+
+
+def test_an_infeasible_run_keeps_the_earlier_result(good_result):
+    before = _snapshot(good_result)
+    r = _cli("synthesise", HALLWAYS, "-o", good_result, "--c3", "0.01")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert _snapshot(good_result) == before
+    report = good_result.with_name(good_result.name + ".infeasible.json")
+    assert json.loads(report.read_text())["status"] == "infeasible"
+
+
+def test_a_killed_synthesis_leaves_the_old_result_whole(tmp_path):
+    out = tmp_path / "s"
+    assert _cli("synthesise", PAPER, "-o", out).returncode == 0
+    before = _snapshot(out)
+    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(4.0)  # mid-synthesis
+    p.kill()
+    p.wait()
+    assert _snapshot(out) == before
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(tmp_path / "s")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err.strip().splitlines() == ["interrupted"]
+    assert not (tmp_path / "s").exists()
+
+
+def test_generate_never_overwrites_a_domain_file(tmp_path):
+    f = tmp_path / "plant.yaml"
+    assert _cli("generate", "--robots", 2, "--rooms", 4, "-o", f).returncode == 0
+    before = f.read_bytes()
+    _one_line_error(_cli("generate", "--robots", 2, "--rooms", 4, "--battery", -5, "-o", f), "--battery", "-5")
+    _one_line_error(_cli("generate", "--robots", 2, "--rooms", 5, "-o", f), str(f), "exists")
+    assert f.read_bytes() == before
+    assert _cli("generate", "--robots", 2, "--rooms", 5, "-o", f, "--force").returncode == 0
+
+
+# ------------------------------------------------------------------------- learn's arguments
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("learn") / "results.csv"
+    r = _cli("learn", PAPER, "--episodes", 2, "--seeds", 1, "--evaluate", 1, "--greedy-rollouts", 1, "--conditions", "unconstrained", "--quiet", "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--episodes", "0"], ["--episodes", "0"]),
+        (["--seeds", "0"], ["--seeds", "0"]),
+        (["--workers", "0"], ["--workers"]),
+        (["--seed", "-1"], ["--seed", "-1"]),
+        (["--conditions", ","], ["--conditions"]),
+        (["--conditions", "safe"], ["conditions", "safe"]),
+        (["--alpha", "0"], ["--alpha", "0"]),
+        (["--alpha", "1.5"], ["--alpha"]),
+        (["--alpha", "nan"], ["--alpha", "nan"]),
+        (["--gamma", "-0.1"], ["--gamma"]),
+        (["--epsilon", "2"], ["--epsilon"]),
+        (["--evaluate", "-3"], ["--evaluate"]),
+        (["--greedy-rollouts", "-1"], ["--greedy-rollouts"]),
+    ],
+)
+def test_learn_refuses_bad_arguments_and_keeps_the_results(results, args, words):
+    before = results.read_bytes()
+    _one_line_error(_cli("learn", PAPER, *args, "--quiet", "-o", results), *words)
+    assert results.read_bytes() == before
+
+
+def test_learn_refuses_a_csv_it_did_not_write(tmp_path):
+    f = tmp_path / "mine.csv"
+    f.write_text("a,b\n1,2\n")
+    _one_line_error(_cli("learn", PAPER, "--episodes", 1, "--seeds", 1, "--conditions", "unconstrained", "--quiet", "-o", f), str(f), "--force")
+    assert f.read_text() == "a,b\n1,2\n"
+
+
+def test_learn_refuses_a_policy_given_as_a_mask(good_result, tmp_path):
+    _one_line_error(_cli("learn", HALLWAYS, "--mask", good_result / "policy.json", "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "policy.json", "not a mask")
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_learn_refuses_a_mask_whose_worst_case_breaks_the_bounds(good_result, tmp_path):
+    data = json.loads((good_result / "mask.json").read_text())
+    for row in data["states"]:  # allow everything: the learner could settle on A/A (risk 0.2 > 0.15)
+        row["allowed"] = ["visit0_1A_1", "visit0_1B_1"] if row["state"]["r1"] == 0 else ["visit1_0A_1", "visit1_0B_1"]
+    bad = tmp_path / "mask.json"
+    bad.write_text(json.dumps(data))
+    _one_line_error(_cli("learn", HALLWAYS, "--mask", bad, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "mask.json", "worst case breaks", "C3")
+
+
+def test_learn_refuses_a_mask_for_another_domain(good_result, tmp_path):
+    _one_line_error(_cli("learn", PAPER, "--mask", good_result / "mask.json", "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "domain")
+
+
+@pytest.mark.parametrize("text,words", [("{not json", ["cannot read mask"]), ("[1, 2]", ["not a mask file"]), ('{"states": [{"state": {}}]}', ["allowed"])])
+def test_learn_refuses_files_that_are_not_masks(tmp_path, text, words):
+    f = tmp_path / "m.json"
+    f.write_text(text)
+    _one_line_error(_cli("learn", HALLWAYS, "--mask", f, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), str(f), *words)
+
+
+def test_synthesise_refuses_a_bad_risk_weight(tmp_path):
+    _one_line_error(_cli("synthesise", HALLWAYS, "--risk-weight", "nan", "-o", tmp_path / "s"), "--risk-weight")
+    assert not (tmp_path / "s").exists()
+
+
+def test_outputs_follow_the_umask(tmp_path, good_result):
+    mode = os.stat(good_result / "policy.json").st_mode & 0o777
+    assert mode == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m

@@ -1,0 +1,83 @@
+"""Learned policies certified by Storm on the AMDP: values worked out by hand, constrained
+learners always certified, a bad table caught."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from assured_marl.certification import certificates_path, certify_mask, certify_tables, greedy_mask, observations, policies_folder
+from assured_marl.env import make_env
+from assured_marl.experiments import ExperimentConfig, run_experiment
+from assured_marl.learning import QConfig, QLearner, run_episode
+from assured_marl.model import build_amdp
+from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
+
+from .conftest import example
+
+
+def test_a_learned_policy_certified_by_hand():
+    d = example("q_two_routes")
+    env = make_env(d)
+    learner = QLearner(env.n_actions, QConfig(), np.random.default_rng(0))
+    for ep in range(400):
+        run_episode(env, [learner], seed=ep)
+    a = build_amdp(d)
+    mask = greedy_mask(a, [learner.q])
+    # Q prefers A both ways (test_learning works the values out): 0 -> 1 -> 0 by A, energy 1 + 1
+    assert [(r["state"]["r1"], r["allowed"]) for r in mask["states"]] == [(0, ["visit0_1A_1"]), (1, ["visit1_0A_1"])]
+    cert = certify_mask(a, mask)
+    assert cert["P(finished)"] == pytest.approx(1.0) and cert["risk"] == 0.0 and cert["battery_robot_1"] == pytest.approx(2.0)
+    assert cert["certified"]
+
+
+def test_a_bad_table_is_caught():
+    # two_hallways: a table that prefers hallway A both ways settles on A/A, risk 0.2 > 0.15
+    d = example("two_hallways")
+    a = build_amdp(d)
+    env = make_env(d)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    q = {}
+    for obs in observations(d, {"r1": 0, "v0": 0, "v1": 0, "e1": 0}, 0):
+        q[obs] = np.zeros(env.n_actions)
+        q[obs][k["0_1A"]] = 1.0
+    for e in (1, 2):
+        for obs in observations(d, {"r1": 1, "v0": 0, "v1": 1, "e1": e}, 0):
+            q[obs] = np.zeros(env.n_actions)
+            q[obs][k["1_0A"]] = 1.0
+    cert = certify_mask(a, greedy_mask(a, [q]))
+    assert cert["risk"] == pytest.approx(0.2) and cert["P(finished)"] == pytest.approx(0.8)
+    assert not cert["C3"] and cert["C1"] and not cert["certified"]
+
+
+def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json):
+    cfg = ExperimentConfig(conditions=("constrained",), seeds=2, q=QConfig(episodes=5), evaluation_episodes=4, greedy_rollouts=1)
+    learning, evaluation, tables = run_experiment(PAPER_DOMAIN, cfg, paper_mask_json, workers=1, keep_tables=True)
+    certs = certify_tables(paper_amdp, tables, paper_mask_json, evaluation)
+    assert len(certs) == 2 and certs.certified.all()  # inside a verified mask, whatever was learned
+    assert (certs["P(finished)"] >= 0.8).all() and (certs["risk"] <= 0.2 + 1e-9).all()
+    assert {"simulated P(finished) 95% low", "simulated P(finished) 95% high"} <= set(certs.columns)
+
+
+def test_cli_learn_then_certify(tmp_path):
+    out = tmp_path / "results.csv"
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "learn", str(DATA / "nuclear_plant.yaml"), "--episodes", "3", "--seeds", "2", "--evaluate", "4", "--greedy-rollouts", "1", "--quiet", "-o", str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    files = sorted(p.name for p in policies_folder(out).glob("*_seed*.json"))
+    assert files == ["constrained_seed0.json", "constrained_seed1.json", "unconstrained_seed0.json", "unconstrained_seed1.json"]
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "certify", str(DATA / "nuclear_plant.yaml"), str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    table = pd.read_csv(certificates_path(out))
+    assert len(table) == 4 and table[table.condition == "constrained"].certified.all()
+    # verify --mask takes the same files unchanged
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+
+
+def test_certify_without_policies_is_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "certify", str(DATA / "nuclear_plant.yaml"), str(tmp_path / "none.csv")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no learned policies" in r.stderr
