@@ -139,3 +139,26 @@ def test_overridden_bounds_are_validated(paper_domain):
     with pytest.raises(DomainError, match=r"constraints.c3_risk: must be a probability in \[0, 1\] \(got -0.1\)"):
         paper_domain.with_constraints(c3=-0.1)
     assert paper_domain.with_constraints(c1=0.9).constraints.c1_finished == 0.9
+
+
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda r: r.update(batery=5), "t.yaml: batery: unknown key"),
+        (lambda r: r["simulator"].update(speeed=1.0), "t.yaml: simulator.speeed: unknown key"),
+        (lambda r: r.update(simulator=[1, 2]), "t.yaml: simulator: expected a mapping (got [1, 2])"),
+        (lambda r: r["rooms"][0].update(radioactive="no"), "t.yaml: rooms[0].radioactive: must be true or false (got 'no')"),
+        (lambda r: r["routes"][1].update(lenght=3), "t.yaml: routes[1].lenght: unknown key"),
+        (lambda r: r["rooms"][4]["exposure"][0].update(tme=3), "t.yaml: rooms[4].exposure[0].tme: unknown key"),
+        (lambda r: r["constraints"].update(c4=0.1), "t.yaml: constraints.c4: unknown key"),
+    ],
+)
+def test_unknown_keys_and_string_booleans_are_errors(paper_raw, edit, message):
+    from assured_marl.domain import DomainError
+
+    from .conftest import domain_from
+
+    edit(paper_raw)
+    with pytest.raises(DomainError) as ei:
+        domain_from(paper_raw)
+    assert str(ei.value).startswith(message)

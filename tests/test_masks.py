@@ -124,3 +124,11 @@ def test_refinement_never_removes_a_states_last_action():
     mask = refine(a, Mask(np.ones(a.model.nr_choices, dtype=bool), "all"), keep=plan)
     assert all(mask.worst.meets(a.domain).values())
     assert mask.worst.risk == pytest.approx(0.1) and mask.worst.energy_per_run == [4.0]
+
+
+def test_files_carry_prism_types():
+    a = build_amdp(example("two_hallways"))  # damage makes failed a variable Storm keeps
+    st = run_stage2(a, compare_with_storm=False)
+    row = mask_to_json(a, st.mask)["states"][0]["state"]
+    assert row["failed"] is False  # PRISM's bool, not 0
+    assert all(type(v) is int for k, v in row.items() if k != "failed")

@@ -2,12 +2,46 @@
 
 The three stages of Riley et al. (ICAART 2021):
 
-1. :func:`build_amdp` turns a :class:`Domain` into an abstract MDP (PRISM text, built by Storm);
-2. :func:`synthesise` finds a policy meeting C1 to C3 and :func:`derive_mask` a verified mask;
-3. :func:`make_env` and :func:`learn` run independent Q-learners inside that mask.
+1. :func:`load_domain` reads a domain file and :func:`build_amdp` turns it into an abstract MDP
+   (PRISM text, built by Storm);
+2. :func:`run_stage2` synthesises a policy meeting C1 to C3 (:func:`synthesise`) and grows a
+   verified mask (:func:`derive_mask`) that Storm checks in the worst case;
+3. :func:`make_env` is the patrol simulator (a PettingZoo ``ParallelEnv``) and
+   :func:`run_experiment` runs independent Q-learners inside the mask; :func:`claims` measures
+   the paper's claims and :func:`certify_tables` checks what was learned with Storm.
+
+Names from stage 3 are imported when first used, so that ``import assured_marl`` needs neither
+PettingZoo nor Gymnasium.
 """
+
+from importlib import import_module
 
 from .domain import Domain, DomainError, load_domain
 from .model import AMDP, CheckError, build_amdp
 
-__all__ = ["AMDP", "CheckError", "Domain", "DomainError", "build_amdp", "load_domain"]
+_LAZY = {
+    "synthesise": ".synthesis",
+    "SynthesisConfig": ".synthesis",
+    "run_stage2": ".stage2",
+    "derive_mask": ".masks",
+    "worst_case": ".verification",
+    "make_env": ".env",
+    "PatrolEnv": ".env",
+    "RewardConfig": ".env",
+    "QConfig": ".learning",
+    "ExperimentConfig": ".experiments",
+    "run_experiment": ".experiments",
+    "claims": ".analysis",
+    "mask_freedom_in_simulator": ".analysis",
+    "certify_tables": ".certification",
+}
+
+__all__ = ["AMDP", "CheckError", "Domain", "DomainError", "build_amdp", "load_domain", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'assured_marl' has no attribute {name!r}")

@@ -83,7 +83,6 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
     P = amdp.matrix.tocsr()
     done = amdp.state_mask("done")
     failed = amdp.state_mask("failed")
-    order = list(amdp.variables)
     s0 = amdp.initial_state
     seen, todo, rows = {s0}, deque([s0]), []
     while todo:
@@ -104,7 +103,7 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
             chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in observations(d, val, i)))
             allowed_labels += [f"visit{env.moves[a - 1].stem}_{i + 1}" for a in sorted(chosen)]
         here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in set(allowed_labels)]
-        rows.append({"state": {k: (bool(val[k]) if k == "failed" else val[k]) for k in order}, "allowed": [labels[c] for c in here]})
+        rows.append({"state": amdp.prism_valuation(s), "allowed": [labels[c] for c in here]})
         for c in here:
             for t in P.indices[P.indptr[c] : P.indptr[c + 1]]:
                 if t not in seen and not failed[t]:

@@ -337,10 +337,50 @@ def load_domain(path: str | Path) -> Domain:
     return parse_domain(raw, src)
 
 
+KEYS = {
+    "": ("name", "rooms", "routes", "robots", "mission", "faults", "constraints", "simulator"),
+    "rooms": ("id", "name", "x", "y", "radioactive", "exposure"),
+    "exposure": ("entry", "exit", "time", "risk"),
+    "routes": ("from", "to", "via", "length", "energy"),
+    "robots": ("count", "start", "battery"),
+    "mission": ("visits",),
+    "faults": ("navigation_per_metre", "damage_per_risk"),
+    "constraints": ("c1_finished", "c2_battery", "c3_risk"),
+    "simulator": tuple(Simulator.__dataclass_fields__),
+}
+"""The keys each part of a domain file takes; any other key is an error (a misspelling is never
+silently ignored)."""
+
+
+def _check_keys(src: str, raw: dict) -> None:
+    def known(mapping, part: str, where: str) -> None:
+        if not isinstance(mapping, dict):
+            return  # the field's own check names what is wrong with it
+        for key in mapping:
+            if key not in KEYS[part]:
+                _fail(src, f"{where}.{key}" if where else str(key), f"unknown key (use {', '.join(KEYS[part])})", key)
+
+    known(raw, "", "")
+    for part in ("robots", "mission", "faults", "constraints", "simulator"):
+        if part in raw:
+            if part == "simulator" and raw[part] is not None and not isinstance(raw[part], dict):
+                _fail(src, "simulator", "expected a mapping", raw[part])
+            known(raw[part], part, part)
+    for part in ("rooms", "routes"):
+        for i, item in enumerate(raw.get(part) or [] if isinstance(raw.get(part), list) else []):
+            known(item, part, f"{part}[{i}]")
+            if part == "rooms" and isinstance(item, dict):
+                if "radioactive" in item and not isinstance(item["radioactive"], bool):
+                    _fail(src, f"rooms[{i}].radioactive", "must be true or false", item["radioactive"])
+                for j, e in enumerate(item.get("exposure") or [] if isinstance(item.get("exposure"), list) else []):
+                    known(e, "exposure", f"rooms[{i}].exposure[{j}]")
+
+
 def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
     """Validate a domain given as plain data (what ``yaml.safe_load`` returns)."""
     if not isinstance(raw, dict):
         _fail(src, "<top>", "expected a mapping", type(raw).__name__)
+    _check_keys(src, raw)
     name = _ident(src, "name", _get(src, raw, "name", ""))
 
     rooms: list[Room] = []

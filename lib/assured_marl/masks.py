@@ -239,7 +239,12 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     W = np.vstack([_plan_per_run(amdp, plan, c, nxt) for c in costs])  # plan's totals to the end
     s0 = amdp.initial_state
     if np.any(W[:, s0] > bounds + 1e-9):
-        raise MaskError(f"plan: its failure-free run breaks a bound ({W[:, s0].round(4).tolist()} > {bounds.tolist()})")
+        # The plan meets the bounds in expectation but its failure-free run does not (a tight
+        # risk share on a sub-model of the compositional path): no run certificate, so the mask
+        # is the plan alone, which Storm still checks.
+        admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
+        admitted[plan[plan >= 0]] = True
+        return admitted | done[amdp.choice_state]
     togo = visits_to_go(amdp)
     total = max(int(togo[s0]), 1)
     share = (1.0 - togo / total) ** spread if spread > 0 else np.ones(len(togo))
@@ -364,7 +369,7 @@ def mask_to_json(amdp: AMDP, mask: Mask) -> dict:
         if done[s]:
             continue
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
-        rows.append({"state": amdp.valuation(int(s)), "allowed": [labels[c] for c in range(lo, hi) if mask.allowed[c]]})
+        rows.append({"state": amdp.prism_valuation(int(s)), "allowed": [labels[c] for c in range(lo, hi) if mask.allowed[c]]})
     return {"domain": amdp.domain.name, "mode": mask.mode, "states": rows}
 
 

@@ -173,8 +173,17 @@ class AMDP:
         return {k: cols[k] for k in sorted(cols) if k in present}
 
     def valuation(self, s: int) -> dict[str, int]:
-        """The PRISM variables of state ``s``."""
+        """The PRISM variables of state ``s`` (booleans as 0/1, for lookups)."""
         return {k: int(col[s]) for k, col in self.variables.items()}
+
+    @cached_property
+    def boolean_variables(self) -> frozenset[str]:
+        return frozenset(v.name for m in self.program.modules for v in m.boolean_variables)
+
+    def prism_valuation(self, s: int) -> dict[str, int | bool]:
+        """The PRISM variables of state ``s`` with PRISM's own types, as files carry them:
+        booleans as ``true``/``false``, so a tool matching the model's valuations finds them."""
+        return {k: (bool(v) if k in self.boolean_variables else v) for k, v in self.valuation(s).items()}
 
     @cached_property
     def valuations(self) -> list[dict[str, int]]:

@@ -36,7 +36,7 @@ def _component_json(amdp: AMDP, probs: np.ndarray) -> list[dict]:
         if done[s]:
             continue
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
-        rows.append({"state": amdp.valuation(int(s)), "actions": {labels[c]: float(probs[c]) for c in range(lo, hi) if probs[c] > 1e-12}})
+        rows.append({"state": amdp.prism_valuation(int(s)), "actions": {labels[c]: float(probs[c]) for c in range(lo, hi) if probs[c] > 1e-12}})
     return rows
 
 
