@@ -133,17 +133,20 @@ def figure_certificates(certificates: pd.DataFrame, domain: Domain, ax=None):
         _, ax = plt.subplots(figsize=(5.5, 3.6))
     for cond, g in certificates.groupby("condition", sort=False):
         colour = COLOURS.get(cond)
-        risk = np.minimum(g["risk"].to_numpy(dtype=float), 1.0)  # an unbounded worst case is drawn at 1
+        risk = np.minimum(g["risk"].to_numpy(dtype=float), 1.0)  # a larger worst case is drawn at 1
         ok = g["C2"].to_numpy(dtype=bool)
-        ax.scatter(risk[ok], g["P(finished)"][ok], color=colour, s=22, label=f"{cond} ({int(g.certified.sum())} of {len(g)} certified)")
-        ax.scatter(risk[~ok], g["P(finished)"][~ok], facecolor="none", edgecolor=colour, s=22, label=f"{cond}, breaks C2")
+        p = g["P(finished)"].to_numpy(dtype=float)
+        if ok.any():
+            ax.scatter(risk[ok], p[ok], color=colour, s=22, label=f"{cond}: {int(g.certified.sum())} of {len(g)} certified")
+        if (~ok).any():
+            ax.scatter(risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=f"{cond}: {int((~ok).sum())} break C2" + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified"))
     ax.axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label=f"C1 bound {domain.constraints.c1_finished:g}")
     ax.axvline(domain.constraints.c3_risk, color="k", linestyle="--", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
-    ax.set_xlabel("worst-case joint risk (Storm; 1 = unbounded)")
+    ax.set_xlabel("worst-case joint risk (Storm; values over 1 drawn at 1)")
     ax.set_ylabel("worst-case P(finished) (Storm)")
     ax.set_xlim(0, 1.05)
     ax.set_ylim(-0.03, 1.03)
-    ax.legend(fontsize=6, loc="lower left")
+    ax.legend(fontsize=6, loc="center right")
     ax.set_title("Certificates of the learned greedy policies")
     return ax
 
