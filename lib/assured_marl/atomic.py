@@ -30,7 +30,18 @@ def write_text(path: str | Path, text: str) -> Path:
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON, atomically."""
+    """Write ``obj`` as JSON, atomically: indented, except that a long list of records under a
+    top-level key (a policy's or mask's ``states``) gets one record per line, which reads as
+    well and writes several times faster."""
+    if isinstance(obj, dict) and any(isinstance(v, list) and len(v) > 50 for v in obj.values()):
+        parts = []
+        for k, v in obj.items():
+            if isinstance(v, list) and len(v) > 50:
+                body = "[\n" + ",\n".join("    " + json.dumps(x) for x in v) + "\n  ]"
+            else:
+                body = json.dumps(v)
+            parts.append(f"  {json.dumps(k)}: {body}")
+        return write_text(path, "{\n" + ",\n".join(parts) + "\n}\n")
     return write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 

@@ -146,7 +146,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
         return cmd_compose(args, d)
     amdp = build_amdp(d)
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
-    st = run_stage2(amdp, d, cfg, mask_mode=args.mask)
+    st = run_stage2(amdp, d, cfg, mask_mode=args.mask, compare_with_storm=args.storm_multi)
     syn = st.synthesis
     report = st.write(amdp, args.output, force=args.force)
     if not syn.feasible:
@@ -159,7 +159,8 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
             print("no deterministic plan found that meets every bound")
             return EXIT_INFEASIBLE
         print(f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}")
-    print(f"policy: {len(syn.components)} plan(s) mixed at the start; energy {syn.verified.energy:.6g} (Storm multi: {syn.storm_multi})")
+    check = f"Storm's multi(...): {syn.storm_multi:.6g}" if syn.storm_multi is not None else "--storm-multi also asks Storm's multi(...)"
+    print(f"policy: {len(syn.components)} plan(s) mixed at the start, P(finished) of each {[round(c.values.finished, 4) for c in syn.components]}; energy {syn.verified.energy:.6g} ({check})")
     _print_table(st.table())
     if st.mask:
         f = st.mask.freedom
@@ -384,6 +385,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")
     p.add_argument("--check-monolithic", action="store_true", help="with --compositional: also check the composed plans on the joint model")
     p.add_argument("--force", action="store_true", help="replace the output folder even if it holds files this command did not write")
+    p.add_argument("--storm-multi", action="store_true", help="also ask Storm's numerical multi(...) for the optimum, as a cross-check of the relaxation")
 
     p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")

@@ -137,11 +137,13 @@ class AMDP:
 
     @cached_property
     def choice_labels(self) -> list[str]:
+        """The action label of each choice ("" for the unlabelled self-loops of done states),
+        read label by label: one BitVector per label is far faster than a query per choice."""
         lab = self.model.choice_labeling
-        out = []
-        for c in range(self.model.nr_choices):
-            ls = lab.get_labels_of_choice(c)
-            out.append(next(iter(ls)) if ls else "")
+        out = [""] * self.model.nr_choices
+        for name in lab.get_labels():
+            for c in lab.get_choices(name):
+                out[c] = name
         return out
 
     def state_mask(self, label: str) -> np.ndarray:
