@@ -13,19 +13,15 @@ import pytest
 from assured_marl.certification import certificates_path, certify_mask, certify_tables, greedy_mask, observations, policies_folder
 from assured_marl.env import make_env
 from assured_marl.experiments import ExperimentConfig, run_experiment
-from assured_marl.learning import QConfig, QLearner, run_episode
+from assured_marl.learning import QConfig
 from assured_marl.model import build_amdp
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
-from .conftest import example
+from .conftest import example, trained_on_two_routes
 
 
 def test_a_learned_policy_certified_by_hand():
-    d = example("q_two_routes")
-    env = make_env(d)
-    learner = QLearner(env.n_actions, QConfig(), np.random.default_rng(0))
-    for ep in range(400):
-        run_episode(env, [learner], seed=ep)
+    d, _, learner = trained_on_two_routes()
     a = build_amdp(d)
     mask = greedy_mask(a, [learner.q])
     # Q prefers A both ways (test_learning works the values out): 0 -> 1 -> 0 by A, energy 1 + 1

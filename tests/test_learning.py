@@ -17,15 +17,11 @@ from assured_marl.experiments import ExperimentConfig, run_experiment, save_resu
 from assured_marl.learning import QConfig, QLearner, run_episode
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
-from .conftest import example
+from .conftest import example, trained_on_two_routes
 
 
 def test_q_values_converge_to_hand_computed_values():
-    d = example("q_two_routes")
-    env = make_env(d)
-    learner = QLearner(env.n_actions, QConfig(), np.random.default_rng(0))
-    for ep in range(400):
-        run_episode(env, [learner], seed=ep)
+    _, env, learner = trained_on_two_routes()
     k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
     start, room1 = (0, 0, 1, 1, 1), (1, 0, 1, 0, 1)
     back_a, back_b = 1.25, 1.0

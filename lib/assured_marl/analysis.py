@@ -75,7 +75,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "episodes with risk over C3": float((~g.c3_ok).mean()),
                 "(a/b) breaks C2 or risk over C3": float((~g.c2_ok | ~g.c3_ok).mean()),
                 f"(c) first episode, greedy finish >= {c.c1_finished:g} for {run}": first_consistent_episode(greedy, c.c1_finished, run),
-                f"(c) the same, finishing within C2": first_consistent_episode(per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run) if "greedy_finished_c2" in g else None,
+                "(c) the same, finishing within C2": first_consistent_episode(per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run) if "greedy_finished_c2" in g else None,
                 f"(d) greedy return, first {window}": float(first_w.mean()),
                 f"(d) greedy return, last {window}": float(last_w.mean()),
                 "(d) gain": gain,
