@@ -224,7 +224,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     folder = _save_policies(d, tables, mask, args.output)
     if folder is not None:
         print(f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})")
-    summary = learning.groupby("condition").agg(c1=("c1_ok", "mean"), c2=("c2_ok", "mean"), c3=("c3_ok", "mean"), battery_min=("battery_min", "mean"), joint_risk=("joint_risk", "mean"))
+    learning["risk_over_c3"] = ~learning.c3_ok
+    summary = learning.groupby("condition").agg(finished=("c1_ok", "mean"), kept_c2=("c2_ok", "mean"), mean_joint_risk=("joint_risk", "mean"), episodes_risk_over_c3=("risk_over_c3", "mean"), greedy_finished=("greedy_finished", "mean"), battery_min=("battery_min", "mean"))
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
