@@ -197,3 +197,59 @@ def _umask() -> int:
     m = os.umask(0)
     os.umask(m)
     return m
+
+
+# ------------------------------------------------------------------------- domain files
+
+_PAPER_TEXT = (DATA / "nuclear_plant.yaml").read_text()
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        (_PAPER_TEXT.replace("mission:\n  visits: 3", "mission:\n  visits: 3\n  visits: 2"), ["duplicate key 'visits'", "line"]),
+        (_PAPER_TEXT.replace("navigation_per_metre: 0.00005", "navigation_per_metre: 1e-400"), ["rounds to 0", "1e-400"]),
+        (_PAPER_TEXT.replace("battery: 60.0", "battery: 1e999"), ["robots.battery", "finite"]),
+        (_PAPER_TEXT.replace("radioactive: true", 'radioactive: "no"'), ["rooms[4].radioactive", "true or false"]),
+        (_PAPER_TEXT.replace("simulator:", "simulatr:"), ["simulatr", "unknown key"]),
+        ("x: &a [1]\n" + "".join(f"k{i}: *a\n" for i in range(101)), ["more than 100 aliases"]),
+        (_PAPER_TEXT.replace("name: nuclear_plant", "name: " + "n-" * 2500), ["name", "identifier"]),
+    ],
+)
+def test_bad_domain_files_are_one_line(tmp_path, text, words):
+    f = tmp_path / "d.yaml"
+    f.write_text(text)
+    line = _one_line_error(_cli("check", f, 'Pmax=? [F "finished"]'), str(f), *words)
+    assert len(line) < 400  # a long bad value is quoted short
+
+
+def test_non_utf8_domain_file_is_one_line(tmp_path):
+    f = tmp_path / "d.yaml"
+    f.write_bytes(b"name: plant\xff\xfe\n")
+    _one_line_error(_cli("check", f, 'Pmax=? [F "finished"]'), str(f), "not UTF-8")
+
+
+def test_scientific_notation_is_a_number(tmp_path):
+    from assured_marl.domain import load_domain
+
+    f = tmp_path / "d.yaml"
+    f.write_text(_PAPER_TEXT.replace("navigation_per_metre: 0.00005", "navigation_per_metre: 5e-5"))
+    assert load_domain(f).navigation_fault_per_metre == 5e-5
+
+
+def test_sigterm_to_learn_stops_its_workers(tmp_path):
+    import psutil
+
+    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "learn", PAPER, "--conditions", "unconstrained", "--episodes", "200", "--seeds", "4", "--workers", "2", "--quiet", "-o", str(tmp_path / "r.csv")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = psutil.Process(p.pid)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(proc.children(recursive=True)) < 2:
+        time.sleep(0.2)
+    workers = proc.children(recursive=True)
+    assert workers, "no worker started"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err.strip().splitlines() == ["interrupted"]
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+    assert not (tmp_path / "r.csv").exists()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -225,7 +226,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if folder is not None:
         print(f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})")
     learning["risk_over_c3"] = ~learning.c3_ok
-    summary = learning.groupby("condition").agg(finished=("c1_ok", "mean"), kept_c2=("c2_ok", "mean"), mean_joint_risk=("joint_risk", "mean"), episodes_risk_over_c3=("risk_over_c3", "mean"), greedy_finished=("greedy_finished", "mean"), battery_min=("battery_min", "mean"))
+    columns = {"finished": ("c1_ok", "mean"), "kept_c2": ("c2_ok", "mean"), "mean_joint_risk": ("joint_risk", "mean"), "episodes_risk_over_c3": ("risk_over_c3", "mean"), "battery_min": ("battery_min", "mean")}
+    if "greedy_finished" in learning:
+        columns["greedy_finished"] = ("greedy_finished", "mean")
+    summary = learning.groupby("condition").agg(**columns)
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
@@ -432,6 +436,11 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _terminate(signum, frame):
+    """SIGTERM ends a run as Ctrl-C does: workers stopped, no output half-written."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     from .atomic import OutputError
     from .masks import MaskError
@@ -440,6 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     from .synthesis import SynthesisError
 
     args = parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     if args.command == "verify" and not (args.policy or args.mask):
         print("error: verify: give a policy.json or --mask mask.json", file=sys.stderr)
         return EXIT_USAGE

@@ -261,7 +261,9 @@ def exact(x: float) -> Fraction:
 
 
 def _fail(src: str, fld: str, msg: str, value: Any) -> None:
-    raise DomainError(f"{src}: {fld}: {msg} (got {value!r})")
+    shown = repr(value)
+    shown = shown if len(shown) <= 100 else shown[:97] + "..."  # a bad value is quoted short
+    raise DomainError(f"{src}: {fld}: {msg} (got {shown})")
 
 
 def _get(src: str, mapping: Any, key: str, prefix: str) -> Any:
@@ -316,8 +318,56 @@ def _list(src: str, fld: str, value: Any) -> list:
 # --------------------------------------------------------------------------- loading
 
 
+MAX_ALIASES = 100
+"""Aliases a domain file may use: enough for any real map, too few for an alias bomb."""
+
+_FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+class _Refused(yaml.constructor.ConstructorError):
+    """What :class:`_DomainLoader` refuses, with a message of its own."""
+
+
+class _DomainLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses duplicate keys and alias bombs, reads ``1e-10`` as a
+    number (YAML 1.1 wants a dot), and refuses a number that rounds to 0 or to infinity."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._aliases = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_ALIASES:
+                raise _Refused(None, None, f"more than {MAX_ALIASES} aliases", self.peek_event().start_mark)
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise _Refused(None, None, f"duplicate key {str(key)[:100]!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _construct_number(loader, node):
+    text = loader.construct_scalar(node)
+    value = float(text.replace("_", ""))
+    if value == 0.0 and any(c in "123456789" for c in text.split("e")[0].split("E")[0]):
+        raise _Refused(None, None, f"number rounds to 0 (got {text[:100]!r})", node.start_mark)
+    return value
+
+
+_DomainLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
+_DomainLoader.add_constructor("tag:yaml.org,2002:float", _construct_number)
+
+
 def load_domain(path: str | Path) -> Domain:
-    """Read and validate a domain YAML file (``yaml.safe_load``).
+    """Read and validate a domain YAML file (``yaml.safe_load`` rules, made stricter by
+    :class:`_DomainLoader`).
 
     Raises:
         DomainError: One line naming the file, the field and the bad value.
@@ -328,12 +378,15 @@ def load_domain(path: str | Path) -> Domain:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise DomainError(f"{src}: cannot read file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise DomainError(f"{src}: byte {exc.start}: not UTF-8 text (got {exc.object[exc.start : exc.start + 4]!r})") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_DomainLoader)  # noqa: S506  a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "?"
-        raise DomainError(f"{src}: {where}: not valid YAML") from None
+        problem = getattr(exc, "problem", None)
+        raise DomainError(f"{src}: {where}: {problem if isinstance(exc, _Refused) and problem else 'not valid YAML'}") from None
     return parse_domain(raw, src)
 
 

@@ -119,7 +119,11 @@ def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dic
         else:
             futures = [executor.submit(_run_one, *t) for t in tasks]
             results = [f.result() for f in _progress(futures, progress)]
-    finally:
+    except BaseException:
+        if own and executor is not None:
+            stop_workers(executor)  # an interrupt or a kill leaves no worker behind
+        raise
+    else:
         if own and executor is not None:
             executor.shutdown()
     learning = pd.DataFrame([r for rows, _, _ in results for r in rows])
@@ -128,6 +132,16 @@ def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dic
         tables = {(c, k): q for (_, _, c, k, _), (_, _, q) in zip(tasks, results)}
         return learning, evaluation, tables
     return learning, evaluation
+
+
+def stop_workers(executor: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the pool's processes now, not when they finish."""
+    processes = list(getattr(executor, "_processes", {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        p.terminate()
+    for p in processes:
+        p.join(timeout=5)
 
 
 def _progress(futures, show: bool):
