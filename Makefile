@@ -25,7 +25,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $@
 
-test: $(STAMP) ## run the test suite (notebooks included, with quick=True)
+test: $(STAMP) ## lint, check formatting, and run the test suite (notebooks included, with quick=True)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest
 
 figures: $(EXECUTED) ## run every notebook with the paper's parameters and write figures/

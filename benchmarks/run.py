@@ -20,7 +20,6 @@ import time
 
 import numpy as np
 import pandas as pd
-
 from assured_marl.paths import BUILD, DATA, PAPER_DOMAIN
 
 
@@ -44,7 +43,6 @@ def _in_fresh_process(fn, *args):
 def bench_stage2(repeats: int = 3) -> list[dict]:
     """Ours (build + stage 2) against Storm (parse + build + multi) on data/nuclear_plant.prism."""
     import stormpy
-
     from assured_marl.abstraction import multi_objective_query
     from assured_marl.domain import load_domain
     from assured_marl.model import build_amdp, storm_environment

@@ -6,7 +6,6 @@ import copy
 
 import pytest
 import yaml
-
 from assured_marl.domain import load_domain, parse_domain
 from assured_marl.model import build_amdp
 from assured_marl.paths import DATA, PAPER_DOMAIN
@@ -57,7 +56,6 @@ def trained_on_two_routes(episodes: int = 400):
     """``(domain, env, learner)``: one Q-learner trained on the hand-solved q_two_routes example,
     whose Q-values and greedy policy the tests work out by hand."""
     import numpy as np
-
     from assured_marl.env import make_env
     from assured_marl.learning import QConfig, QLearner, run_episode
 

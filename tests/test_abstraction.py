@@ -7,11 +7,10 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-
 from assured_marl.abstraction import multi_objective_query, to_prism
 from assured_marl.model import CheckError, build_amdp
 from assured_marl.paths import DATA, ROOT
+from hypothesis import HealthCheck, given, settings
 
 from .conftest import example
 from .reference import reachable_states

@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from assured_marl.paths import DATA, ROOT
 
 HALLWAYS = str(DATA / "examples" / "two_hallways.yaml")
@@ -240,7 +239,13 @@ def test_scientific_notation_is_a_number(tmp_path):
 def test_sigterm_to_learn_stops_its_workers(tmp_path):
     import psutil
 
-    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "learn", PAPER, "--conditions", "unconstrained", "--episodes", "200", "--seeds", "4", "--workers", "2", "--quiet", "-o", str(tmp_path / "r.csv")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "assured_marl.cli", "learn", PAPER, "--conditions", "unconstrained", "--episodes", "200", "--seeds", "4", "--workers", "2", "--quiet", "-o", str(tmp_path / "r.csv")],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     proc = psutil.Process(p.pid)
     deadline = time.time() + 60
     while time.time() < deadline and len(proc.children(recursive=True)) < 2:
@@ -253,3 +258,9 @@ def test_sigterm_to_learn_stops_its_workers(tmp_path):
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_verify_checks_a_policy_and_a_mask_given_together(good_result):
+    r = _cli("verify", HALLWAYS, good_result / "policy.json", "--mask", good_result / "mask.json")
+    assert r.returncode == 0, r.stderr
+    assert f"policy {good_result / 'policy.json'}" in r.stdout and f"worst case of mask {good_result / 'mask.json'}" in r.stdout

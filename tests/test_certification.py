@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-
 from assured_marl.certification import certificates_path, certify_mask, certify_tables, greedy_mask, observations, policies_folder
 from assured_marl.env import make_env
 from assured_marl.experiments import ExperimentConfig, run_experiment
@@ -61,7 +60,29 @@ def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json)
 
 def test_cli_learn_then_certify(tmp_path):
     out = tmp_path / "results.csv"
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "learn", str(DATA / "nuclear_plant.yaml"), "--episodes", "3", "--seeds", "2", "--evaluate", "4", "--greedy-rollouts", "1", "--quiet", "-o", str(out)], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "learn",
+            str(DATA / "nuclear_plant.yaml"),
+            "--episodes",
+            "3",
+            "--seeds",
+            "2",
+            "--evaluate",
+            "4",
+            "--greedy-rollouts",
+            "1",
+            "--quiet",
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr
     files = sorted(p.name for p in policies_folder(out).glob("*_seed*.json"))
     assert files == ["constrained_seed0.json", "constrained_seed1.json", "unconstrained_seed0.json", "unconstrained_seed1.json"]
@@ -70,7 +91,9 @@ def test_cli_learn_then_certify(tmp_path):
     table = pd.read_csv(certificates_path(out))
     assert len(table) == 4 and table[table.condition == "constrained"].certified.all()
     # verify --mask takes the same files unchanged
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")], capture_output=True, text=True, cwd=ROOT
+    )
     assert r.returncode == 0, r.stderr
 
 

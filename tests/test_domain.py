@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from assured_marl.domain import DomainError, load_domain
 
 from .conftest import domain_from
@@ -110,7 +109,7 @@ def test_room_name_that_would_break_prism(paper_raw):
 
 def test_hallway_name_that_would_break_prism(paper_raw):
     paper_raw["routes"][0]["via"] = "C] true -> (r1'=9); //"
-    _err(paper_raw, "t.yaml: routes[0].via: must be an identifier (a letter, then letters or digits) (got \"C] true -> (r1'=9); //\")")
+    _err(paper_raw, 't.yaml: routes[0].via: must be an identifier (a letter, then letters or digits) (got "C] true -> (r1\'=9); //")')
 
 
 def test_missing_exposure_pair(paper_raw):

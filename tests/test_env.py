@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from assured_marl.analysis import clopper_pearson
+from assured_marl.env import draw_move, make_env
+from assured_marl.paths import PAPER_DOMAIN
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from scipy.stats import norm
-
-from assured_marl.env import draw_move, make_env
-from assured_marl.analysis import clopper_pearson
-from assured_marl.paths import PAPER_DOMAIN
 
 
 def test_parallel_api_without_mask():
@@ -42,7 +41,7 @@ def test_observation_and_infos(paper_domain):
 
 def _expected_energy_fraction(a: float, sigma: float) -> float:
     """E[min(1, a X)] for X log-normal with mean 1 and log-sd sigma."""
-    mu = -sigma**2 / 2
+    mu = -(sigma**2) / 2
     c = np.log(1 / a)
     return a * norm.cdf((c - mu - sigma**2) / sigma) + (1 - norm.cdf((c - mu) / sigma))
 
@@ -92,7 +91,7 @@ def test_masked_robots_only_take_masked_moves(paper_mask_json, paper_domain, see
     table = MaskTable(paper_domain, paper_mask_json)
     env = make_env(paper_domain, mask=table)
     rng = np.random.default_rng(seed)
-    for ep in range(3):
+    for _ in range(3):
         obs, infos = env.reset(seed=int(rng.integers(2**31)))
         while env.agents:
             key = env.abstract_key()

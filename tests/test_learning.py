@@ -8,14 +8,13 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from assured_marl.env import make_env
 from assured_marl.analysis import abstraction_gap, claims
+from assured_marl.env import make_env
 from assured_marl.experiments import ExperimentConfig, run_experiment, save_results
 from assured_marl.learning import QConfig, QLearner, run_episode
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from .conftest import example, trained_on_two_routes
 
@@ -95,12 +94,32 @@ def test_cli_learn(tmp_path):
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
     assert len(df) == 2 * 2 * 3
-    expected = {"condition", "seed", "episode", "battery_robot_1", "battery_robot_2", "battery_min", "joint_risk", "exposure_robot_1", "visits_room_4", "c1_ok", "c2_ok", "c3_ok", "failure", "decisions", "sim_time", "idleness_mean", "idleness_max"}
+    expected = {
+        "condition",
+        "seed",
+        "episode",
+        "battery_robot_1",
+        "battery_robot_2",
+        "battery_min",
+        "joint_risk",
+        "exposure_robot_1",
+        "visits_room_4",
+        "c1_ok",
+        "c2_ok",
+        "c3_ok",
+        "failure",
+        "decisions",
+        "sim_time",
+        "idleness_mean",
+        "idleness_max",
+    }
     assert expected <= set(df.columns)
 
 
 def test_cli_learn_bad_condition(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", "learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv")], capture_output=True, text=True, cwd=ROOT
+    )
     assert r.returncode == 1
     assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
     assert not (tmp_path / "r.csv").exists()
@@ -132,7 +151,20 @@ def test_claims_by_hand():
     rows = []
     for seed in range(2):
         for ep in range(4):
-            rows.append({"condition": "constrained", "seed": seed, "episode": ep, "c2_ok": True, "c3_ok": True, "c1_ok": True, "joint_risk": 0.1 + 0.1 * seed, "greedy_finished": 1.0, "greedy_return": ep + seed, "choice_share": 0.5})
+            rows.append(
+                {
+                    "condition": "constrained",
+                    "seed": seed,
+                    "episode": ep,
+                    "c2_ok": True,
+                    "c3_ok": True,
+                    "c1_ok": True,
+                    "joint_risk": 0.1 + 0.1 * seed,
+                    "greedy_finished": 1.0,
+                    "greedy_return": ep + seed,
+                    "choice_share": 0.5,
+                }
+            )
     c = claims(pd.DataFrame(rows), example("q_two_routes"), run=2, window=2).iloc[0]
     assert c["(a/b) mean joint risk"] == pytest.approx(0.15)  # seeds' means 0.1 and 0.2
     assert c["(d) gain"] == pytest.approx(2.0)  # (2.5 - 0.5) for each seed

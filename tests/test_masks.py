@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-
-from assured_marl.masks import MaskError, Mask, freedom, load_mask, mask_to_json, refine
+from assured_marl.masks import Mask, MaskError, freedom, load_mask, mask_to_json, refine
 from assured_marl.model import build_amdp
 from assured_marl.stage2 import plan_choices, run_stage2
 from assured_marl.verification import worst_case

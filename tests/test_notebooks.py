@@ -8,7 +8,6 @@ import json
 
 import papermill as pm
 import pytest
-
 from assured_marl.paths import NOTEBOOKS, ROOT
 
 NAMES = ["01_abstraction", "02_synthesis", "03_assured_learning", "04_explorer", "05_scaling"]

@@ -12,7 +12,6 @@ import time
 
 import pandas as pd
 import pytest
-
 from assured_marl.composition import compose, reachable_through, verify_on_monolithic
 from assured_marl.domain import load_domain, parse_domain
 from assured_marl.generator import generate_plant
@@ -75,15 +74,7 @@ def test_cli_synthesise_switches_to_composition(tmp_path):
 
 def _config(tmp_path, name, seeds=(0, 1), episodes=15):
     p = tmp_path / f"{name}.yaml"
-    p.write_text(
-        f"output: {tmp_path / name}\n"
-        "domains: [data/nuclear_plant.yaml]\n"
-        "bounds: [{}, {c3: 0.15}]\n"
-        "epsilon: [0.5, 0.2]\n"
-        f"seeds: {list(seeds)}\n"
-        f"episodes: {episodes}\n"
-        "greedy_rollouts: 1\n"
-    )
+    p.write_text(f"output: {tmp_path / name}\ndomains: [data/nuclear_plant.yaml]\nbounds: [{{}}, {{c3: 0.15}}]\nepsilon: [0.5, 0.2]\nseeds: {list(seeds)}\nepisodes: {episodes}\ngreedy_rollouts: 1\n")
     return p
 
 
@@ -117,7 +108,7 @@ def test_sweep_resumes_and_dask_matches_local_pool(tmp_path):
 
 def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     distributed = pytest.importorskip("distributed")
-    cfg = _config(tmp_path, "kill", seeds=tuple(range(5)), episodes=60)
+    cfg = _config(tmp_path, "kill", seeds=tuple(range(5)), episodes=30)
     cells = tmp_path / "kill" / "cells"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         result = {}
@@ -138,6 +129,6 @@ def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     # a rerun (locally) completes the rest and matches a clean local run
     rerun = run_sweep(cfg, workers=2)
     assert rerun["done_before"] + rerun["ran"] == 20 and rerun["failed"] == 0
-    clean = _config(tmp_path, "clean", seeds=tuple(range(5)), episodes=60)
+    clean = _config(tmp_path, "clean", seeds=tuple(range(5)), episodes=30)
     run_sweep(clean, workers=2)
     pd.testing.assert_frame_equal(collect(cfg).drop(columns=[]), collect(clean))

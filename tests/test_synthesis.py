@@ -8,8 +8,6 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-
 from assured_marl.model import build_amdp
 from assured_marl.occupation import solve_deterministic_milp, solve_occupation_lp
 from assured_marl.paths import ROOT
@@ -17,6 +15,7 @@ from assured_marl.policy import PolicyError, load_policy, policy_to_json, verify
 from assured_marl.stage2 import run_stage2
 from assured_marl.synthesis import synthesise
 from assured_marl.verification import verify_randomised
+from hypothesis import HealthCheck, given, settings
 
 from .conftest import example
 from .strategies import small_domains
@@ -80,7 +79,12 @@ def test_infeasible_reports_best_values(hallways):
 
 
 def test_cli_infeasible_exit_code_and_message(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", "data/examples/two_hallways.yaml", "--c1", "0.99", "--c3", "0.2", "-o", str(tmp_path / "out")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", "synthesise", "data/examples/two_hallways.yaml", "--c1", "0.99", "--c3", "0.2", "-o", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 2, r.stderr
     assert "infeasible" in r.stdout and "C2_1: bound 5.2" in r.stdout and "5.8 while C1 holds" in r.stdout
     assert json.loads((tmp_path / "out" / "report.json").read_text())["status"] == "infeasible"

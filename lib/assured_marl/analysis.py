@@ -106,7 +106,18 @@ def abstraction_gap(evaluation: pd.DataFrame, domain: Domain, guarantees: dict |
         risk = g.joint_risk.to_numpy()
         se = risk.std(ddof=1) / np.sqrt(n) if n > 1 else 0.0
         g_ok = cond == "constrained" and guarantees is not None
-        rows.append({"condition": cond, "quantity": "P(finished)", "estimate": k / n, "ci_low": lo, "ci_high": hi, "guarantee": guarantees["finished"] if g_ok else None, "bound": domain.constraints.c1_finished, "n": n})
+        rows.append(
+            {
+                "condition": cond,
+                "quantity": "P(finished)",
+                "estimate": k / n,
+                "ci_low": lo,
+                "ci_high": hi,
+                "guarantee": guarantees["finished"] if g_ok else None,
+                "bound": domain.constraints.c1_finished,
+                "n": n,
+            }
+        )
         rows.append({"condition": cond, "quantity": "P(C2 holds)", "estimate": c2 / n, "ci_low": c2lo, "ci_high": c2hi, "guarantee": 1.0 if g_ok else None, "bound": 1.0, "n": n})
         rows.append(
             {
@@ -120,7 +131,18 @@ def abstraction_gap(evaluation: pd.DataFrame, domain: Domain, guarantees: dict |
                 "n": n,
             }
         )
-        rows.append({"condition": cond, "quantity": "joint risk (mean)", "estimate": float(risk.mean()), "ci_low": float(risk.mean() - 1.96 * se), "ci_high": float(risk.mean() + 1.96 * se), "guarantee": guarantees["risk"] if g_ok else None, "bound": domain.constraints.c3_risk, "n": n})
+        rows.append(
+            {
+                "condition": cond,
+                "quantity": "joint risk (mean)",
+                "estimate": float(risk.mean()),
+                "ci_low": float(risk.mean() - 1.96 * se),
+                "ci_high": float(risk.mean() + 1.96 * se),
+                "guarantee": guarantees["risk"] if g_ok else None,
+                "bound": domain.constraints.c3_risk,
+                "n": n,
+            }
+        )
     return pd.DataFrame(rows)
 
 

@@ -132,7 +132,15 @@ def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
         return {}
     lo, hi = clopper_pearson(int(g.c1_ok.sum()), len(g))
     r, rlo, rhi = mean_interval(g.joint_risk)
-    return {"simulated episodes": len(g), "simulated P(finished)": g.c1_ok.mean(), "simulated P(finished) 95% low": lo, "simulated P(finished) 95% high": hi, "simulated risk": r, "simulated risk 95% low": rlo, "simulated risk 95% high": rhi}
+    return {
+        "simulated episodes": len(g),
+        "simulated P(finished)": g.c1_ok.mean(),
+        "simulated P(finished) 95% low": lo,
+        "simulated P(finished) 95% high": hi,
+        "simulated risk": r,
+        "simulated risk 95% low": rlo,
+        "simulated risk 95% high": rhi,
+    }
 
 
 def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None) -> pd.DataFrame:

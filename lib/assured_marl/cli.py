@@ -57,9 +57,9 @@ def _domain(args: argparse.Namespace):
 
 
 def cmd_abstract(args: argparse.Namespace) -> int:
-    from .model import build_amdp, write_prism
     from .abstraction import prism_properties_file
     from .atomic import write_text
+    from .model import build_amdp, write_prism
 
     amdp = build_amdp(_domain(args))
     out = write_prism(amdp, args.output)
@@ -181,18 +181,20 @@ def cmd_verify(args: argparse.Namespace) -> int:
     amdp = build_amdp(d)
     if args.sound or args.exact:
         amdp.env = storm_environment(sound=args.sound, exact=args.exact)
+    checks = []  # both a policy and a mask, when both are given: each is checked on its own
+    if args.policy:
+        checks.append((f"policy {args.policy}", verify_components(amdp, load_policy(amdp, args.policy))[0]))
     if args.mask:
-        values = worst_case(amdp, load_mask(amdp, args.mask).allowed)
-        what = f"worst case of mask {args.mask}"
-    else:
-        values, _ = verify_components(amdp, load_policy(amdp, args.policy))
-        what = f"policy {args.policy}"
-    meets = values.meets(d)
-    print(what)
-    for k, v in values.as_dict().items():
-        print(f"  {k}: {v}")
-    print("  " + "  ".join(f"{k}: {'pass' if ok else 'FAIL'}" for k, ok in meets.items()))
-    return 0 if all(meets.values()) else EXIT_INFEASIBLE
+        checks.append((f"worst case of mask {args.mask}", worst_case(amdp, load_mask(amdp, args.mask).allowed)))
+    ok = True
+    for what, values in checks:
+        meets = values.meets(d)
+        ok &= all(meets.values())
+        print(what)
+        for k, v in values.as_dict().items():
+            print(f"  {k}: {v}")
+        print("  " + "  ".join(f"{k}: {'pass' if good else 'FAIL'}" for k, good in meets.items()))
+    return 0 if ok else EXIT_INFEASIBLE
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -212,7 +214,14 @@ def cmd_learn(args: argparse.Namespace) -> int:
         if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
-    cfg = ExperimentConfig(conditions=conditions, seeds=args.seeds, root_seed=args.seed, q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes), evaluation_episodes=args.evaluate, greedy_rollouts=args.greedy_rollouts)
+    cfg = ExperimentConfig(
+        conditions=conditions,
+        seeds=args.seeds,
+        root_seed=args.seed,
+        q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes),
+        evaluation_episodes=args.evaluate,
+        greedy_rollouts=args.greedy_rollouts,
+    )
     try:
         learning, evaluation, tables = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()), keep_tables=True)
     except ValueError as exc:
@@ -226,7 +235,13 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if folder is not None:
         print(f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})")
     learning["risk_over_c3"] = ~learning.c3_ok
-    columns = {"finished": ("c1_ok", "mean"), "kept_c2": ("c2_ok", "mean"), "mean_joint_risk": ("joint_risk", "mean"), "episodes_risk_over_c3": ("risk_over_c3", "mean"), "battery_min": ("battery_min", "mean")}
+    columns = {
+        "finished": ("c1_ok", "mean"),
+        "kept_c2": ("c2_ok", "mean"),
+        "mean_joint_risk": ("joint_risk", "mean"),
+        "episodes_risk_over_c3": ("risk_over_c3", "mean"),
+        "battery_min": ("battery_min", "mean"),
+    }
     if "greedy_finished" in learning:
         columns["greedy_finished"] = ("greedy_finished", "mean")
     summary = learning.groupby("condition").agg(**columns)

@@ -408,7 +408,15 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         "values": comp.values,
         "worst_case": comp.worst,
         "robots": [
-            {"robot": p.robot, "quota": {str(k): q for k, q in p.option.quota}, "values": p.values.as_dict(), "bounds": p.bounds, "mask_worst_case": p.mask.worst.as_dict() if p.mask else None, "freedom": p.mask.freedom if p.mask else None, "sub_model": p.amdp.summary()}
+            {
+                "robot": p.robot,
+                "quota": {str(k): q for k, q in p.option.quota},
+                "values": p.values.as_dict(),
+                "bounds": p.bounds,
+                "mask_worst_case": p.mask.worst.as_dict() if p.mask else None,
+                "freedom": p.mask.freedom if p.mask else None,
+                "sub_model": p.amdp.summary(),
+            }
             for p in comp.parts
         ],
         "sets": comp.sets,

@@ -47,7 +47,6 @@ fails.
 
 from __future__ import annotations
 
-import functools
 import heapq
 import json
 import math
@@ -228,11 +227,9 @@ class PatrolEnv(ParallelEnv):
         self._act_space = spaces.Discrete(self.n_actions)
 
     # ------------------------------------------------------------------ spaces
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Space:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Space:
         return self._act_space
 
@@ -240,7 +237,7 @@ class PatrolEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            for i, a in enumerate(self.possible_agents):
+            for i in range(len(self.possible_agents)):
                 self._act_space.seed(seed + i)
         d = self.domain
         n = d.robots

@@ -87,7 +87,16 @@ def _check_conditions(conditions) -> tuple[str, ...]:
     return tuple(conditions)
 
 
-def run_experiment(domain: Domain | str | Path, cfg: ExperimentConfig, mask: dict | str | Path | None = None, *, executor: Executor | None = None, workers: int | None = None, progress: bool = False, keep_tables: bool = False):
+def run_experiment(
+    domain: Domain | str | Path,
+    cfg: ExperimentConfig,
+    mask: dict | str | Path | None = None,
+    *,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+    keep_tables: bool = False,
+):
     """Learn under every condition and seed; returns ``(learning, evaluation)`` DataFrames.
 
     Args:

@@ -59,10 +59,7 @@ def generate_plant(robots: int, rooms: int, *, radioactive: int = 1, radius: flo
             halls = sorted({rt["via"] for rt in routes if k in (rt["from"], rt["to"])})
             r["radioactive"] = True
             r["exposure"] = [
-                {"entry": a, "exit": b, "time": t, "risk": _risk(t)}
-                for i, a in enumerate(halls)
-                for j, b in enumerate(halls)
-                for t in [30.0 + 4.0 * (i + j) + (6.0 if a == b and i > 0 else 0.0)]
+                {"entry": a, "exit": b, "time": t, "risk": _risk(t)} for i, a in enumerate(halls) for j, b in enumerate(halls) for t in [30.0 + 4.0 * (i + j) + (6.0 if a == b and i > 0 else 0.0)]
             ]
         room_list.append(r)
     total = 3 * sum(min(rt["energy"] for rt in routes if k in (rt["from"], rt["to"])) for k in range(rooms))

@@ -44,10 +44,9 @@ import numpy as np
 
 from .atomic import write_json
 from .model import AMDP
+from .verification import Values, restrict, worst_case
 from .vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
 from .vocabulary import MASK_MODES as MODES
-from .verification import Values, restrict, worst_case
-
 
 
 class MaskError(ValueError):
@@ -256,9 +255,7 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
     in_order = np.zeros(amdp.model.nr_choices, dtype=bool)  # the choice leads forward in the order
     safe = np.maximum(nxt, 0)
-    in_order[:] = (nxt >= 0) & (
-        done[safe] | (togo[safe] < togo[amdp.choice_state]) | ((togo[safe] == togo[amdp.choice_state]) & (energy_to_go[safe] < energy_to_go[amdp.choice_state] - 1e-12))
-    )
+    in_order[:] = (nxt >= 0) & (done[safe] | (togo[safe] < togo[amdp.choice_state]) | ((togo[safe] == togo[amdp.choice_state]) & (energy_to_go[safe] < energy_to_go[amdp.choice_state] - 1e-12)))
     usable = cand & in_order
     slack_at = cap - W  # how much a run's total may exceed the plan's from each state on
     F = {s0: np.zeros(len(bounds))}

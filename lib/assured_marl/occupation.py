@@ -143,7 +143,7 @@ def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0,
     out = sp.csr_matrix((np.ones(n), (row_of[cs], np.arange(n))), shape=(m_rows, n))
     A_y = (out - Pn[:, transient].T).tocsr()
     M = visits_bound if visits_bound is not None else _visits_bound(amdp)
-    I = sp.identity(n, format="csr")
+    eye = sp.identity(n, format="csr")
     Z = sp.csr_matrix((m_rows, n))
     robots = [f"energy_{i}" for i in range(1, d.robots + 1)]
     cons = [
@@ -151,8 +151,8 @@ def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0,
         LinearConstraint(sp.hstack([Z, A_y, Z]), lp.b_eq, lp.b_eq),  # y flow (nominal run)
         LinearConstraint(sp.hstack([A_ub, sp.csr_matrix((A_ub.shape[0], 2 * n))]), -np.inf, b_ub),  # C1, C3, C2 expected
         LinearConstraint(sp.hstack([sp.csr_matrix((d.robots, n)), sp.vstack([sp.csr_matrix(lp.rewards[r]) for r in robots]), sp.csr_matrix((d.robots, n))]), -np.inf, d.energy_budget),
-        LinearConstraint(sp.hstack([I, Z[:0].reshape(0, n) if False else sp.csr_matrix((n, n)), -M * I]), -np.inf, 0.0),  # x <= M delta
-        LinearConstraint(sp.hstack([sp.csr_matrix((n, n)), I, -I]), -np.inf, 0.0),  # y <= delta
+        LinearConstraint(sp.hstack([eye, sp.csr_matrix((n, n)), -M * eye]), -np.inf, 0.0),  # x <= M delta
+        LinearConstraint(sp.hstack([sp.csr_matrix((n, n)), eye, -eye]), -np.inf, 0.0),  # y <= delta
         LinearConstraint(sp.hstack([sp.csr_matrix((m_rows, 2 * n)), out]), 1.0, 1.0),  # one choice per state
     ]
     cost = np.concatenate([lp.rewards["energy"], np.zeros(2 * n)])

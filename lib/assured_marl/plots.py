@@ -139,7 +139,9 @@ def figure_certificates(certificates: pd.DataFrame, domain: Domain, ax=None):
         if ok.any():
             ax.scatter(risk[ok], p[ok], color=colour, s=22, label=f"{cond}: {int(g.certified.sum())} of {len(g)} certified")
         if (~ok).any():
-            ax.scatter(risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=f"{cond}: {int((~ok).sum())} break C2" + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified"))
+            ax.scatter(
+                risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=f"{cond}: {int((~ok).sum())} break C2" + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified")
+            )
     ax.axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label=f"C1 bound {domain.constraints.c1_finished:g}")
     ax.axvline(domain.constraints.c3_risk, color="k", linestyle="--", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
     ax.set_xlabel("worst-case joint risk (Storm; values over 1 drawn at 1)")

@@ -60,7 +60,16 @@ def measure_symbolic(d: Domain) -> dict:
     prop = stormpy.parse_properties('P>0 [F "finished"]', prog)[0]
     t = time.perf_counter()
     stormpy.model_checking(model, prop, only_initial_states=True)
-    return {"path": "symbolic (dd)", "robots": d.robots, "rooms": len(d.rooms), "states": model.nr_states, "transitions": model.nr_transitions, "build_seconds": build, "qualitative_s": time.perf_counter() - t, "peak_gb": peak_rss_gb()}
+    return {
+        "path": "symbolic (dd)",
+        "robots": d.robots,
+        "rooms": len(d.rooms),
+        "states": model.nr_states,
+        "transitions": model.nr_transitions,
+        "build_seconds": build,
+        "qualitative_s": time.perf_counter() - t,
+        "peak_gb": peak_rss_gb(),
+    }
 
 
 def measure_composition(d: Domain, workers: int = 2) -> dict:

@@ -49,20 +49,46 @@ class Stage2:
         c = d.constraints
         rows = [("C1", 'P>=%g [F "finished"]' % c.c1_finished, ">=", c.c1_finished, v.finished if v else None, w.finished if w else None)]
         for i in range(d.robots):
-            rows.append((f"C2 robot {i + 1} (expected)", f'R{{"energy_{i + 1}"}}<={d.energy_budget:g} [F "done"]', "<=", d.energy_budget, v.energy_per_robot[i] if v else None, w.energy_per_robot[i] if w else None))
-            rows.append((f"C2 robot {i + 1} (every run)", f'R{{"energy_{i + 1}"}}max<={d.energy_budget:g} (failure-free runs)', "<=", d.energy_budget, v.energy_per_run[i] if v else None, w.energy_per_run[i] if w else None))
+            rows.append(
+                (
+                    f"C2 robot {i + 1} (expected)",
+                    f'R{{"energy_{i + 1}"}}<={d.energy_budget:g} [F "done"]',
+                    "<=",
+                    d.energy_budget,
+                    v.energy_per_robot[i] if v else None,
+                    w.energy_per_robot[i] if w else None,
+                )
+            )
+            rows.append(
+                (
+                    f"C2 robot {i + 1} (every run)",
+                    f'R{{"energy_{i + 1}"}}max<={d.energy_budget:g} (failure-free runs)',
+                    "<=",
+                    d.energy_budget,
+                    v.energy_per_run[i] if v else None,
+                    w.energy_per_run[i] if w else None,
+                )
+            )
         rows.append(("C3", f'R{{"risk"}}<={c.c3_risk:g} [F "done"]', "<=", c.c3_risk, v.risk if v else None, w.risk if w else None))
+
+        def ok(x, op, bound):
+            return None if x is None else (x >= bound - 1e-9 if op == ">=" else x <= bound + 1e-9)
+
         out = []
         for name, pctl, op, bound, pol, worst in rows:
-            ok = lambda x: None if x is None else (x >= bound - 1e-9 if op == ">=" else x <= bound + 1e-9)  # noqa: E731
-            out.append({"constraint": name, "PCTL": pctl, "bound": bound, "policy": pol, "policy ok": ok(pol), "mask worst case": worst, "mask ok": ok(worst)})
+            out.append({"constraint": name, "PCTL": pctl, "bound": bound, "policy": pol, "policy ok": ok(pol, op, bound), "mask worst case": worst, "mask ok": ok(worst, op, bound)})
         return pd.DataFrame(out)
 
     def report(self, amdp: AMDP) -> dict:
         s = self.synthesis
         rep = {
             "domain": self.domain.name,
-            "bounds": {"c1_finished": self.domain.constraints.c1_finished, "c2_battery": self.domain.constraints.c2_battery, "c3_risk": self.domain.constraints.c3_risk, "energy_budget": self.domain.energy_budget},
+            "bounds": {
+                "c1_finished": self.domain.constraints.c1_finished,
+                "c2_battery": self.domain.constraints.c2_battery,
+                "c3_risk": self.domain.constraints.c3_risk,
+                "energy_budget": self.domain.energy_budget,
+            },
             "model": amdp.summary(),
             "status": s.status,
             "method": s.method,

@@ -57,7 +57,17 @@ class Cell:
     greedy_rollouts: int = 10
 
     def key(self) -> dict:
-        return {"domain": self.domain, "bounds": dict(self.bounds), "alpha": self.alpha, "gamma": self.gamma, "epsilon": self.epsilon, "seed": self.seed, "episodes": self.episodes, "conditions": list(self.conditions), "greedy_rollouts": self.greedy_rollouts}
+        return {
+            "domain": self.domain,
+            "bounds": dict(self.bounds),
+            "alpha": self.alpha,
+            "gamma": self.gamma,
+            "epsilon": self.epsilon,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "conditions": list(self.conditions),
+            "greedy_rollouts": self.greedy_rollouts,
+        }
 
     @property
     def id(self) -> str:
@@ -124,7 +134,14 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
     from .learning import QConfig
 
     d = _domain(cell)
-    cfg = ExperimentConfig(conditions=cell.conditions, seeds=1, root_seed=cell.seed, q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes), evaluation_episodes=0, greedy_rollouts=cell.greedy_rollouts)
+    cfg = ExperimentConfig(
+        conditions=cell.conditions,
+        seeds=1,
+        root_seed=cell.seed,
+        q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes),
+        evaluation_episodes=0,
+        greedy_rollouts=cell.greedy_rollouts,
+    )
     learning, _ = run_experiment(d, cfg, mask if "constrained" in cell.conditions else None, workers=1)
     for k, v in cell.key().items():
         if k not in ("conditions", "bounds", "greedy_rollouts"):

@@ -211,13 +211,7 @@ def _price_weights(duals: dict, risk_weight: float, n: int, penalty: np.ndarray 
 
 def _reduced_cost(col: _Column, duals: dict, risk_weight: float) -> float:
     v = col.values
-    return (
-        v.energy
-        + (risk_weight + duals["risk"]) * v.risk
-        + sum(d * e for d, e in zip(duals["energy"], v.energy_per_robot))
-        - duals["finished"] * v.finished
-        - duals["mu"]
-    )
+    return v.energy + (risk_weight + duals["risk"]) * v.risk + sum(d * e for d, e in zip(duals["energy"], v.energy_per_robot)) - duals["finished"] * v.finished - duals["mu"]
 
 
 def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
@@ -227,8 +221,8 @@ def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
     cheapest from its failure-free successor to the end (shortest paths over failure-free
     moves) is a lower bound on any such run; a choice whose bound exceeds the budget is banned.
     """
-    from scipy.sparse.csgraph import dijkstra
     import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
 
     P = amdp.matrix.tocsr()
     failed = amdp.state_mask("failed")
@@ -264,7 +258,7 @@ def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pric
     banned = per_run_banned(amdp, budget) if only_per_run else None
     seen = {col.choice.tobytes() for col in cols}
     it = 0
-    for it in range(1, cfg.max_iterations + 1):
+    for it in range(1, cfg.max_iterations + 1):  # noqa: B007  the rounds taken are returned
         usable = [c for c in cols if c.deliverable(d)] if only_per_run else cols
         x, duals, obj = _master(usable, d, cfg.risk_weight)
         choice = pricer.plan(_price_weights(duals, cfg.risk_weight, d.robots, penalty, fail_penalty), banned)
@@ -485,7 +479,17 @@ def pareto_sweep(amdp: AMDP, c3_values, domain: Domain | None = None, config: Sy
         s = synthesise(amdp, config, domain=d.with_constraints(c3=float(c3)))
         results.append(s)
         v = s.verified
-        rows.append({"c3": float(c3), "feasible": s.feasible, "energy": v.energy if v else np.nan, "risk": v.risk if v else np.nan, "finished": v.finished if v else np.nan, "relaxation": s.relaxation if s.relaxation is not None else np.nan, "seconds": s.timings.get("synthesis")})
+        rows.append(
+            {
+                "c3": float(c3),
+                "feasible": s.feasible,
+                "energy": v.energy if v else np.nan,
+                "risk": v.risk if v else np.nan,
+                "finished": v.finished if v else np.nan,
+                "relaxation": s.relaxation if s.relaxation is not None else np.nan,
+                "seconds": s.timings.get("synthesis"),
+            }
+        )
     return pd.DataFrame(rows), results
 
 

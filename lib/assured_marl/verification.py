@@ -33,9 +33,7 @@ def restrict(amdp: AMDP, allowed: np.ndarray):
     opts = stormpy.transformations.SubsystemBuilderOptions()
     opts.build_state_mapping = True
     opts.build_action_mapping = True
-    res = stormpy.transformations.build_submodel(
-        amdp.model, DS.BitVector(amdp.model.nr_states, True), bitvector(allowed), keep_unreachable_states=False, options=opts
-    )
+    res = stormpy.transformations.build_submodel(amdp.model, DS.BitVector(amdp.model.nr_states, True), bitvector(allowed), keep_unreachable_states=False, options=opts)
     return res.model, np.asarray(res.new_to_old_state_index_mapping), np.asarray(res.new_to_old_action_index_mapping)
 
 
