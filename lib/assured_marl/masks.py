@@ -253,10 +253,9 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     energy_to_go = W[: d.robots].sum(axis=0)
     groups = amdp.row_groups
     admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
-    in_order = np.zeros(amdp.model.nr_choices, dtype=bool)  # the choice leads forward in the order
-    safe = np.maximum(nxt, 0)
-    in_order[:] = (nxt >= 0) & (done[safe] | (togo[safe] < togo[amdp.choice_state]) | ((togo[safe] == togo[amdp.choice_state]) & (energy_to_go[safe] < energy_to_go[amdp.choice_state] - 1e-12)))
-    usable = cand & in_order
+    t_, s_ = np.maximum(nxt, 0), amdp.choice_state
+    forward = (nxt >= 0) & (done[t_] | (togo[t_] < togo[s_]) | ((togo[t_] == togo[s_]) & (energy_to_go[t_] < energy_to_go[s_] - 1e-12)))
+    usable = cand & forward  # a choice may be admitted only if it leads forward in the order
     slack_at = cap - W  # how much a run's total may exceed the plan's from each state on
     F = {s0: np.zeros(len(bounds))}
     heap = [(-togo[s0], -energy_to_go[s0], s0)]
