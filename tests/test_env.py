@@ -82,26 +82,6 @@ def test_abstract_states_are_states_of_the_amdp(paper_amdp, paper_mask_json):
             obs, _, _, _, infos = env.step(acts)
 
 
-@settings(max_examples=15, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_masked_robots_only_take_masked_moves(paper_mask_json, paper_domain, seed):
-    """Every committed move, under random allowed choices, is one the mask allows there."""
-    from assured_marl.env import MaskTable
-
-    table = MaskTable(paper_domain, paper_mask_json)
-    env = make_env(paper_domain, mask=table)
-    rng = np.random.default_rng(seed)
-    for _ in range(3):
-        obs, infos = env.reset(seed=int(rng.integers(2**31)))
-        while env.agents:
-            key = env.abstract_key()
-            acts = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
-            for i, a in enumerate(env.possible_agents):
-                if acts[a] != 0:
-                    assert acts[a] in table.table[key][i + 1]
-            obs, _, _, _, infos = env.step(acts)
-
-
 def test_an_empty_battery_stops_only_its_robot():
     from .conftest import example
 
@@ -127,21 +107,28 @@ def test_an_empty_battery_stops_only_its_robot():
     assert rewards["robot_2"] == pytest.approx(-0.25 + 1.25)
 
 
+@pytest.mark.parametrize("agent", ["masked", "any action"])
 @settings(max_examples=10, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_actions_outside_the_mask_are_never_executed(paper_mask_json, paper_domain, seed):
+@given(seed=st.integers(0, 2**31 - 1))
+def test_every_committed_move_is_one_the_mask_allows(paper_mask_json, paper_domain, agent, seed):
+    """A masked learner's moves, and those of an agent that sends any action at all, are only ever
+    moves the mask allows in that abstract state: the env enforces the mask against any learner."""
     from assured_marl.env import MaskTable
 
     table = MaskTable(paper_domain, paper_mask_json)
     env = make_env(paper_domain, mask=table)
     rng = np.random.default_rng(seed)
-    obs, infos = env.reset(seed=seed)
-    while env.agents:
-        key, dest = env.abstract_key(), list(env.dest)
-        allowed = {i: table.table.get(key, {}).get(i + 1) for i in range(paper_domain.robots)}
-        actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}  # any action at all
-        obs, _, _, _, infos = env.step(actions)
-        for i, a in enumerate(env.possible_agents):
-            if env.dest[i] != dest[i]:  # robot i committed a move this step: it was its own choice, and allowed
-                assert allowed[i] is not None and actions[a] in allowed[i]
-                assert env.moves[actions[a] - 1].dst == env.dest[i]
+    for _ in range(2):
+        obs, infos = env.reset(seed=int(rng.integers(2**31)))
+        while env.agents:
+            key, dest = env.abstract_key(), list(env.dest)
+            allowed = {i: table.table.get(key, {}).get(i + 1) for i in range(paper_domain.robots)}
+            if agent == "masked":
+                actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+            else:
+                actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}
+            obs, _, _, _, infos = env.step(actions)
+            for i, a in enumerate(env.possible_agents):
+                if env.dest[i] != dest[i]:  # robot i committed a move this step
+                    assert allowed[i] is not None and actions[a] in allowed[i]
+                    assert env.moves[actions[a] - 1].dst == env.dest[i]

@@ -48,27 +48,13 @@ class Stage2:
         w = self.mask.worst if self.mask else None
         c = d.constraints
         rows = [("C1", 'P>=%g [F "finished"]' % c.c1_finished, ">=", c.c1_finished, v.finished if v else None, w.finished if w else None)]
+        readings = (("expected", "energy_per_robot", '[F "done"]'), ("every run", "energy_per_run", "(failure-free runs)"))
         for i in range(d.robots):
-            rows.append(
-                (
-                    f"C2 robot {i + 1} (expected)",
-                    f'R{{"energy_{i + 1}"}}<={d.energy_budget:g} [F "done"]',
-                    "<=",
-                    d.energy_budget,
-                    v.energy_per_robot[i] if v else None,
-                    w.energy_per_robot[i] if w else None,
-                )
-            )
-            rows.append(
-                (
-                    f"C2 robot {i + 1} (every run)",
-                    f'R{{"energy_{i + 1}"}}max<={d.energy_budget:g} (failure-free runs)',
-                    "<=",
-                    d.energy_budget,
-                    v.energy_per_run[i] if v else None,
-                    w.energy_per_run[i] if w else None,
-                )
-            )
+            for reading, field_name, where in readings:
+                op = "max<=" if reading == "every run" else "<="
+                pctl = f'R{{"energy_{i + 1}"}}{op}{d.energy_budget:g} {where}'
+                values = [getattr(x, field_name)[i] if x else None for x in (v, w)]
+                rows.append((f"C2 robot {i + 1} ({reading})", pctl, "<=", d.energy_budget, *values))
         rows.append(("C3", f'R{{"risk"}}<={c.c3_risk:g} [F "done"]', "<=", c.c3_risk, v.risk if v else None, w.risk if w else None))
 
         def ok(x, op, bound):
