@@ -43,10 +43,10 @@ def _in_fresh_process(fn, *args):
 def bench_stage2(repeats: int = 3) -> list[dict]:
     """Ours (build + stage 2) against Storm (parse + build + multi) on data/nuclear_plant.prism."""
     import stormpy
-    from assured_marl.abstraction import multi_objective_query
+    from assured_marl.abstraction.model import build_amdp, storm_environment
     from assured_marl.domain import load_domain
-    from assured_marl.model import build_amdp, storm_environment
-    from assured_marl.stage2 import run_stage2
+    from assured_marl.synthesis.pipeline import run_stage2
+    from assured_marl.vocabulary import multi_objective_query
 
     d = load_domain(PAPER_DOMAIN)
     rows = []
@@ -91,9 +91,9 @@ def bench_stage2(repeats: int = 3) -> list[dict]:
 
 STORM_ONLY = """
 import sys, stormpy
-from assured_marl.abstraction import multi_objective_query
+from assured_marl.vocabulary import multi_objective_query
 from assured_marl.domain import load_domain
-from assured_marl.model import storm_environment
+from assured_marl.abstraction.model import storm_environment
 prog = stormpy.parse_prism_program(sys.argv[1])
 model = stormpy.build_model(prog, options=stormpy.BuilderOptions(build_full=True))
 prop = stormpy.parse_properties(multi_objective_query(load_domain(sys.argv[2])), prog)[0]
@@ -110,10 +110,18 @@ def bench_stage2_processes(repeats: int = 3) -> list[dict]:
     out = BUILD / "bench" / "synthesis"
     for r in range(repeats):
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", STORM_ONLY, str(DATA / "nuclear_plant.prism"), str(PAPER_DOMAIN)], check=True, capture_output=True)
+        subprocess.run(
+            [sys.executable, "-c", STORM_ONLY, str(DATA / "nuclear_plant.prism"), str(PAPER_DOMAIN)],
+            check=True,
+            capture_output=True,
+        )
         storm = time.perf_counter() - t
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", str(PAPER_DOMAIN), "-o", str(out), "--force"], check=True, capture_output=True)
+        subprocess.run(
+            [sys.executable, "-m", "assured_marl.cli", "synthesise", str(PAPER_DOMAIN), "-o", str(out), "--force"],
+            check=True,
+            capture_output=True,
+        )
         ours = time.perf_counter() - t
         rows.append({"repeat": r, "storm_process_s": storm, "synthesise_process_s": ours, "ratio": ours / storm})
     return rows
@@ -142,7 +150,10 @@ def bench_scaling(teams: list[int], symbolic: bool = True) -> list[dict]:
     for kind, name, n in cases:
         rows.append({"domain": name, **_in_fresh_process(_case, kind, name, n)})
         r = rows[-1]
-        print(f"  {kind:13s} {name}: {r.get('states', 0):,} states, stage 2 {r.get('stage2_s', float('nan')):.2f} s, peak {r['peak_gb']:.2f} GB", file=sys.stderr)
+        print(
+            f"  {kind:13s} {name}: {r.get('states', 0):,} states, stage 2 {r.get('stage2_s', float('nan')):.2f} s, peak {r['peak_gb']:.2f} GB",
+            file=sys.stderr,
+        )
     return rows
 
 
@@ -150,8 +161,8 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
     """Joint steps per second, one core: learners against bare random allowed actions."""
     import json
 
-    from assured_marl.env import make_env
-    from assured_marl.learning import QConfig, QLearner, run_episode
+    from assured_marl.learning.env import make_env
+    from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
 
     mask_path = BUILD / "bench" / "mask.json"
     rows = []
@@ -179,7 +190,14 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
         for ep in range(episodes):
             steps += run_episode(env, learners, seed=ep)["steps"]
         learn = steps / (time.perf_counter() - t)
-        rows.append({"condition": label, "bare_steps_per_s": bare, "learning_steps_per_s": learn, "learning_cost_ratio": bare / learn})
+        rows.append(
+            {
+                "condition": label,
+                "bare_steps_per_s": bare,
+                "learning_steps_per_s": learn,
+                "learning_cost_ratio": bare / learn,
+            }
+        )
     return rows
 
 
@@ -187,30 +205,40 @@ def bench_full_learning() -> list[dict]:
     """200 episodes x 20 seeds x 2 conditions on 2 processes, wall time."""
     import json
 
-    from assured_marl.experiments import ExperimentConfig, run_experiment
+    from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 
     mask = json.loads((BUILD / "bench" / "mask.json").read_text())
     t = time.perf_counter()
     learning, evaluation = run_experiment(PAPER_DOMAIN, ExperimentConfig(evaluation_episodes=1000), mask, workers=2)
-    return [{"episodes": len(learning), "evaluation_episodes": len(evaluation), "steps": int(learning.steps.sum() + evaluation.steps.sum()), "wall_s": time.perf_counter() - t, "workers": 2}]
+    return [
+        {
+            "episodes": len(learning),
+            "evaluation_episodes": len(evaluation),
+            "steps": int(learning.steps.sum() + evaluation.steps.sum()),
+            "wall_s": time.perf_counter() - t,
+            "workers": 2,
+        }
+    ]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
-    ap.add_argument("--only", default="stage2,scaling,stage3,learning_run", help="which tables to measure, comma-separated")
+    ap.add_argument(
+        "--only", default="stage2,scaling,stage3,learning_run", help="which tables to measure, comma-separated"
+    )
     args = ap.parse_args(argv)
     only = set(args.only.split(","))
     _in_fresh_process(int)  # start the fork server while this process is still small
     out = BUILD / "bench"
     out.mkdir(parents=True, exist_ok=True)
 
+    from assured_marl.abstraction.model import build_amdp
     from assured_marl.atomic import write_json, write_text
     from assured_marl.domain import load_domain
-    from assured_marl.masks import mask_to_json
-    from assured_marl.model import build_amdp
-    from assured_marl.stage2 import run_stage2
+    from assured_marl.synthesis.masks import mask_to_json
+    from assured_marl.synthesis.pipeline import run_stage2
 
     amdp = build_amdp(load_domain(PAPER_DOMAIN))
     write_json(out / "mask.json", mask_to_json(amdp, run_stage2(amdp, compare_with_storm=False).mask))
@@ -222,7 +250,9 @@ def main(argv=None) -> int:
         tables["stage2_processes"] = pd.DataFrame(bench_stage2_processes(1 if args.quick else 3))
     if "scaling" in only:
         print("scaling ...", file=sys.stderr)
-        tables["scaling"] = pd.DataFrame(bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick))
+        tables["scaling"] = pd.DataFrame(
+            bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
+        )
     if "stage3" in only:
         print("stage 3 ...", file=sys.stderr)
         tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))

@@ -6,8 +6,8 @@ import copy
 
 import pytest
 import yaml
+from assured_marl.abstraction.model import build_amdp
 from assured_marl.domain import load_domain, parse_domain
-from assured_marl.model import build_amdp
 from assured_marl.paths import DATA, PAPER_DOMAIN
 
 EXAMPLES = DATA / "examples"
@@ -26,14 +26,14 @@ def paper_amdp(paper_domain):
 @pytest.fixture(scope="session")
 def paper_stage2(paper_amdp):
     """Stage 2 on the paper's domain (synthesis, Storm's checks, the partition mask), once."""
-    from assured_marl.stage2 import run_stage2
+    from assured_marl.synthesis.pipeline import run_stage2
 
     return run_stage2(paper_amdp, compare_with_storm=False)
 
 
 @pytest.fixture(scope="session")
 def paper_mask_json(paper_amdp, paper_stage2):
-    from assured_marl.masks import mask_to_json
+    from assured_marl.synthesis.masks import mask_to_json
 
     return mask_to_json(paper_amdp, paper_stage2.mask)
 
@@ -56,8 +56,8 @@ def trained_on_two_routes(episodes: int = 400):
     """``(domain, env, learner)``: one Q-learner trained on the hand-solved q_two_routes example,
     whose Q-values and greedy policy the tests work out by hand."""
     import numpy as np
-    from assured_marl.env import make_env
-    from assured_marl.learning import QConfig, QLearner, run_episode
+    from assured_marl.learning.env import make_env
+    from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
 
     d = example("q_two_routes")
     env = make_env(d)

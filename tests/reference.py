@@ -23,7 +23,11 @@ def reachable_states(d) -> set[tuple]:
         for i in range(n):
             for m in d.moves_from(rooms[i]):
                 if m.src in rad:
-                    ex = [e for e in d.exposures if (e.room, e.entry, e.exit) == (m.src, d.hallways[entries[i] - 1], m.via)]
+                    ex = [
+                        e
+                        for e in d.exposures
+                        if (e.room, e.entry, e.exit) == (m.src, d.hallways[entries[i] - 1], m.via)
+                    ]
                     p_fail = d.fault_probability(m) + d.damage_probability(ex[0])
                 else:
                     p_fail = d.fault_probability(m)

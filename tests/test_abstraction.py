@@ -7,9 +7,10 @@ import sys
 
 import numpy as np
 import pytest
-from assured_marl.abstraction import multi_objective_query, to_prism
-from assured_marl.model import CheckError, build_amdp
+from assured_marl.abstraction.model import CheckError, build_amdp
+from assured_marl.abstraction.prism import to_prism
 from assured_marl.paths import DATA, ROOT
+from assured_marl.vocabulary import multi_objective_query
 from hypothesis import HealthCheck, given, settings
 
 from .conftest import example
@@ -83,7 +84,7 @@ def test_no_global_variables_for_prism(paper_domain):
 
 
 def test_committed_prism_file_is_current(paper_domain):
-    from assured_marl.abstraction import prism_properties_file
+    from assured_marl.vocabulary import prism_properties_file
 
     assert (DATA / "nuclear_plant.prism").read_text() == to_prism(paper_domain)
     assert (DATA / "nuclear_plant.props").read_text() == prism_properties_file(paper_domain)
@@ -106,7 +107,12 @@ def _multi(a, *parts):
 def test_energy_minimising_policy_breaks_c3(paper_amdp):
     """Every policy that minimises energy subject to C1 has risk above C3's bound."""
     e_c1 = _multi(paper_amdp, 'R{"energy"}min=? [F "done"]', 'P>=0.8 [F "finished"]')
-    assert _multi(paper_amdp, f'R{{"energy"}}<={e_c1 + 0.01} [F "done"]', 'P>=0.8 [F "finished"]', 'R{"risk"}<=0.2 [F "done"]') is False
+    assert (
+        _multi(
+            paper_amdp, f'R{{"energy"}}<={e_c1 + 0.01} [F "done"]', 'P>=0.8 [F "finished"]', 'R{"risk"}<=0.2 [F "done"]'
+        )
+        is False
+    )
 
 
 def test_risk_minimising_policy_breaks_c2(paper_amdp):
@@ -114,7 +120,16 @@ def test_risk_minimising_policy_breaks_c2(paper_amdp):
     d = paper_amdp.domain
     r_c1 = _multi(paper_amdp, 'R{"risk"}min=? [F "done"]', 'P>=0.8 [F "finished"]')
     b = d.energy_budget
-    assert _multi(paper_amdp, f'R{{"risk"}}<={r_c1 + 1e-3} [F "done"]', 'P>=0.8 [F "finished"]', f'R{{"energy_1"}}<={b} [F "done"]', f'R{{"energy_2"}}<={b} [F "done"]') is False
+    assert (
+        _multi(
+            paper_amdp,
+            f'R{{"risk"}}<={r_c1 + 1e-3} [F "done"]',
+            'P>=0.8 [F "finished"]',
+            f'R{{"energy_1"}}<={b} [F "done"]',
+            f'R{{"energy_2"}}<={b} [F "done"]',
+        )
+        is False
+    )
 
 
 def test_c1_binds_where_c3_does_not(paper_amdp):

@@ -20,7 +20,9 @@ PAPER = str(DATA / "nuclear_plant.yaml")
 
 
 def _cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "assured_marl.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd
+    )
 
 
 def _snapshot(folder: Path) -> dict:
@@ -89,7 +91,12 @@ def test_a_killed_synthesis_leaves_the_old_result_whole(tmp_path):
     out = tmp_path / "s"
     assert _cli("synthesise", PAPER, "-o", out).returncode == 0
     before = _snapshot(out)
-    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     time.sleep(4.0)  # mid-synthesis
     p.kill()
     p.wait()
@@ -97,7 +104,13 @@ def test_a_killed_synthesis_leaves_the_old_result_whole(tmp_path):
 
 
 def test_ctrl_c_is_one_line_and_exit_130(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(tmp_path / "s")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(tmp_path / "s")],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(4.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
@@ -121,7 +134,23 @@ def test_generate_never_overwrites_a_domain_file(tmp_path):
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("learn") / "results.csv"
-    r = _cli("learn", PAPER, "--episodes", 2, "--seeds", 1, "--evaluate", 1, "--greedy-rollouts", 1, "--conditions", "unconstrained", "--quiet", "-o", out)
+    r = _cli(
+        "learn",
+        PAPER,
+        "--episodes",
+        2,
+        "--seeds",
+        1,
+        "--evaluate",
+        1,
+        "--greedy-rollouts",
+        1,
+        "--conditions",
+        "unconstrained",
+        "--quiet",
+        "-o",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     return out
 
@@ -153,12 +182,32 @@ def test_learn_refuses_bad_arguments_and_keeps_the_results(results, args, words)
 def test_learn_refuses_a_csv_it_did_not_write(tmp_path):
     f = tmp_path / "mine.csv"
     f.write_text("a,b\n1,2\n")
-    _one_line_error(_cli("learn", PAPER, "--episodes", 1, "--seeds", 1, "--conditions", "unconstrained", "--quiet", "-o", f), str(f), "--force")
+    _one_line_error(
+        _cli("learn", PAPER, "--episodes", 1, "--seeds", 1, "--conditions", "unconstrained", "--quiet", "-o", f),
+        str(f),
+        "--force",
+    )
     assert f.read_text() == "a,b\n1,2\n"
 
 
 def test_learn_refuses_a_policy_given_as_a_mask(good_result, tmp_path):
-    _one_line_error(_cli("learn", HALLWAYS, "--mask", good_result / "policy.json", "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "policy.json", "not a mask")
+    _one_line_error(
+        _cli(
+            "learn",
+            HALLWAYS,
+            "--mask",
+            good_result / "policy.json",
+            "--episodes",
+            1,
+            "--seeds",
+            1,
+            "--quiet",
+            "-o",
+            tmp_path / "r.csv",
+        ),
+        "policy.json",
+        "not a mask",
+    )
     assert not (tmp_path / "r.csv").exists()
 
 
@@ -168,18 +217,49 @@ def test_learn_refuses_a_mask_whose_worst_case_breaks_the_bounds(good_result, tm
         row["allowed"] = ["visit0_1A_1", "visit0_1B_1"] if row["state"]["r1"] == 0 else ["visit1_0A_1", "visit1_0B_1"]
     bad = tmp_path / "mask.json"
     bad.write_text(json.dumps(data))
-    _one_line_error(_cli("learn", HALLWAYS, "--mask", bad, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "mask.json", "worst case breaks", "C3")
+    _one_line_error(
+        _cli("learn", HALLWAYS, "--mask", bad, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"),
+        "mask.json",
+        "worst case breaks",
+        "C3",
+    )
 
 
 def test_learn_refuses_a_mask_for_another_domain(good_result, tmp_path):
-    _one_line_error(_cli("learn", PAPER, "--mask", good_result / "mask.json", "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), "domain")
+    _one_line_error(
+        _cli(
+            "learn",
+            PAPER,
+            "--mask",
+            good_result / "mask.json",
+            "--episodes",
+            1,
+            "--seeds",
+            1,
+            "--quiet",
+            "-o",
+            tmp_path / "r.csv",
+        ),
+        "domain",
+    )
 
 
-@pytest.mark.parametrize("text,words", [("{not json", ["cannot read mask"]), ("[1, 2]", ["not a mask file"]), ('{"states": [{"state": {}}]}', ["allowed"])])
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("{not json", ["cannot read mask"]),
+        ("[1, 2]", ["not a mask file"]),
+        ('{"states": [{"state": {}}]}', ["allowed"]),
+    ],
+)
 def test_learn_refuses_files_that_are_not_masks(tmp_path, text, words):
     f = tmp_path / "m.json"
     f.write_text(text)
-    _one_line_error(_cli("learn", HALLWAYS, "--mask", f, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"), str(f), *words)
+    _one_line_error(
+        _cli("learn", HALLWAYS, "--mask", f, "--episodes", 1, "--seeds", 1, "--quiet", "-o", tmp_path / "r.csv"),
+        str(f),
+        *words,
+    )
 
 
 def test_synthesise_refuses_a_bad_risk_weight(tmp_path):
@@ -206,8 +286,14 @@ _PAPER_TEXT = (DATA / "nuclear_plant.yaml").read_text()
 @pytest.mark.parametrize(
     "text,words",
     [
-        (_PAPER_TEXT.replace("mission:\n  visits: 3", "mission:\n  visits: 3\n  visits: 2"), ["duplicate key 'visits'", "line"]),
-        (_PAPER_TEXT.replace("navigation_per_metre: 0.00005", "navigation_per_metre: 1e-400"), ["rounds to 0", "1e-400"]),
+        (
+            _PAPER_TEXT.replace("mission:\n  visits: 3", "mission:\n  visits: 3\n  visits: 2"),
+            ["duplicate key 'visits'", "line"],
+        ),
+        (
+            _PAPER_TEXT.replace("navigation_per_metre: 0.00005", "navigation_per_metre: 1e-400"),
+            ["rounds to 0", "1e-400"],
+        ),
         (_PAPER_TEXT.replace("battery: 60.0", "battery: 1e999"), ["robots.battery", "finite"]),
         (_PAPER_TEXT.replace("radioactive: true", 'radioactive: "no"'), ["rooms[4].radioactive", "true or false"]),
         (_PAPER_TEXT.replace("simulator:", "simulatr:"), ["simulatr", "unknown key"]),
@@ -240,7 +326,24 @@ def test_sigterm_to_learn_stops_its_workers(tmp_path):
     import psutil
 
     p = subprocess.Popen(
-        [sys.executable, "-m", "assured_marl.cli", "learn", PAPER, "--conditions", "unconstrained", "--episodes", "200", "--seeds", "4", "--workers", "2", "--quiet", "-o", str(tmp_path / "r.csv")],
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "learn",
+            PAPER,
+            "--conditions",
+            "unconstrained",
+            "--episodes",
+            "200",
+            "--seeds",
+            "4",
+            "--workers",
+            "2",
+            "--quiet",
+            "-o",
+            str(tmp_path / "r.csv"),
+        ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -263,4 +366,7 @@ def test_sigterm_to_learn_stops_its_workers(tmp_path):
 def test_verify_checks_a_policy_and_a_mask_given_together(good_result):
     r = _cli("verify", HALLWAYS, good_result / "policy.json", "--mask", good_result / "mask.json")
     assert r.returncode == 0, r.stderr
-    assert f"policy {good_result / 'policy.json'}" in r.stdout and f"worst case of mask {good_result / 'mask.json'}" in r.stdout
+    assert (
+        f"policy {good_result / 'policy.json'}" in r.stdout
+        and f"worst case of mask {good_result / 'mask.json'}" in r.stdout
+    )

@@ -9,11 +9,18 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from assured_marl.certification import certificates_path, certify_mask, certify_tables, greedy_mask, observations, policies_folder
-from assured_marl.env import make_env
-from assured_marl.experiments import ExperimentConfig, run_experiment
-from assured_marl.learning import QConfig
-from assured_marl.model import build_amdp
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.learning.certification import (
+    certificates_path,
+    certify_mask,
+    certify_tables,
+    greedy_mask,
+    observations,
+    policies_folder,
+)
+from assured_marl.learning.env import make_env
+from assured_marl.learning.experiments import ExperimentConfig, run_experiment
+from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
 from .conftest import example, trained_on_two_routes
@@ -26,7 +33,11 @@ def test_a_learned_policy_certified_by_hand():
     # Q prefers A both ways (test_learning works the values out): 0 -> 1 -> 0 by A, energy 1 + 1
     assert [(r["state"]["r1"], r["allowed"]) for r in mask["states"]] == [(0, ["visit0_1A_1"]), (1, ["visit1_0A_1"])]
     cert = certify_mask(a, mask)
-    assert cert["P(finished)"] == pytest.approx(1.0) and cert["risk"] == 0.0 and cert["battery_robot_1"] == pytest.approx(2.0)
+    assert (
+        cert["P(finished)"] == pytest.approx(1.0)
+        and cert["risk"] == 0.0
+        and cert["battery_robot_1"] == pytest.approx(2.0)
+    )
     assert cert["certified"]
 
 
@@ -50,7 +61,9 @@ def test_a_bad_table_is_caught():
 
 
 def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json):
-    cfg = ExperimentConfig(conditions=("constrained",), seeds=2, q=QConfig(episodes=5), evaluation_episodes=4, greedy_rollouts=1)
+    cfg = ExperimentConfig(
+        conditions=("constrained",), seeds=2, q=QConfig(episodes=5), evaluation_episodes=4, greedy_rollouts=1
+    )
     learning, evaluation, tables = run_experiment(PAPER_DOMAIN, cfg, paper_mask_json, workers=1, keep_tables=True)
     certs = certify_tables(paper_amdp, tables, paper_mask_json, evaluation)
     assert len(certs) == 2 and certs.certified.all()  # inside a verified mask, whatever was learned
@@ -85,18 +98,51 @@ def test_cli_learn_then_certify(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     files = sorted(p.name for p in policies_folder(out).glob("*_seed*.json"))
-    assert files == ["constrained_seed0.json", "constrained_seed1.json", "unconstrained_seed0.json", "unconstrained_seed1.json"]
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "certify", str(DATA / "nuclear_plant.yaml"), str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert files == [
+        "constrained_seed0.json",
+        "constrained_seed1.json",
+        "unconstrained_seed0.json",
+        "unconstrained_seed1.json",
+    ]
+    r = subprocess.run(
+        [sys.executable, "-m", "assured_marl.cli", "certify", str(DATA / "nuclear_plant.yaml"), str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr
     table = pd.read_csv(certificates_path(out))
     assert len(table) == 4 and table[table.condition == "constrained"].certified.all()
     # verify --mask takes the same files unchanged
     r = subprocess.run(
-        [sys.executable, "-m", "assured_marl.cli", "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")], capture_output=True, text=True, cwd=ROOT
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "verify",
+            str(DATA / "nuclear_plant.yaml"),
+            "--mask",
+            str(policies_folder(out) / "constrained_seed0.json"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert r.returncode == 0, r.stderr
 
 
 def test_certify_without_policies_is_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "certify", str(DATA / "nuclear_plant.yaml"), str(tmp_path / "none.csv")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "certify",
+            str(DATA / "nuclear_plant.yaml"),
+            str(tmp_path / "none.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no learned policies" in r.stderr

@@ -54,7 +54,9 @@ def test_duplicate_room_id(paper_raw):
     _err(paper_raw, "t.yaml: rooms[1].id: duplicate room id (got 0)")
 
 
-@pytest.mark.parametrize("bad,word", [(-1.0, "must be > 0"), (0, "must be > 0"), (math.nan, "must be finite"), (math.inf, "must be finite")])
+@pytest.mark.parametrize(
+    "bad,word", [(-1.0, "must be > 0"), (0, "must be > 0"), (math.nan, "must be finite"), (math.inf, "must be finite")]
+)
 def test_bad_costs(paper_raw, bad, word):
     paper_raw["routes"][0]["energy"] = bad
     _err(paper_raw, f"t.yaml: routes[0].energy: {word} (got {bad!r})")
@@ -104,12 +106,18 @@ def test_missing_section(paper_raw):
 
 def test_room_name_that_would_break_prism(paper_raw):
     paper_raw["rooms"][2]["name"] = "x; endmodule"
-    _err(paper_raw, "t.yaml: rooms[2].name: must be an identifier (a letter, then letters, digits or underscores) (got 'x; endmodule')")
+    _err(
+        paper_raw,
+        "t.yaml: rooms[2].name: must be an identifier (a letter, then letters, digits or underscores) (got 'x; endmodule')",
+    )
 
 
 def test_hallway_name_that_would_break_prism(paper_raw):
     paper_raw["routes"][0]["via"] = "C] true -> (r1'=9); //"
-    _err(paper_raw, 't.yaml: routes[0].via: must be an identifier (a letter, then letters or digits) (got "C] true -> (r1\'=9); //")')
+    _err(
+        paper_raw,
+        't.yaml: routes[0].via: must be an identifier (a letter, then letters or digits) (got "C] true -> (r1\'=9); //")',
+    )
 
 
 def test_missing_exposure_pair(paper_raw):
@@ -146,7 +154,10 @@ def test_overridden_bounds_are_validated(paper_domain):
         (lambda r: r.update(batery=5), "t.yaml: batery: unknown key"),
         (lambda r: r["simulator"].update(speeed=1.0), "t.yaml: simulator.speeed: unknown key"),
         (lambda r: r.update(simulator=[1, 2]), "t.yaml: simulator: expected a mapping (got [1, 2])"),
-        (lambda r: r["rooms"][0].update(radioactive="no"), "t.yaml: rooms[0].radioactive: must be true or false (got 'no')"),
+        (
+            lambda r: r["rooms"][0].update(radioactive="no"),
+            "t.yaml: rooms[0].radioactive: must be true or false (got 'no')",
+        ),
         (lambda r: r["routes"][1].update(lenght=3), "t.yaml: routes[1].lenght: unknown key"),
         (lambda r: r["rooms"][4]["exposure"][0].update(tme=3), "t.yaml: rooms[4].exposure[0].tme: unknown key"),
         (lambda r: r["constraints"].update(c4=0.1), "t.yaml: constraints.c4: unknown key"),

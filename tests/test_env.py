@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from assured_marl.analysis import clopper_pearson
-from assured_marl.env import draw_move, make_env
+from assured_marl.learning.analysis import clopper_pearson
+from assured_marl.learning.env import draw_move, make_env
 from assured_marl.paths import PAPER_DOMAIN
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -113,7 +113,7 @@ def test_an_empty_battery_stops_only_its_robot():
 def test_every_committed_move_is_one_the_mask_allows(paper_mask_json, paper_domain, agent, seed):
     """A masked learner's moves, and those of an agent that sends any action at all, are only ever
     moves the mask allows in that abstract state: the env enforces the mask against any learner."""
-    from assured_marl.env import MaskTable
+    from assured_marl.learning.mask_table import MaskTable
 
     table = MaskTable(paper_domain, paper_mask_json)
     env = make_env(paper_domain, mask=table)

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from assured_marl.analysis import abstraction_gap, claims
-from assured_marl.env import make_env
-from assured_marl.experiments import ExperimentConfig, run_experiment, save_results
-from assured_marl.learning import QConfig, QLearner, run_episode
+from assured_marl.learning.analysis import abstraction_gap, claims
+from assured_marl.learning.env import make_env
+from assured_marl.learning.experiments import ExperimentConfig, run_experiment, save_results
+from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -33,7 +33,7 @@ def test_q_values_converge_to_hand_computed_values():
 @settings(max_examples=10, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_masked_learner_never_leaves_the_mask(paper_mask_json, paper_domain, seed):
-    from assured_marl.env import MaskTable
+    from assured_marl.learning.mask_table import MaskTable
 
     table = MaskTable(paper_domain, paper_mask_json)
     env = make_env(paper_domain, mask=table)
@@ -86,7 +86,22 @@ def test_claims_and_gap_tables(paper_mask_json, paper_domain, paper_stage2):
 def test_cli_learn(tmp_path):
     out = tmp_path / "results.csv"
     r = subprocess.run(
-        [sys.executable, "-m", "assured_marl.cli", "learn", str(DATA / "nuclear_plant.yaml"), "--episodes", "3", "--seeds", "2", "--evaluate", "2", "--quiet", "-o", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "learn",
+            str(DATA / "nuclear_plant.yaml"),
+            "--episodes",
+            "3",
+            "--seeds",
+            "2",
+            "--evaluate",
+            "2",
+            "--quiet",
+            "-o",
+            str(out),
+        ],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -118,7 +133,21 @@ def test_cli_learn(tmp_path):
 
 def test_cli_learn_bad_condition(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "assured_marl.cli", "learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv")], capture_output=True, text=True, cwd=ROOT
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "learn",
+            "data/nuclear_plant.yaml",
+            "--conditions",
+            "safe",
+            "--quiet",
+            "-o",
+            str(tmp_path / "r.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert r.returncode == 1
     assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
@@ -127,16 +156,25 @@ def test_cli_learn_bad_condition(tmp_path):
 
 def test_results_gain_greedy_and_choice_columns(paper_mask_json):
     learning, _ = run_experiment(PAPER_DOMAIN, _tiny(), paper_mask_json, workers=1)
-    for col in ("greedy_finished", "greedy_finished_c2", "greedy_return", "choice_share", "choice_share_robot_1", "robots_out"):
+    for col in (
+        "greedy_finished",
+        "greedy_finished_c2",
+        "greedy_return",
+        "choice_share",
+        "choice_share_robot_1",
+        "robots_out",
+    ):
         assert col in learning
-    assert learning.greedy_finished.between(0, 1).all() and (learning.greedy_finished_c2 <= learning.greedy_finished).all()
+    assert (
+        learning.greedy_finished.between(0, 1).all() and (learning.greedy_finished_c2 <= learning.greedy_finished).all()
+    )
     by = learning.groupby("condition").choice_share.mean()
     assert by["unconstrained"] == 1.0  # every physical move is allowed: always a choice from any room
     assert 0.3 <= by["constrained"] < 1.0
 
 
 def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_domain):
-    from assured_marl.analysis import mask_freedom_in_simulator
+    from assured_marl.learning.analysis import mask_freedom_in_simulator
 
     f = mask_freedom_in_simulator(paper_domain, paper_mask_json, episodes=60, seed=1)
     assert (f["choice share"] >= 0.3).all()  # the stage-3 goal: a real choice at 30 % of each robot's decisions
@@ -144,7 +182,7 @@ def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_dom
 
 
 def test_claims_by_hand():
-    from assured_marl.analysis import claims, first_consistent_episode
+    from assured_marl.learning.analysis import claims, first_consistent_episode
 
     assert first_consistent_episode(np.array([0.9, 0.7, 0.8, 0.8, 0.9]), 0.8, run=3) == 2
     assert first_consistent_episode(np.array([0.9, 0.7]), 0.8, run=3) is None

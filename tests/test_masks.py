@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from assured_marl.masks import Mask, MaskError, freedom, load_mask, mask_to_json, refine
-from assured_marl.model import build_amdp
-from assured_marl.stage2 import plan_choices, run_stage2
-from assured_marl.verification import worst_case
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.synthesis.masks import Mask, MaskError, freedom, load_mask, mask_to_json, refine
+from assured_marl.synthesis.pipeline import plan_choices, run_stage2
+from assured_marl.synthesis.verification import worst_case
 
 from .conftest import example
 
@@ -68,7 +68,9 @@ def test_mask_file_round_trip_and_errors(junction, tmp_path):
     assert worst_case(junction, loaded.allowed).as_dict() == st.mask.worst.as_dict()
     data["states"][0]["allowed"] = ["visit2_1_1"]
     p.write_text(json.dumps(data))
-    with pytest.raises(MaskError, match=r"states\[0\].allowed: action not available in this state \(got 'visit2_1_1'\)"):
+    with pytest.raises(
+        MaskError, match=r"states\[0\].allowed: action not available in this state \(got 'visit2_1_1'\)"
+    ):
         load_mask(junction, p)
 
 
@@ -96,11 +98,13 @@ def _plan_by_labels(amdp, pick):
 
 
 def test_certificate_admits_exactly_the_plans_within_every_bound():
-    from assured_marl.masks import derive_mask
+    from assured_marl.synthesis.masks import derive_mask
 
     a = build_amdp(example("two_hallways"))
     # the plan A/B: in by A, out by B (and out by A after coming in by B)
-    plan = _plan_by_labels(a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1"))
+    plan = _plan_by_labels(
+        a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1")
+    )
     mask = derive_mask(a, plan, "certified")
     data = {(row["state"]["r1"], row["state"]["e1"]): sorted(row["allowed"]) for row in mask_to_json(a, mask)["states"]}
     # by hand (the file's comment): A/A breaks C3 (0.2 > 0.15), B/B breaks C2 (6 > 5.2), so from
@@ -119,7 +123,9 @@ def test_refinement_never_removes_a_states_last_action():
     assert (per_state >= 1).all()
     assert mask.worst == worst_case(a, mask.allowed)  # what is reported is what is left
     # with the plan it grew from protected, refinement ends at that plan: A/B, by hand
-    plan = _plan_by_labels(a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1"))
+    plan = _plan_by_labels(
+        a, lambda v: "visit0_1A_1" if v["r1"] == 0 else ("visit1_0B_1" if v["e1"] == 1 else "visit1_0A_1")
+    )
     mask = refine(a, Mask(np.ones(a.model.nr_choices, dtype=bool), "all"), keep=plan)
     assert all(mask.worst.meets(a.domain).values())
     assert mask.worst.risk == pytest.approx(0.1) and mask.worst.energy_per_run == [4.0]

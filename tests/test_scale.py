@@ -12,11 +12,11 @@ import time
 
 import pandas as pd
 import pytest
-from assured_marl.composition import compose, reachable_through, verify_on_monolithic
 from assured_marl.domain import load_domain, parse_domain
 from assured_marl.generator import generate_plant
 from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep
+from assured_marl.synthesis.composition import compose, reachable_through, verify_on_monolithic
 
 
 @pytest.mark.parametrize("share", [False, True])
@@ -63,7 +63,20 @@ def test_generated_plants_are_valid(robots, rooms, rad):
 
 
 def test_cli_synthesise_switches_to_composition(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", "data/nuclear_plant_4robots.yaml", "-o", str(tmp_path / "s")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "synthesise",
+            "data/nuclear_plant_4robots.yaml",
+            "-o",
+            str(tmp_path / "s"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr
     assert "compositional" in r.stdout
     assert {"report.json", "policy.json", "mask.json"} <= {p.name for p in (tmp_path / "s").iterdir()}
@@ -74,7 +87,9 @@ def test_cli_synthesise_switches_to_composition(tmp_path):
 
 def _config(tmp_path, name, seeds=(0, 1), episodes=15):
     p = tmp_path / f"{name}.yaml"
-    p.write_text(f"output: {tmp_path / name}\ndomains: [data/nuclear_plant.yaml]\nbounds: [{{}}, {{c3: 0.15}}]\nepsilon: [0.5, 0.2]\nseeds: {list(seeds)}\nepisodes: {episodes}\ngreedy_rollouts: 1\n")
+    p.write_text(
+        f"output: {tmp_path / name}\ndomains: [data/nuclear_plant.yaml]\nbounds: [{{}}, {{c3: 0.15}}]\nepsilon: [0.5, 0.2]\nseeds: {list(seeds)}\nepisodes: {episodes}\ngreedy_rollouts: 1\n"
+    )
     return p
 
 
@@ -99,7 +114,10 @@ def test_sweep_resumes_and_dask_matches_local_pool(tmp_path):
     assert again["done_before"] == 8 and again["ran"] == 0  # a rerun skips finished cells
 
     remote = _config(tmp_path, "dask")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         res = run_sweep(remote, executor=client.get_executor())
     assert res["ran"] == 8
     a, b = collect(local), collect(remote)
@@ -110,7 +128,10 @@ def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = _config(tmp_path, "kill", seeds=tuple(range(5)), episodes=30)
     cells = tmp_path / "kill" / "cells"
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         result = {}
         t = threading.Thread(target=lambda: result.update(run_sweep(cfg, executor=client.get_executor())))
         t.start()

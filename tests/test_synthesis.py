@@ -8,13 +8,13 @@ import subprocess
 import sys
 
 import pytest
-from assured_marl.model import build_amdp
-from assured_marl.occupation import solve_deterministic_milp, solve_occupation_lp
+from assured_marl.abstraction.model import build_amdp
 from assured_marl.paths import ROOT
-from assured_marl.policy import PolicyError, load_policy, policy_to_json, verify_components
-from assured_marl.stage2 import run_stage2
-from assured_marl.synthesis import synthesise
-from assured_marl.verification import verify_randomised
+from assured_marl.synthesis.column_generation import synthesise
+from assured_marl.synthesis.occupation import solve_deterministic_milp, solve_occupation_lp
+from assured_marl.synthesis.pipeline import run_stage2
+from assured_marl.synthesis.policy_files import PolicyError, load_policy, policy_to_json, verify_components
+from assured_marl.synthesis.verification import verify_randomised
 from hypothesis import HealthCheck, given, settings
 
 from .conftest import example
@@ -80,7 +80,19 @@ def test_infeasible_reports_best_values(hallways):
 
 def test_cli_infeasible_exit_code_and_message(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "assured_marl.cli", "synthesise", "data/examples/two_hallways.yaml", "--c1", "0.99", "--c3", "0.2", "-o", str(tmp_path / "out")],
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "synthesise",
+            "data/examples/two_hallways.yaml",
+            "--c1",
+            "0.99",
+            "--c3",
+            "0.2",
+            "-o",
+            str(tmp_path / "out"),
+        ],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -91,9 +103,27 @@ def test_cli_infeasible_exit_code_and_message(tmp_path):
 
 
 def test_cli_bad_bound_is_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "assured_marl.cli", "synthesise", "data/examples/two_hallways.yaml", "--c2", "1.5", "-o", str(tmp_path / "o")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "assured_marl.cli",
+            "synthesise",
+            "data/examples/two_hallways.yaml",
+            "--c2",
+            "1.5",
+            "-o",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 1
-    assert r.stderr.strip() == "error: data/examples/two_hallways.yaml: constraints.c2_battery: must be a probability in [0, 1] (got 1.5)"
+    assert (
+        r.stderr.strip()
+        == "error: data/examples/two_hallways.yaml: constraints.c2_battery: must be a probability in [0, 1] (got 1.5)"
+    )
     assert not (tmp_path / "o").exists()
 
 
@@ -137,9 +167,18 @@ def test_policy_file_round_trip(hallways, tmp_path):
 @pytest.mark.parametrize(
     "edit,message",
     [
-        (lambda d: d.update(domain="other"), "domain: policy is for another domain (got 'other', model is 'two_hallways')"),
-        (lambda d: d["states"][0]["actions"].update({"visit9_9_1": 0.0}), "states[0].actions: action not available in this state (got 'visit9_9_1')"),
-        (lambda d: d["states"][0].update(actions={"visit0_1A_1": 0.7}), "states[0].actions: probabilities must sum to 1 (got 0.7)"),
+        (
+            lambda d: d.update(domain="other"),
+            "domain: policy is for another domain (got 'other', model is 'two_hallways')",
+        ),
+        (
+            lambda d: d["states"][0]["actions"].update({"visit9_9_1": 0.0}),
+            "states[0].actions: action not available in this state (got 'visit9_9_1')",
+        ),
+        (
+            lambda d: d["states"][0].update(actions={"visit0_1A_1": 0.7}),
+            "states[0].actions: probabilities must sum to 1 (got 0.7)",
+        ),
     ],
 )
 def test_bad_policy_files(hallways, tmp_path, edit, message):
@@ -171,7 +210,7 @@ def test_every_synthesised_policy_reverifies_within_bounds(d):
 
 @pytest.mark.parametrize("kind", ["sound", "exact"])
 def test_sound_and_exact_rechecks_agree(hallways, kind):
-    from assured_marl.model import storm_environment
+    from assured_marl.abstraction.model import storm_environment
 
     s = synthesise(hallways)
     comps = [(c.weight, c.probs) for c in s.components]
@@ -187,7 +226,7 @@ def test_sound_and_exact_rechecks_agree(hallways, kind):
 
 
 def test_pareto_front_by_hand(hallways):
-    from assured_marl.synthesis import pareto_sweep, storm_pareto
+    from assured_marl.synthesis.column_generation import pareto_sweep, storm_pareto
 
     # Storm's front (no C1): the plans B/B (6, 0) and A/A (2, 0.2); A/B lies on the segment
     front = storm_pareto(hallways)

@@ -16,24 +16,24 @@ PettingZoo nor Gymnasium.
 
 from importlib import import_module
 
-from .domain import Domain, DomainError, load_domain
-from .model import AMDP, CheckError, build_amdp
+from assured_marl.abstraction.model import AMDP, CheckError, build_amdp
+from assured_marl.domain import Domain, DomainError, load_domain
 
 _LAZY = {
-    "synthesise": ".synthesis",
-    "SynthesisConfig": ".synthesis",
-    "run_stage2": ".stage2",
-    "derive_mask": ".masks",
-    "worst_case": ".verification",
-    "make_env": ".env",
-    "PatrolEnv": ".env",
-    "RewardConfig": ".env",
-    "QConfig": ".learning",
-    "ExperimentConfig": ".experiments",
-    "run_experiment": ".experiments",
-    "claims": ".analysis",
-    "mask_freedom_in_simulator": ".analysis",
-    "certify_tables": ".certification",
+    "synthesise": ".synthesis.column_generation",
+    "SynthesisConfig": ".synthesis.column_generation",
+    "run_stage2": ".synthesis.pipeline",
+    "derive_mask": ".synthesis.masks",
+    "worst_case": ".synthesis.verification",
+    "make_env": ".learning.env",
+    "PatrolEnv": ".learning.env",
+    "RewardConfig": ".learning.env",
+    "QConfig": ".learning.q_learning",
+    "ExperimentConfig": ".learning.experiments",
+    "run_experiment": ".learning.experiments",
+    "claims": ".learning.analysis",
+    "mask_freedom_in_simulator": ".learning.analysis",
+    "certify_tables": ".learning.certification",
 }
 
 __all__ = ["AMDP", "CheckError", "Domain", "DomainError", "build_amdp", "load_domain", *_LAZY]

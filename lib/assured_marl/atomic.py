@@ -69,10 +69,14 @@ def check_output_directory(path: str | Path, *, force: bool = False) -> None:
     try:
         ours = set(json.loads((path / MANIFEST).read_text())["files"]) | {MANIFEST}
     except (OSError, ValueError, KeyError, TypeError):
-        raise OutputError(f"{path}: output: folder holds files this command did not write (got {sorted(present)[:3]}...; use an empty or new folder, or --force)") from None
+        raise OutputError(
+            f"{path}: output: folder holds files this command did not write (got {sorted(present)[:3]}...; use an empty or new folder, or --force)"
+        ) from None
     foreign = sorted(present - ours)
     if foreign:
-        raise OutputError(f"{path}: output: folder holds files this command did not write (got {foreign[:3]}; use an empty or new folder, or --force)")
+        raise OutputError(
+            f"{path}: output: folder holds files this command did not write (got {foreign[:3]}; use an empty or new folder, or --force)"
+        )
 
 
 def _exchange(a: Path, b: Path) -> bool:

@@ -12,8 +12,8 @@ import signal
 import sys
 from pathlib import Path
 
-from .domain import DomainError, load_domain
-from .vocabulary import DEFAULT_MASK_MODE, MASK_MODES
+from assured_marl.domain import DomainError, load_domain
+from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
 EXIT_INFEASIBLE = 2
@@ -30,7 +30,14 @@ def _quote(value) -> str:
     return text if len(text) <= 100 else text[:97] + "..."
 
 
-def _finite(flag: str, value: float | None, *, minimum: float | None = None, maximum: float | None = None, above: float | None = None) -> None:
+def _finite(
+    flag: str,
+    value: float | None,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    above: float | None = None,
+) -> None:
     """Refuse NaN, infinities and values out of range, naming the flag."""
     if value is None:
         return
@@ -57,21 +64,23 @@ def _domain(args: argparse.Namespace):
 
 
 def cmd_abstract(args: argparse.Namespace) -> int:
-    from .abstraction import prism_properties_file
-    from .atomic import write_text
-    from .model import build_amdp, write_prism
+    from assured_marl.abstraction.model import build_amdp, write_prism
+    from assured_marl.atomic import write_text
+    from assured_marl.vocabulary import prism_properties_file
 
     amdp = build_amdp(_domain(args))
     out = write_prism(amdp, args.output)
     write_text(Path(out).with_suffix(".props"), prism_properties_file(amdp.domain))
     s = amdp.summary()
     print(f"wrote {out} (+ {Path(out).with_suffix('.props').name})")
-    print(f"states {s['states']:,}  transitions {s['transitions']:,}  choices {s['choices']:,}  build {s['build_seconds']:.2f} s")
+    print(
+        f"states {s['states']:,}  transitions {s['transitions']:,}  choices {s['choices']:,}  build {s['build_seconds']:.2f} s"
+    )
     return 0
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from .model import build_amdp
+    from assured_marl.abstraction.model import build_amdp
 
     amdp = build_amdp(_domain(args))
     for prop in args.property:
@@ -80,7 +89,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def _print_table(df) -> None:
-    fmt = lambda x: "-" if x is None else (("pass" if x else "FAIL") if isinstance(x, bool) else (f"{x:.6g}" if isinstance(x, float) else str(x)))  # noqa: E731
+    def fmt(x):
+        return (
+            "-"
+            if x is None
+            else (
+                ("pass" if x else "FAIL") if isinstance(x, bool) else (f"{x:.6g}" if isinstance(x, float) else str(x))
+            )
+        )
+
     cols = ["constraint", "bound", "policy", "policy ok", "mask worst case", "mask ok"]
     rows = [[fmt(r[c]) for c in cols] for r in df.to_dict("records")]
     widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
@@ -91,21 +108,29 @@ def _print_table(df) -> None:
 
 def _print_infeasible(syn) -> None:
     info = syn.infeasibility or {}
-    print(f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})")
+    print(
+        f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})"
+    )
     for k, v in info.get("best", {}).items():
         extra = f", {v['best_given_C1']:.6g} while C1 holds" if "best_given_C1" in v else ""
         print(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
 
 
 def cmd_compose(args: argparse.Namespace, d) -> int:
-    from .atomic import replaced_directory, write_json
-    from .composition import compose, composition_mask_json, composition_policy_json, composition_report, verify_on_monolithic
-    from .stage2 import composition_limits
+    from assured_marl.atomic import replaced_directory, write_json
+    from assured_marl.synthesis.composition import (
+        compose,
+        composition_mask_json,
+        composition_policy_json,
+        composition_report,
+        verify_on_monolithic,
+    )
+    from assured_marl.synthesis.pipeline import composition_limits
 
     comp = compose(d, workers=2, **composition_limits(d))
     mono = None
     if comp.feasible and args.check_monolithic:
-        from .model import build_amdp
+        from assured_marl.abstraction.model import build_amdp
 
         amdp = build_amdp(d)
         values, unmapped = verify_on_monolithic(amdp, comp)
@@ -113,7 +138,9 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
     out = Path(args.output)
     if not comp.feasible and (out / "policy.json").exists():
         write_json(out.with_name(out.name + ".infeasible.json"), composition_report(comp, mono))
-        print(f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}.infeasible.json, {out}/ left as it was")
+        print(
+            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}.infeasible.json, {out}/ left as it was"
+        )
         return EXIT_INFEASIBLE
     with replaced_directory(out, command="synthesise", force=args.force) as tmp:
         write_json(tmp / "report.json", composition_report(comp, mono))
@@ -121,24 +148,32 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
             write_json(tmp / "policy.json", composition_policy_json(comp))
             write_json(tmp / "mask.json", composition_mask_json(comp))
     if not comp.feasible:
-        print(f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}/report.json")
+        print(
+            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}/report.json"
+        )
         return EXIT_INFEASIBLE
     v, w = comp.values, comp.worst
     print(f"compositional: {comp.sets} room sets, {comp.options} plans priced by Storm; partition {comp.partition()}")
-    print(f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})")
+    print(
+        f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})"
+    )
     print(f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})")
-    print(f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})")
+    print(
+        f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})"
+    )
     if mono:
-        print(f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}")
+        print(
+            f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}"
+        )
     print(f"stage 2 took {comp.timings['total']:.2f} s; wrote {out}/")
     return 0
 
 
 def cmd_synthesise(args: argparse.Namespace) -> int:
-    from .atomic import check_output_directory
-    from .model import build_amdp
-    from .stage2 import needs_composition, partition_summary, run_stage2
-    from .synthesis import SynthesisConfig
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.atomic import check_output_directory
+    from assured_marl.synthesis.column_generation import SynthesisConfig
+    from assured_marl.synthesis.pipeline import needs_composition, partition_summary, run_stage2
 
     d = _domain(args)
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
@@ -159,23 +194,33 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
         if syn.deterministic is None:
             print("no deterministic plan found that meets every bound")
             return EXIT_INFEASIBLE
-        print(f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}")
-    check = f"Storm's multi(...): {syn.storm_multi:.6g}" if syn.storm_multi is not None else "--storm-multi also asks Storm's multi(...)"
-    print(f"policy: {len(syn.components)} plan(s) mixed at the start, P(finished) of each {[round(c.values.finished, 4) for c in syn.components]}; energy {syn.verified.energy:.6g} ({check})")
+        print(
+            f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}"
+        )
+    check = (
+        f"Storm's multi(...): {syn.storm_multi:.6g}"
+        if syn.storm_multi is not None
+        else "--storm-multi also asks Storm's multi(...)"
+    )
+    print(
+        f"policy: {len(syn.components)} plan(s) mixed at the start, P(finished) of each {[round(c.values.finished, 4) for c in syn.components]}; energy {syn.verified.energy:.6g} ({check})"
+    )
     _print_table(st.table())
     if st.mask:
         f = st.mask.freedom
-        print(f"mask ({st.mask.mode}): {f['states']} states, {f['with_choice']} with a choice, mean {f['mean_actions']:.2f} actions, 10^{f['log10_plans']:.1f} plans inside")
+        print(
+            f"mask ({st.mask.mode}): {f['states']} states, {f['with_choice']} with a choice, mean {f['mean_actions']:.2f} actions, 10^{f['log10_plans']:.1f} plans inside"
+        )
         print(f"partition: {partition_summary(st.partition)}")
     print(f"stage 2 took {st.seconds:.2f} s; wrote {args.output}/")
     return 0
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from .masks import load_mask
-    from .model import build_amdp, storm_environment
-    from .policy import load_policy, verify_components
-    from .verification import worst_case
+    from assured_marl.abstraction.model import build_amdp, storm_environment
+    from assured_marl.synthesis.masks import load_mask
+    from assured_marl.synthesis.policy_files import load_policy, verify_components
+    from assured_marl.synthesis.verification import worst_case
 
     d = _domain(args)
     amdp = build_amdp(d)
@@ -198,8 +243,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
-    from .experiments import ExperimentConfig, config_dict, quiet_by_default, run_experiment, save_results
-    from .learning import QConfig
+    from assured_marl.learning.experiments import (
+        ExperimentConfig,
+        config_dict,
+        quiet_by_default,
+        run_experiment,
+        save_results,
+    )
+    from assured_marl.learning.q_learning import QConfig
 
     d = _domain(args)
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
@@ -208,7 +259,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if mask is not None:
         mask = _checked_mask(d, mask)
     if "constrained" in conditions and mask is None:
-        from .stage2 import mask_for_learning
+        from assured_marl.synthesis.pipeline import mask_for_learning
 
         mask = mask_for_learning(d)
         if mask is None:
@@ -223,7 +274,9 @@ def cmd_learn(args: argparse.Namespace) -> int:
         greedy_rollouts=args.greedy_rollouts,
     )
     try:
-        learning, evaluation, tables = run_experiment(d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()), keep_tables=True)
+        learning, evaluation, tables = run_experiment(
+            d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()), keep_tables=True
+        )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -233,7 +286,9 @@ def cmd_learn(args: argparse.Namespace) -> int:
         save_results(evaluation, Path(args.output).with_name(Path(args.output).stem + "_evaluation.csv"), conf)
     folder = _save_policies(d, tables, mask, args.output)
     if folder is not None:
-        print(f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})")
+        print(
+            f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})"
+        )
     learning["risk_over_c3"] = ~learning.c3_ok
     columns = {
         "finished": ("c1_ok", "mean"),
@@ -254,10 +309,10 @@ def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | N
     """Each condition's and seed's greedy policy, as a mask over the AMDP, in
     ``<results>.policies/<condition>_seed<k>.json``. Only where the joint model is built (the
     compositional path has per-robot masks and no joint model)."""
-    from .atomic import replaced_directory, write_json
-    from .certification import greedy_mask, policies_folder
-    from .model import build_amdp
-    from .stage2 import needs_composition
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.atomic import replaced_directory, write_json
+    from assured_marl.learning.certification import greedy_mask, policies_folder
+    from assured_marl.synthesis.pipeline import needs_composition
 
     if needs_composition(d):
         return None
@@ -265,29 +320,33 @@ def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | N
     folder = policies_folder(results)
     with replaced_directory(folder, command="learn", force=True) as tmp:
         for (condition, seed), q in sorted(tables.items()):
-            write_json(tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None))
+            write_json(
+                tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None)
+            )
     return folder
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
-    from .certification import certificates_path, certify_results
+    from assured_marl.learning.certification import certificates_path, certify_results
 
     d = _domain(args)
     table = certify_results(d, args.results)
     out = certificates_path(args.results)
-    from .atomic import write_text
+    from assured_marl.atomic import write_text
 
     write_text(out, table.to_csv(index=False, float_format="%.10g"))
     for cond, g in table.groupby("condition", sort=False):
         broken = {k: int((~g[k]).sum()) for k in ("C1", "C2", "C3")}
-        print(f"{cond}: {int(g.certified.sum())} of {len(g)} learned policies certified; break C1 {broken['C1']}, C2 {broken['C2']}, C3 {broken['C3']}")
+        print(
+            f"{cond}: {int(g.certified.sum())} of {len(g)} learned policies certified; break C1 {broken['C1']}, C2 {broken['C2']}, C3 {broken['C3']}"
+        )
     print(f"wrote {out}")
     return 0
 
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
     """Every argument of ``learn``, checked before any output is opened."""
-    from .experiments import CONDITIONS
+    from assured_marl.learning.experiments import CONDITIONS
 
     _at_least("--episodes", args.episodes, 1)
     _at_least("--seeds", args.seeds, 1)
@@ -299,13 +358,17 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
     _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
     if not conditions:
-        raise UsageError(f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})")
+        raise UsageError(
+            f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})"
+        )
     bad = [c for c in conditions if c not in CONDITIONS]
     if bad:
         raise UsageError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(CONDITIONS)})")
     out = Path(args.output)
     if out.exists() and not args.force and not out.with_suffix(".config.json").exists():
-        raise UsageError(f"{out}: -o: file exists and is not a results file of this command (no {out.with_suffix('.config.json').name} beside it; use another -o, or --force)")
+        raise UsageError(
+            f"{out}: -o: file exists and is not a results file of this command (no {out.with_suffix('.config.json').name} beside it; use another -o, or --force)"
+        )
 
 
 def _checked_mask(d, path: str) -> dict:
@@ -316,7 +379,7 @@ def _checked_mask(d, path: str) -> dict:
     """
     import json
 
-    from .masks import MaskError
+    from assured_marl.synthesis.masks import MaskError
 
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -328,11 +391,13 @@ def _checked_mask(d, path: str) -> dict:
         raise MaskError(f"{path}: not a mask file: it is a policy (states carry 'actions', a mask's carry 'allowed')")
     if data.get("mode") == "composition":
         return data
-    if not isinstance(data.get("states"), list) or not all(isinstance(r, dict) and "allowed" in r for r in data["states"]):
+    if not isinstance(data.get("states"), list) or not all(
+        isinstance(r, dict) and "allowed" in r for r in data["states"]
+    ):
         raise MaskError(f"{path}: states: not a mask file (every state needs an 'allowed' list)")
-    from .masks import mask_from_json
-    from .model import build_amdp
-    from .verification import worst_case
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.masks import mask_from_json
+    from assured_marl.synthesis.verification import worst_case
 
     amdp = build_amdp(d)
     worst = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
@@ -343,29 +408,37 @@ def _checked_mask(d, path: str) -> dict:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from .generator import write_plant
+    from assured_marl.generator import write_plant
 
     _finite("--battery", args.battery, above=0.0)
     try:
-        write_plant(args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery, force=args.force)
+        write_plant(
+            args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery, force=args.force
+        )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     d = load_domain(args.output)
-    print(f"wrote {args.output}: {d.robots} robots, {len(d.rooms)} rooms, radioactive {d.radioactive}, battery {d.battery:g}")
+    print(
+        f"wrote {args.output}: {d.robots} robots, {len(d.rooms)} rooms, radioactive {d.radioactive}, battery {d.battery:g}"
+    )
     return 0
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .experiments import quiet_by_default
-    from .sweep import SweepError, run_sweep
+    from assured_marl.learning.experiments import quiet_by_default
+    from assured_marl.sweep import SweepError, run_sweep
 
     try:
-        res = run_sweep(args.config, workers=args.workers, dask_address=args.dask, progress=not (args.quiet or quiet_by_default()))
+        res = run_sweep(
+            args.config, workers=args.workers, dask_address=args.dask, progress=not (args.quiet or quiet_by_default())
+        )
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    print(f"{res['cells']} cells: {res['done_before']} already done, {res['ran']} ran, {res['failed']} failed; results in {res['output']}/cells/")
+    print(
+        f"{res['cells']} cells: {res['done_before']} already done, {res['ran']} ran, {res['failed']} failed; results in {res['output']}/cells/"
+    )
     for e in res["errors"]:
         print(f"  failed: {e}")
     return 0 if res["failed"] == 0 else 3
@@ -400,12 +473,32 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="build/synthesis")
     p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
     p.add_argument("--mask", choices=list(MASK_MODES), default=DEFAULT_MASK_MODE)
-    p.add_argument("--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective")
-    p.add_argument("--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum")
-    p.add_argument("--compositional", action="store_true", help="partition the rooms, one sub-model per robot (automatic for large teams and maps)")
-    p.add_argument("--check-monolithic", action="store_true", help="with --compositional: also check the composed plans on the joint model")
-    p.add_argument("--force", action="store_true", help="replace the output folder even if it holds files this command did not write")
-    p.add_argument("--storm-multi", action="store_true", help="also ask Storm's numerical multi(...) for the optimum, as a cross-check of the relaxation")
+    p.add_argument(
+        "--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective"
+    )
+    p.add_argument(
+        "--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum"
+    )
+    p.add_argument(
+        "--compositional",
+        action="store_true",
+        help="partition the rooms, one sub-model per robot (automatic for large teams and maps)",
+    )
+    p.add_argument(
+        "--check-monolithic",
+        action="store_true",
+        help="with --compositional: also check the composed plans on the joint model",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the output folder even if it holds files this command did not write",
+    )
+    p.add_argument(
+        "--storm-multi",
+        action="store_true",
+        help="also ask Storm's numerical multi(...) for the optimum, as a cross-check of the relaxation",
+    )
 
     p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")
@@ -429,12 +522,24 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
 
-    p = _domain_command(sub, "certify", "check every learned policy of a results CSV with Storm, in the worst case on the AMDP", cmd_certify)
-    p.add_argument("results", help="results CSV written by `assured-marl learn` (its policies are in <results>.policies/)")
+    p = _domain_command(
+        sub,
+        "certify",
+        "check every learned policy of a results CSV with Storm, in the worst case on the AMDP",
+        cmd_certify,
+    )
+    p.add_argument(
+        "results", help="results CSV written by `assured-marl learn` (its policies are in <results>.policies/)"
+    )
 
-    p = sub.add_parser("sweep", help="a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, resumable, local or on Dask")
+    p = sub.add_parser(
+        "sweep", help="a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, resumable, local or on Dask"
+    )
     p.add_argument("config")
-    p.add_argument("--dask", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: DASK_SCHEDULER_ADDRESS, else a local pool)")
+    p.add_argument(
+        "--dask",
+        help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: DASK_SCHEDULER_ADDRESS, else a local pool)",
+    )
     p.add_argument("--workers", type=int, default=None, help="local pool size")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_sweep)
@@ -457,11 +562,11 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .atomic import OutputError
-    from .masks import MaskError
-    from .model import CheckError
-    from .policy import PolicyError
-    from .synthesis import SynthesisError
+    from assured_marl.abstraction.model import CheckError
+    from assured_marl.atomic import OutputError
+    from assured_marl.synthesis.column_generation import SynthesisError
+    from assured_marl.synthesis.masks import MaskError
+    from assured_marl.synthesis.policy_files import PolicyError
 
     args = parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)

@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from .paths import resolve
+from assured_marl.paths import resolve
 
 IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 """Domain and room names: a letter, then letters, digits or underscores."""
@@ -379,14 +379,18 @@ def load_domain(path: str | Path) -> Domain:
     except OSError as exc:
         raise DomainError(f"{src}: cannot read file ({exc.strerror})") from None
     except UnicodeDecodeError as exc:
-        raise DomainError(f"{src}: byte {exc.start}: not UTF-8 text (got {exc.object[exc.start : exc.start + 4]!r})") from None
+        raise DomainError(
+            f"{src}: byte {exc.start}: not UTF-8 text (got {exc.object[exc.start : exc.start + 4]!r})"
+        ) from None
     try:
         raw = yaml.load(text, Loader=_DomainLoader)  # noqa: S506  a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "?"
         problem = getattr(exc, "problem", None)
-        raise DomainError(f"{src}: {where}: {problem if isinstance(exc, _Refused) and problem else 'not valid YAML'}") from None
+        raise DomainError(
+            f"{src}: {where}: {problem if isinstance(exc, _Refused) and problem else 'not valid YAML'}"
+        ) from None
     return parse_domain(raw, src)
 
 

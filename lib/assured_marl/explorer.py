@@ -15,13 +15,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from . import plots
-from .domain import Domain
-from .experiments import ExperimentConfig, run_experiment
-from .learning import QConfig
-from .masks import mask_to_json
-from .model import AMDP
-from .stage2 import Stage2, run_stage2
+from assured_marl import plots
+from assured_marl.abstraction.model import AMDP
+from assured_marl.domain import Domain
+from assured_marl.learning.experiments import ExperimentConfig, run_experiment
+from assured_marl.learning.q_learning import QConfig
+from assured_marl.synthesis.masks import mask_to_json
+from assured_marl.synthesis.pipeline import Stage2, run_stage2
 
 
 class Explorer:
@@ -42,14 +42,44 @@ class Explorer:
         self.workers = workers
         c = self.domain.constraints
         style = {"description_width": "initial"}
-        self.c1 = w.FloatSlider(value=c.c1_finished, min=0.5, max=0.95, step=0.01, description="C1: P(finished) >=", continuous_update=False, style=style)
-        self.c2 = w.FloatSlider(value=c.c2_battery, min=0.0, max=0.7, step=0.01, description="C2: battery left >=", continuous_update=False, style=style)
-        self.c3 = w.FloatSlider(value=c.c3_risk, min=0.05, max=0.3, step=0.005, description="C3: risk <=", continuous_update=False, style=style)
+        self.c1 = w.FloatSlider(
+            value=c.c1_finished,
+            min=0.5,
+            max=0.95,
+            step=0.01,
+            description="C1: P(finished) >=",
+            continuous_update=False,
+            style=style,
+        )
+        self.c2 = w.FloatSlider(
+            value=c.c2_battery,
+            min=0.0,
+            max=0.7,
+            step=0.01,
+            description="C2: battery left >=",
+            continuous_update=False,
+            style=style,
+        )
+        self.c3 = w.FloatSlider(
+            value=c.c3_risk,
+            min=0.05,
+            max=0.3,
+            step=0.005,
+            description="C3: risk <=",
+            continuous_update=False,
+            style=style,
+        )
         self.synth_button = w.Button(description="Synthesise", button_style="primary")
         self.synth_out = w.Output()
-        self.alpha = w.FloatSlider(value=0.3, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False)
-        self.gamma = w.FloatSlider(value=0.7, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False)
-        self.epsilon = w.FloatSlider(value=0.5, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False)
+        self.alpha = w.FloatSlider(
+            value=0.3, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False
+        )
+        self.gamma = w.FloatSlider(
+            value=0.7, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False
+        )
+        self.epsilon = w.FloatSlider(
+            value=0.5, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False
+        )
         self.episodes = w.IntSlider(value=30, min=5, max=200, step=5, description="episodes", continuous_update=False)
         self.learn_button = w.Button(description="Learn", button_style="primary")
         self.learn_out = w.Output()
@@ -87,7 +117,9 @@ class Explorer:
             self.last_stage2 = st if st.synthesis.feasible else None
             if not st.synthesis.feasible:
                 info = st.synthesis.infeasibility or {}
-                self.status.value = f"infeasible: {', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')}"
+                self.status.value = (
+                    f"infeasible: {', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')}"
+                )
                 print(self.status.value)
                 display(pd.DataFrame(info.get("best", {})).T)
                 return None
@@ -110,7 +142,16 @@ class Explorer:
             if self.last_stage2 is None or self.last_stage2.mask is None:
                 print("no verified mask for these bounds: synthesise a feasible policy first")
                 return None
-            cfg = ExperimentConfig(seeds=self.seeds, q=QConfig(alpha=self.alpha.value, gamma=self.gamma.value, epsilon=self.epsilon.value, episodes=int(self.episodes.value)), evaluation_episodes=0)
+            cfg = ExperimentConfig(
+                seeds=self.seeds,
+                q=QConfig(
+                    alpha=self.alpha.value,
+                    gamma=self.gamma.value,
+                    epsilon=self.epsilon.value,
+                    episodes=int(self.episodes.value),
+                ),
+                evaluation_episodes=0,
+            )
             mask = mask_to_json(self.amdp, self.last_stage2.mask)
             learning, _ = run_experiment(self.last_stage2.domain, cfg, mask, workers=self.workers)
             self.last_learning = learning
@@ -121,13 +162,18 @@ class Explorer:
             plots.figure_4_risk(learning, d, ax=axes[2])
             fig.tight_layout()
             plt.show()
-            print(learning.groupby("condition")[["c1_ok", "c2_ok", "c3_ok", "battery_min", "joint_risk"]].mean().round(3).to_string())
+            print(
+                learning.groupby("condition")[["c1_ok", "c2_ok", "c3_ok", "battery_min", "joint_risk"]]
+                .mean()
+                .round(3)
+                .to_string()
+            )
         return self.last_learning
 
 
 def explorer_sweep(amdp: AMDP, points: int = 6) -> pd.DataFrame:
     """The Pareto sweep the explorer draws its front from."""
-    from .synthesis import pareto_sweep
+    from assured_marl.synthesis.column_generation import pareto_sweep
 
     table, _ = pareto_sweep(amdp, np.linspace(0.1, 0.24, points))
     return table

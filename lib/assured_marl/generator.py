@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from .atomic import write_text
+from assured_marl.atomic import write_text
 
 ENERGY_PER_METRE = 0.25
 
@@ -23,7 +23,15 @@ def _risk(time: float) -> float:
     return round((time - 18.0) / 400.0, 4)
 
 
-def generate_plant(robots: int, rooms: int, *, radioactive: int = 1, radius: float = 12.0, battery: float | None = None, name: str | None = None) -> dict:
+def generate_plant(
+    robots: int,
+    rooms: int,
+    *,
+    radioactive: int = 1,
+    radius: float = 12.0,
+    battery: float | None = None,
+    name: str | None = None,
+) -> dict:
     """The domain as a dict ready for YAML.
 
     Args:
@@ -38,7 +46,10 @@ def generate_plant(robots: int, rooms: int, *, radioactive: int = 1, radius: flo
         raise ValueError(f"rooms: need at least 3 (got {rooms})")
     if not 0 <= radioactive < rooms:
         raise ValueError(f"radioactive: must be between 0 and rooms - 1 (got {radioactive})")
-    pos = [(round(radius * math.cos(2 * math.pi * k / rooms), 2), round(radius * math.sin(2 * math.pi * k / rooms), 2)) for k in range(rooms)]
+    pos = [
+        (round(radius * math.cos(2 * math.pi * k / rooms), 2), round(radius * math.sin(2 * math.pi * k / rooms), 2))
+        for k in range(rooms)
+    ]
     rad = {round((j + 1) * rooms / (radioactive + 1)) % rooms or 1 for j in range(radioactive)}
     routes = []
 
@@ -59,7 +70,10 @@ def generate_plant(robots: int, rooms: int, *, radioactive: int = 1, radius: flo
             halls = sorted({rt["via"] for rt in routes if k in (rt["from"], rt["to"])})
             r["radioactive"] = True
             r["exposure"] = [
-                {"entry": a, "exit": b, "time": t, "risk": _risk(t)} for i, a in enumerate(halls) for j, b in enumerate(halls) for t in [30.0 + 4.0 * (i + j) + (6.0 if a == b and i > 0 else 0.0)]
+                {"entry": a, "exit": b, "time": t, "risk": _risk(t)}
+                for i, a in enumerate(halls)
+                for j, b in enumerate(halls)
+                for t in [30.0 + 4.0 * (i + j) + (6.0 if a == b and i > 0 else 0.0)]
             ]
         room_list.append(r)
     total = 3 * sum(min(rt["energy"] for rt in routes if k in (rt["from"], rt["to"])) for k in range(rooms))
@@ -80,7 +94,7 @@ def write_plant(path, robots: int, rooms: int, *, force: bool = False, **kwargs)
 
     An existing file is never overwritten unless ``force``: a domain file is the user's.
     """
-    from .domain import DomainError, parse_domain
+    from assured_marl.domain import DomainError, parse_domain
 
     path = Path(path)
     if path.exists() and not force:

@@ -13,8 +13,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from .domain import Domain
-from .paths import FIGURES
+from assured_marl.domain import Domain
+from assured_marl.paths import FIGURES
 
 STYLE = Path(__file__).with_name("paper.mplstyle")
 COLOURS = {"unconstrained": "#d62728", "constrained": "#1f77b4"}
@@ -30,7 +30,10 @@ def save(fig, name: str, folder: str | Path = FIGURES) -> list[Path]:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = []
-    for ext, meta in (("png", {"Software": None}), ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None})):
+    for ext, meta in (
+        ("png", {"Software": None}),
+        ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None}),
+    ):
         buf = io.BytesIO()
         fig.savefig(buf, format=ext, metadata=meta)
         path = folder / f"{name}.{ext}"
@@ -79,7 +82,13 @@ def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
         axes = axes[0]
     for i, ax in enumerate(axes, start=1):
         _series(ax, learning, f"battery_robot_{i}", domain, greedy=f"greedy_battery_robot_{i}")
-        ax.axhline(domain.constraints.c2_battery, color="k", linestyle=":", linewidth=1, label=f"C2 bound {domain.constraints.c2_battery:g}")
+        ax.axhline(
+            domain.constraints.c2_battery,
+            color="k",
+            linestyle=":",
+            linewidth=1,
+            label=f"C2 bound {domain.constraints.c2_battery:g}",
+        )
         ax.set_title(f"Robot {i}")
         ax.set_xlabel("episode")
         ax.set_ylim(0, 1.1)
@@ -94,7 +103,13 @@ def figure_4_risk(learning: pd.DataFrame, domain: Domain, ax=None):
     if ax is None:
         _, ax = plt.subplots(figsize=(5.5, 3.4))
     _series(ax, learning, "joint_risk", domain, greedy="greedy_joint_risk")
-    ax.axhline(domain.constraints.c3_risk, color="k", linestyle=":", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
+    ax.axhline(
+        domain.constraints.c3_risk,
+        color="k",
+        linestyle=":",
+        linewidth=1,
+        label=f"C3 bound {domain.constraints.c3_risk:g}",
+    )
     ax.set_xlabel("episode")
     ax.set_ylabel("joint risk")
     ax.set_ylim(bottom=0)
@@ -115,7 +130,13 @@ def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None):
             x, m, h = _mean_band(g, column)
             ax.plot(x, m, color=colour, label=cond)
             ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
-    axes[0].axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label=f"C1 bound {domain.constraints.c1_finished:g}")
+    axes[0].axhline(
+        domain.constraints.c1_finished,
+        color="k",
+        linestyle=":",
+        linewidth=1,
+        label=f"C1 bound {domain.constraints.c1_finished:g}",
+    )
     axes[0].set_ylim(0, 1.05)
     axes[0].set_ylabel("greedy policy: share that finishes")
     axes[1].set_ylabel("greedy policy: summed reward")
@@ -137,13 +158,33 @@ def figure_certificates(certificates: pd.DataFrame, domain: Domain, ax=None):
         ok = g["C2"].to_numpy(dtype=bool)
         p = g["P(finished)"].to_numpy(dtype=float)
         if ok.any():
-            ax.scatter(risk[ok], p[ok], color=colour, s=22, label=f"{cond}: {int(g.certified.sum())} of {len(g)} certified")
+            ax.scatter(
+                risk[ok], p[ok], color=colour, s=22, label=f"{cond}: {int(g.certified.sum())} of {len(g)} certified"
+            )
         if (~ok).any():
             ax.scatter(
-                risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=f"{cond}: {int((~ok).sum())} break C2" + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified")
+                risk[~ok],
+                p[~ok],
+                facecolor="none",
+                edgecolor=colour,
+                s=40,
+                label=f"{cond}: {int((~ok).sum())} break C2"
+                + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified"),
             )
-    ax.axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label=f"C1 bound {domain.constraints.c1_finished:g}")
-    ax.axvline(domain.constraints.c3_risk, color="k", linestyle="--", linewidth=1, label=f"C3 bound {domain.constraints.c3_risk:g}")
+    ax.axhline(
+        domain.constraints.c1_finished,
+        color="k",
+        linestyle=":",
+        linewidth=1,
+        label=f"C1 bound {domain.constraints.c1_finished:g}",
+    )
+    ax.axvline(
+        domain.constraints.c3_risk,
+        color="k",
+        linestyle="--",
+        linewidth=1,
+        label=f"C3 bound {domain.constraints.c3_risk:g}",
+    )
     ax.set_xlabel("worst-case joint risk (Storm; values over 1 drawn at 1)")
     ax.set_ylabel("worst-case P(finished) (Storm)")
     ax.set_xlim(0, 1.05)
@@ -166,7 +207,11 @@ def figure_1_map(domain: Domain, ax=None):
         seen[key] = k + 1
         (x0, y0), (x1, y1) = pos[rt.a], pos[rt.b]
         # parallel routes between the same rooms bow out to either side
-        bow = 0.0 if k == 0 and sum(1 for r in domain.routes if (min(r.a, r.b), max(r.a, r.b)) == key) == 1 else (0.18 if k % 2 == 0 else -0.18) * (1 + k // 2)
+        bow = (
+            0.0
+            if k == 0 and sum(1 for r in domain.routes if (min(r.a, r.b), max(r.a, r.b)) == key) == 1
+            else (0.18 if k % 2 == 0 else -0.18) * (1 + k // 2)
+        )
         mx, my = (x0 + x1) / 2, (y0 + y1) / 2
         nx, ny = -(y1 - y0), (x1 - x0)
         cx, cy = mx + bow * nx, my + bow * ny
@@ -175,7 +220,15 @@ def figure_1_map(domain: Domain, ax=None):
         ys = (1 - t) ** 2 * y0 + 2 * (1 - t) * t * cy + t**2 * y1
         ax.plot(xs, ys, color="#c44", linewidth=1.2, zorder=1)
         lx, ly = xs[15], ys[15]
-        ax.annotate(f"{rt.via}\n{rt.energy:g}", (lx, ly), fontsize=7, ha="center", va="center", bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}, zorder=3)
+        ax.annotate(
+            f"{rt.via}\n{rt.energy:g}",
+            (lx, ly),
+            fontsize=7,
+            ha="center",
+            va="center",
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+            zorder=3,
+        )
     for r in domain.rooms:
         colour = "#f4a3a3" if r.radioactive else "#dde7f3"
         ax.scatter([r.x], [r.y], s=900, color=colour, edgecolor="k", zorder=2)
@@ -196,7 +249,18 @@ def table_2_constraints(table: pd.DataFrame, ax=None):
     if ax is None:
         _, ax = plt.subplots(figsize=(8.5, 0.45 + 0.32 * len(table)))
     ax.axis("off")
-    fmt = lambda x: "-" if x is None or (isinstance(x, float) and np.isnan(x)) else (("pass" if x else "FAIL") if isinstance(x, (bool, np.bool_)) else (f"{x:.4g}" if isinstance(x, float) else str(x)))  # noqa: E731
+
+    def fmt(x):
+        return (
+            "-"
+            if x is None or (isinstance(x, float) and np.isnan(x))
+            else (
+                ("pass" if x else "FAIL")
+                if isinstance(x, (bool, np.bool_))
+                else (f"{x:.4g}" if isinstance(x, float) else str(x))
+            )
+        )
+
     cells = [[fmt(v) for v in row] for row in table.itertuples(index=False)]
     tab = ax.table(cellText=cells, colLabels=list(table.columns), loc="center", cellLoc="left")
     tab.auto_set_font_size(False)
@@ -212,15 +276,27 @@ def pareto_front(sweep: pd.DataFrame, storm_points: pd.DataFrame | None = None, 
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 3.4))
     ok = sweep[sweep.feasible]
-    ax.plot(ok.risk, ok.energy, marker="o", markersize=3.5, color="#1f77b4", label="synthesis sweep (C1, C2 on every run)")
+    ax.plot(
+        ok.risk, ok.energy, marker="o", markersize=3.5, color="#1f77b4", label="synthesis sweep (C1, C2 on every run)"
+    )
     if "relaxation" in ok:
         ax.plot(ok.risk, ok.relaxation, linestyle=":", color="#1f77b4", label="C2 in expectation only")
     if storm_points is not None and len(storm_points):
         sp_ = storm_points.sort_values("risk")
-        ax.plot(sp_.risk, sp_.energy, marker="s", markersize=3, linestyle="--", color="#7f7f7f", label="Storm Pareto (no C1)")
+        ax.plot(
+            sp_.risk,
+            sp_.energy,
+            marker="s",
+            markersize=3,
+            linestyle="--",
+            color="#7f7f7f",
+            label="Storm Pareto (no C1)",
+        )
     if chosen is not None and len(ok):
         row = ok.iloc[int(np.argmin(np.abs(ok.c3.to_numpy() - chosen)))]
-        ax.plot([row.risk], [row.energy], marker="*", markersize=12, color="#ff7f0e", label=f"chosen (C3 = {row.c3:.3g})")
+        ax.plot(
+            [row.risk], [row.energy], marker="*", markersize=12, color="#ff7f0e", label=f"chosen (C3 = {row.c3:.3g})"
+        )
     ax.set_xlabel("expected joint risk")
     ax.set_ylabel("expected energy")
     ax.legend(fontsize=7)

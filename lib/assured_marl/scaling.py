@@ -13,9 +13,10 @@ import time
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from .domain import Domain
-from .model import build_amdp
-from .synthesis import synthesise
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.domain import Domain
+from assured_marl.synthesis.column_generation import synthesise
 
 
 def peak_rss_gb() -> float:
@@ -25,7 +26,7 @@ def peak_rss_gb() -> float:
 
 def measure_team(base: Domain, robots: int, *, with_mask: bool = False) -> dict:
     """The joint AMDP for ``robots`` robots: sparse build, synthesis, and optionally the mask."""
-    from .stage2 import run_stage2
+    from assured_marl.synthesis.pipeline import run_stage2
 
     d = base.with_(robots=robots)
     amdp = build_amdp(d)
@@ -50,14 +51,14 @@ def measure_symbolic(d: Domain) -> dict:
     """Storm's symbolic (dd) engine: build and a qualitative check (P>0 of finishing)."""
     import stormpy
 
-    from .abstraction import to_prism
-    from .model import parse_program
+    from assured_marl.abstraction.model import parse_program
+    from assured_marl.abstraction.prism import to_prism
 
     prog = parse_program(to_prism(d)).substitute_constants().substitute_formulas()
     t = time.perf_counter()
     model = stormpy.build_symbolic_model(prog)
     build = time.perf_counter() - t
-    prop = stormpy.parse_properties('P>0 [F "finished"]', prog)[0]
+    prop = stormpy.parse_properties(vocab.possibly(vocab.FINISHED), prog)[0]
     t = time.perf_counter()
     stormpy.model_checking(model, prop, only_initial_states=True)
     return {
@@ -74,8 +75,8 @@ def measure_symbolic(d: Domain) -> dict:
 
 def measure_composition(d: Domain, workers: int = 2) -> dict:
     """The compositional path: options, assignment, plans and per-robot masks."""
-    from .composition import compose
-    from .stage2 import composition_limits
+    from assured_marl.synthesis.composition import compose
+    from assured_marl.synthesis.pipeline import composition_limits
 
     t = time.perf_counter()
     comp = compose(d, workers=workers, **composition_limits(d))
@@ -108,7 +109,9 @@ def plot_scaling(table: pd.DataFrame, ax=None):
             ax.semilogy(g.robots, g.states, marker="o", color=colours.get(path), label=f"states, {path}")
         secs = g["stage2_s"] if "stage2_s" in g else None
         if secs is not None and secs.notna().any():
-            ax2.semilogy(g.robots, secs, marker="v", linestyle="--", color=colours.get(path), label=f"stage 2 (s), {path}")
+            ax2.semilogy(
+                g.robots, secs, marker="v", linestyle="--", color=colours.get(path), label=f"stage 2 (s), {path}"
+            )
     ax.set_xlabel("robots")
     ax.set_ylabel("states")
     ax2.set_ylabel("seconds")

@@ -33,9 +33,9 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from .atomic import write_json, write_text
-from .domain import Domain, load_domain
-from .paths import anchored
+from assured_marl.atomic import write_json, write_text
+from assured_marl.domain import Domain, load_domain
+from assured_marl.paths import anchored
 
 
 class SweepError(ValueError):
@@ -116,8 +116,25 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 0:
         raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {rollouts!r})")
     cells = [
-        Cell(d, tuple(sorted((k, float(v)) for k, v in b.items())), float(a), float(g), float(e), int(s), episodes, conditions, rollouts)
-        for d, b, a, g, e, s in itertools.product(domains, bounds, listed("alpha", [0.3], float), listed("gamma", [0.7], float), listed("epsilon", [0.5], float), listed("seeds", [0], int))
+        Cell(
+            d,
+            tuple(sorted((k, float(v)) for k, v in b.items())),
+            float(a),
+            float(g),
+            float(e),
+            int(s),
+            episodes,
+            conditions,
+            rollouts,
+        )
+        for d, b, a, g, e, s in itertools.product(
+            domains,
+            bounds,
+            listed("alpha", [0.3], float),
+            listed("gamma", [0.7], float),
+            listed("epsilon", [0.5], float),
+            listed("seeds", [0], int),
+        )
     ]
     return {"output": raw.get("output", "build/sweep")}, cells
 
@@ -130,8 +147,8 @@ def _domain(cell: Cell) -> Domain:
 
 def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
     """Learn for one cell and write its rows to ``<out_dir>/<cell id>.csv`` (atomically)."""
-    from .experiments import ExperimentConfig, run_experiment
-    from .learning import QConfig
+    from assured_marl.learning.experiments import ExperimentConfig, run_experiment
+    from assured_marl.learning.q_learning import QConfig
 
     d = _domain(cell)
     cfg = ExperimentConfig(
@@ -154,7 +171,7 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
 
 
 def _masks(cells: list[Cell]) -> dict[tuple, dict | None]:
-    from .stage2 import mask_for_learning
+    from assured_marl.synthesis.pipeline import mask_for_learning
 
     out = {}
     for c in cells:
@@ -176,7 +193,14 @@ def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executo
     return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
 
 
-def run_sweep(config_path: str | Path, *, executor: Executor | None = None, workers: int | None = None, dask_address: str | None = None, progress: bool = False) -> dict:
+def run_sweep(
+    config_path: str | Path,
+    *,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    dask_address: str | None = None,
+    progress: bool = False,
+) -> dict:
     """Run every cell not done yet. Returns counts: ``done`` before, ``ran``, ``failed``."""
     conf, cells = load_config(config_path)
     out = anchored(conf["output"])
@@ -213,12 +237,21 @@ def run_sweep(config_path: str | Path, *, executor: Executor | None = None, work
             executor.shutdown()
             if client is not None:
                 client.close()
-    return {"cells": len(cells), "done_before": len(cells) - len(todo), "ran": ran, "failed": failed, "errors": errors, "output": str(out)}
+    return {
+        "cells": len(cells),
+        "done_before": len(cells) - len(todo),
+        "ran": ran,
+        "failed": failed,
+        "errors": errors,
+        "output": str(out),
+    }
 
 
 def collect(config_path: str | Path) -> pd.DataFrame:
     """All finished cells of a sweep as one table, in grid order."""
     conf, cells = load_config(config_path)
     cell_dir = anchored(conf["output"]) / "cells"
-    frames = [pd.read_csv(cell_dir / f"{c.id}.csv").assign(cell=c.id) for c in cells if (cell_dir / f"{c.id}.csv").exists()]
+    frames = [
+        pd.read_csv(cell_dir / f"{c.id}.csv").assign(cell=c.id) for c in cells if (cell_dir / f"{c.id}.csv").exists()
+    ]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

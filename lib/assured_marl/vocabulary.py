@@ -1,8 +1,230 @@
-"""Names shared by every stage, with no Storm import, so the command line and the simulator can
-use them cheaply."""
+"""Every name the AMDP exports, every PCTL property the code checks, and the one test of C1 to C3.
+
+The PRISM writer, Storm's side, the simulator and the compositional path all spell the model's
+names through this module, so a renamed variable or reward changes in one place. It imports
+nothing from Storm, so the command line and the simulator can use it cheaply.
+
+======================  ==================================================================
+name                    meaning in the PRISM model
+======================  ==================================================================
+``r{i}``                room of robot ``i`` (1-based)
+``v{k}``                visits counted in room ``k``, capped at the room's quota
+``e{i}``                hallway robot ``i`` entered a radioactive room by (0 outside one)
+``failed``              the mission has failed (a bool; also a label)
+``visit{a}_{b}_{i}``    robot ``i`` moves from room ``a`` to room ``b`` (a via suffix for
+                        parallel hallways)
+``stuck``               no robot can move (sub-models with quotas only)
+``"finished"``          label: every room has its visits and no robot is in a radioactive room
+``"done"``              label: finished or failed; every reward is accumulated until it
+``"energy"``            reward: battery used by the whole team; ``"energy_{i}"`` by robot ``i``
+``"risk"``              reward: joint risk (Table 1); ``"risk_{i}"`` robot ``i``'s share
+``"fail"``              reward: probability that a move ends the mission in failure
+======================  ==================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+TOLERANCE = 1e-9
+"""The one slack used when a computed value is compared with a bound (C1 to C3, battery budgets):
+Storm solves to 1e-10 and HiGHS to about 1e-9, so values equal to a bound may land either side."""
+
+NEGLIGIBLE = 1e-12
+"""A probability or weight at or below this is zero (the support of a randomised policy)."""
 
 MASK_MODES = ("support", "partition", "certified")
 """How a mask may be grown: the policy's support, the paper's partition, or anything certified."""
 
 DEFAULT_MASK_MODE = "certified"
 """The default: it leaves each robot a real choice at about half of its decisions (README)."""
+
+# ----------------------------------------------------------------------------- labels and rewards
+FINISHED = "finished"
+DONE = "done"
+FAILED = "failed"
+STUCK = "stuck"
+ENERGY = "energy"
+RISK = "risk"
+FAIL = "fail"
+STEPS = "steps"
+
+
+def energy_reward(robot: int) -> str:
+    """Reward name of robot ``robot``'s battery use (1-based)."""
+    return f"{ENERGY}_{robot}"
+
+
+def risk_reward(robot: int) -> str:
+    """Reward name of robot ``robot``'s share of the joint risk (1-based)."""
+    return f"{RISK}_{robot}"
+
+
+def energy_rewards(robots: int) -> list[str]:
+    """``["energy_1", ..., "energy_n"]``."""
+    return [energy_reward(i) for i in range(1, robots + 1)]
+
+
+# ----------------------------------------------------------------------------- state variables
+def robot_var(robot: int) -> str:
+    """State variable holding robot ``robot``'s room."""
+    return f"r{robot}"
+
+
+def visits_var(room: int) -> str:
+    """State variable counting room ``room``'s visits."""
+    return f"v{room}"
+
+
+def entry_var(robot: int) -> str:
+    """State variable holding the hallway robot ``robot`` entered a radioactive room by."""
+    return f"e{robot}"
+
+
+def room_of_visits_var(name: str) -> int:
+    """The room id in a visits variable's name (``"v3"`` gives 3)."""
+    return int(name[1:])
+
+
+def state_variables(robots: int, rooms: Iterable[int], radioactive: bool) -> list[str]:
+    """The joint AMDP's variable names, in the sorted order of Storm's valuations."""
+    names = [robot_var(i) for i in range(1, robots + 1)] + [visits_var(k) for k in rooms] + [FAILED]
+    if radioactive:
+        names += [entry_var(i) for i in range(1, robots + 1)]
+    return sorted(names)
+
+
+# ----------------------------------------------------------------------------- action labels
+def action_label(stem: str, robot: int) -> str:
+    """Label of the command by which robot ``robot`` takes the move ``stem`` (``"0_1"``)."""
+    return f"visit{stem}_{robot}"
+
+
+def label_robot(label: str) -> int | None:
+    """The robot an action label belongs to (``None`` for ``stuck`` and unlabelled choices)."""
+    if not label.startswith("visit"):
+        return None
+    return int(label.rsplit("_", 1)[1])
+
+
+# ----------------------------------------------------------------------------- PCTL
+def _until_done(body: str) -> str:
+    return f'{body} [F "{DONE}"]'
+
+
+def reach(label: str = FINISHED, opt: str = "") -> str:
+    """``P{opt}=? [F "label"]``; ``opt`` is ``"max"``, ``"min"`` or ``""`` on a DTMC."""
+    return f'P{opt}=? [F "{label}"]'
+
+
+def total(reward: str, opt: str = "") -> str:
+    """``R{"reward"}{opt}=? [F "done"]``: the reward accumulated until the mission ends."""
+    return _until_done(f'R{{"{reward}"}}{opt}=?')
+
+
+def at_least_reach(bound: float | str, label: str = FINISHED) -> str:
+    """``P>=bound [F "label"]`` (C1 with ``bound`` = C1's)."""
+    return f'P>={bound} [F "{label}"]'
+
+
+def possibly(label: str = FINISHED) -> str:
+    """``P>0 [F "label"]``: some scheduler reaches ``label`` (qualitative, for Storm's dd engine)."""
+    return f'P>0 [F "{label}"]'
+
+
+def at_most_total(reward: str, bound: float | str) -> str:
+    """``R{"reward"}<=bound [F "done"]`` (C2 per robot in expectation, C3)."""
+    return _until_done(f'R{{"{reward}"}}<={bound}')
+
+
+def at_most_every_run(reward: str, bound: float | str) -> str:
+    """C2 on every run, written as ``R{"reward"}max<=bound (failure-free runs)``: not PCTL, but
+    what :func:`~assured_marl.synthesis.verification.worst_case` checks with ``Rmax`` on the
+    model whose every choice has its failure-free successor only."""
+    return f'R{{"{reward}"}}max<={bound} (failure-free runs)'
+
+
+def multi(*parts: str) -> str:
+    """Storm's multi-objective query over ``parts``."""
+    return "multi(" + ", ".join(parts) + ")"
+
+
+def constraint_properties(robots: int, c1: float, budget: float, c3: float) -> dict[str, str]:
+    """C1, C2 per robot and C3 as PCTL, keyed ``C1``, ``C2_1``..., ``C3``."""
+    props = {"C1": at_least_reach(c1), "C3": at_most_total(RISK, c3)}
+    for i in range(1, robots + 1):
+        props[f"C2_{i}"] = at_most_total(energy_reward(i), budget)
+    return props
+
+
+# ----------------------------------------------------------------------------- C1 to C3
+def at_least(value: float, bound: float) -> bool:
+    """``value >= bound`` up to :data:`TOLERANCE`."""
+    return value >= bound - TOLERANCE
+
+
+def at_most(value: float, bound: float) -> bool:
+    """``value <= bound`` up to :data:`TOLERANCE`."""
+    return value <= bound + TOLERANCE
+
+
+def meets(
+    domain,
+    *,
+    finished: float,
+    risk: float,
+    energy_expected: Sequence[float] | None = None,
+    energy_per_run: Sequence[float] | None = None,
+) -> dict[str, bool]:
+    """Whether values meet C1 to C3: the one test, used by every stage.
+
+    C2 is read both ways, each only when its values are given: in expectation (the paper's
+    reading, ``R{"energy_i"}<=budget``) and on every run (the largest battery use of any
+    failure-free run, which is what "battery never falls below" means). ``C2_i`` holds when every
+    reading given holds.
+    """
+    c, budget = domain.constraints, domain.energy_budget
+    out = {"C1": at_least(finished, c.c1_finished), "C3": at_most(risk, c.c3_risk)}
+    readings = [r for r in (energy_expected, energy_per_run) if r is not None]
+    for i in range(1, max((len(r) for r in readings), default=0) + 1):
+        out[f"C2_{i}"] = all(at_most(r[i - 1], budget) for r in readings)
+    return out
+
+
+def properties(domain) -> dict[str, str]:
+    """PCTL properties of Table 2 in Storm's form (rewards accumulate until ``done``)."""
+    c = domain.constraints
+    return constraint_properties(domain.robots, c.c1_finished, domain.energy_budget, c.c3_risk)
+
+
+def multi_objective_query(domain, *, c1: bool = True, c2: bool = True, c3: bool = True) -> str:
+    """Storm's numerical multi-objective query: min energy subject to the chosen constraints."""
+    p = properties(domain)
+    parts = [total(ENERGY, "min")]
+    if c1:
+        parts.append(p["C1"])
+    if c2:
+        parts += [p[f"C2_{i}"] for i in range(1, domain.robots + 1)]
+    if c3:
+        parts.append(p["C3"])
+    return multi(*parts)
+
+
+def prism_properties_file(domain) -> str:
+    """A properties file in the form PRISM 4.x accepts: multi-objective queries take only
+    cumulative ``[C]`` reward operators (which equal ``[F "done"]`` here, since every reward is
+    earned before ``done`` and done states are absorbing)."""
+    c = domain.constraints
+    b = domain.energy_budget
+    c2 = ", ".join(f'R{{"{energy_reward(i)}"}}<={b} [C]' for i in range(1, domain.robots + 1))
+    return "\n".join(
+        [
+            "// Table 2 for PRISM 4.x (Storm accepts these too).",
+            f'Pmax=? [ F "{FINISHED}" ]',
+            f'R{{"{ENERGY}"}}min=? [ F "{DONE}" ]',
+            f'R{{"{RISK}"}}min=? [ F "{DONE}" ]',
+            f'multi(R{{"{ENERGY}"}}min=? [C], P>={c.c1_finished} [ F "{FINISHED}" ], {c2}, R{{"{RISK}"}}<={c.c3_risk} [C])',
+            f'multi(R{{"{ENERGY}"}}min=? [C], R{{"{RISK}"}}min=? [C])',
+            "",
+        ]
+    )

@@ -19,8 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 import stormpy
 
-from .abstraction import Action, actions, to_prism
-from .domain import Domain
+from assured_marl.abstraction.prism import Action, actions, to_prism
+from assured_marl.domain import Domain
 
 
 class CheckError(ValueError):
@@ -84,7 +84,9 @@ def row_groups(model) -> np.ndarray:
 def action_rewards(model, name: str) -> np.ndarray:
     """State-action reward of each choice (the AMDP's rewards are all on actions)."""
     rm = model.reward_models[name]
-    return np.asarray(rm.state_action_rewards, dtype=float) if rm.has_state_action_rewards else np.zeros(model.nr_choices)
+    return (
+        np.asarray(rm.state_action_rewards, dtype=float) if rm.has_state_action_rewards else np.zeros(model.nr_choices)
+    )
 
 
 @dataclass
@@ -151,7 +153,9 @@ class AMDP:
         cache = self.__dict__.setdefault("_label_masks", {})
         if label not in cache:
             states = self.model.labeling.get_states(label)
-            cache[label] = np.fromiter((states.get(s) for s in range(self.model.nr_states)), dtype=bool, count=self.model.nr_states)
+            cache[label] = np.fromiter(
+                (states.get(s) for s in range(self.model.nr_states)), dtype=bool, count=self.model.nr_states
+            )
         return cache[label].copy()
 
     def reward_vector(self, name: str) -> np.ndarray:
@@ -266,6 +270,6 @@ def build_amdp(domain: Domain, *, prism_text: str | None = None) -> AMDP:
 
 
 def write_prism(amdp: AMDP, path: str | Path) -> Path:
-    from .atomic import write_text
+    from assured_marl.atomic import write_text
 
     return write_text(path, amdp.prism)

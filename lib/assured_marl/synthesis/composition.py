@@ -19,7 +19,7 @@ state space:
    room it does not own (that would spend another robot's visits); this is the explicit
    assumption that replaces a joint check of shared rooms, and it is why the compositional
    optimum can cost more than the monolithic one.
-4. **Masks** are derived per robot on its sub-model (:func:`assured_marl.masks.derive_mask`),
+4. **Masks** are derived per robot on its sub-model (:func:`assured_marl.synthesis.masks.derive_mask`),
    with C1's and C3's slack split between the robots, and checked by Storm in the worst case;
    the composed worst case is ``prod Pmin_i`` and ``sum Rmax_i``.
 
@@ -38,16 +38,17 @@ from itertools import combinations
 import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
 
-from .domain import Domain
-from .masks import Mask, derive_mask
-from .model import AMDP, build_amdp
-from .verification import Values, verify_plan
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP, build_amdp
+from assured_marl.domain import Domain
+from assured_marl.synthesis.masks import Mask, derive_mask
+from assured_marl.synthesis.verification import Values, verify_plan
 
 WEIGHTS = (
-    {"energy": 1.0, "fail": 100.0},
-    {"energy": 1.0, "fail": 100.0, "risk": 30.0},
-    {"energy": 1.0, "fail": 300.0, "risk": 100.0},
-    {"energy": 1.0, "fail": 1000.0, "risk": 300.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0, vocab.RISK: 30.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 300.0, vocab.RISK: 100.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 1000.0, vocab.RISK: 300.0},
 )
 """Pricing weights of the options for each room set: cheapest, then safer and more reliable."""
 
@@ -166,7 +167,7 @@ def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int 
 
 def options_for(domain: Domain, quota) -> list[Option]:
     """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
-    from .synthesis import _Pricer
+    from assured_marl.synthesis.column_generation import _Pricer
 
     amdp = build_amdp(sub_domain(domain, quota))
     quota = tuple(sorted(dict(quota).items()))
@@ -191,7 +192,7 @@ def options_for(domain: Domain, quota) -> list[Option]:
 def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
     """The MILP: one option per working robot, rooms covered exactly once, bounds composed."""
     c = domain.constraints
-    ok = [o for o in options if o.energy_per_run <= domain.energy_budget + 1e-9]
+    ok = [o for o in options if vocab.at_most(o.energy_per_run, domain.energy_budget)]
     if not ok:
         return None
     ids = domain.room_ids
@@ -201,15 +202,31 @@ def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
         LinearConstraint(cover, domain.visits, domain.visits),  # every visit made by exactly one robot
         LinearConstraint(np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
         LinearConstraint(np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
-        LinearConstraint(np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf),  # P multiplies
+        LinearConstraint(
+            np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf
+        ),  # P multiplies
     ]
-    res = milp(np.array([o.energy for o in ok]), constraints=cons, integrality=np.ones(n), bounds=Bounds(0, 1), options={"time_limit": 60})
+    res = milp(
+        np.array([o.energy for o in ok]),
+        constraints=cons,
+        integrality=np.ones(n),
+        bounds=Bounds(0, 1),
+        options={"time_limit": 60},
+    )
     if res.x is None or res.status not in (0,):
         return None
     return [o for o, z in zip(ok, res.x) if z > 0.5]
 
 
-def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1, share: bool = False, workers: int | None = None, with_masks: bool = True) -> Composition:
+def compose(
+    domain: Domain,
+    *,
+    max_rooms: int | None = None,
+    min_rooms: int = 1,
+    share: bool = False,
+    workers: int | None = None,
+    with_masks: bool = True,
+) -> Composition:
     """Options, assignment, per-robot plans and masks, and the composed guarantees.
 
     With ``share``, a robot may also serve one room of its set in part, so that two robots can
@@ -221,7 +238,9 @@ def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1,
     t = time.perf_counter()
     if workers and workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as ex:
-            found = list(ex.map(options_for, [domain] * len(quotas), quotas, chunksize=max(1, len(quotas) // (4 * workers))))
+            found = list(
+                ex.map(options_for, [domain] * len(quotas), quotas, chunksize=max(1, len(quotas) // (4 * workers)))
+            )
     else:
         found = [options_for(domain, q) for q in quotas]
     options = [o for opts in found for o in opts]
@@ -229,7 +248,9 @@ def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1,
     t = time.perf_counter()
     chosen = assign(domain, options)
     timings["assignment"] = time.perf_counter() - t
-    out = Composition(domain, "infeasible" if chosen is None else "optimal", timings=timings, options=len(options), sets=len(sets))
+    out = Composition(
+        domain, "infeasible" if chosen is None else "optimal", timings=timings, options=len(options), sets=len(sets)
+    )
     if chosen is None:
         timings["total"] = time.perf_counter() - t0
         return out
@@ -248,7 +269,7 @@ def compose(domain: Domain, *, max_rooms: int | None = None, min_rooms: int = 1,
 
 
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
-    from .synthesis import _Pricer
+    from assured_marl.synthesis.column_generation import _Pricer
 
     amdp = build_amdp(sub_domain(domain, o.quota))
     plan = _Pricer(amdp).plan(o.weights)
@@ -270,7 +291,8 @@ def _composed(values: list[Values], robots: int) -> dict:
         "sequential": {
             "risk": float(sum(a * v.risk for a, v in zip(alive, values))),
             "energy": float(sum(a * v.energy for a, v in zip(alive, values))),
-            "energy_per_robot": [float(a * v.energy_per_robot[0]) for a, v in zip(alive, values)] + [0.0] * (robots - len(values)),
+            "energy_per_robot": [float(a * v.energy_per_robot[0]) for a, v in zip(alive, values)]
+            + [0.0] * (robots - len(values)),
         },
     }
 
@@ -289,14 +311,17 @@ def _masks(domain: Domain, comp: Composition) -> None:
         d = p.amdp.domain.with_constraints(c1=min(1.0, c1), c3=max(0.0, c3))
         p.mask = derive_mask(p.amdp, p.plan, "certified", domain=d)
     worst = [p.mask.worst for p in parts]
+    finished, risk = float(np.prod([w.finished for w in worst])), float(sum(w.risk for w in worst))
+    per_run = [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k)
+    meets = vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
     comp.worst = {
-        "finished": float(np.prod([w.finished for w in worst])),
-        "risk": float(sum(w.risk for w in worst)),
-        "energy_per_run": [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k),
+        "finished": finished,
+        "risk": risk,
+        "energy_per_run": per_run,
         "meets": {
-            "C1": float(np.prod([w.finished for w in worst])) >= c.c1_finished - 1e-9,
-            "C3": float(sum(w.risk for w in worst)) <= c.c3_risk + 1e-9,
-            "C2": all(w.energy_per_run[0] <= domain.energy_budget + 1e-9 for w in worst),
+            "C1": meets["C1"],
+            "C3": meets["C3"],
+            "C2": all(v for key, v in meets.items() if key.startswith("C2")),
         },
         "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
     }
@@ -315,12 +340,15 @@ def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
     labels = amdp.choice_labels
     groups = amdp.row_groups
     P = amdp.matrix
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     sub_choice = []
     for part in comp.parts:
         sa = part.amdp
         # Storm leaves constant variables (rooms the robot does not own) out of its valuations
-        table = {tuple(sorted(sa.valuation(int(s)).items())): sa.choice_labels[int(part.plan[s])] for s in range(sa.model.nr_states)}
+        table = {
+            tuple(sorted(sa.valuation(int(s)).items())): sa.choice_labels[int(part.plan[s])]
+            for s in range(sa.model.nr_states)
+        }
         sub_choice.append((set(sa.valuation(0)), table))
     choice = np.full(amdp.model.nr_states, -1, dtype=np.int64)
     unmapped = 0
@@ -351,15 +379,15 @@ def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, l
     before = {k: 0 for k in d.room_ids}  # visits made by the robots that went first (all done)
     for j, part in enumerate(comp.parts, start=1):
         q = dict(part.option.quota)
-        own = {k: min(q.get(k, 0), max(0, val[f"v{k}"] - before[k])) for k in d.room_ids}
-        finished = all(own[k] >= q.get(k, 0) for k in d.room_ids) and val[f"r{j}"] not in rad
+        own = {k: min(q.get(k, 0), max(0, val[vocab.visits_var(k)] - before[k])) for k in d.room_ids}
+        finished = all(own[k] >= q.get(k, 0) for k in d.room_ids) and val[vocab.robot_var(j)] not in rad
         if finished:
             for k in d.room_ids:
                 before[k] += q.get(k, 0)
             continue
-        sub_val = {"failed": 0, "r1": val[f"r{j}"], **{f"v{k}": own[k] for k in d.room_ids}}
+        sub_val = {vocab.FAILED: 0, "r1": val[vocab.robot_var(j)], **{vocab.visits_var(k): own[k] for k in d.room_ids}}
         if d.radioactive:
-            sub_val["e1"] = val[f"e{j}"]
+            sub_val[vocab.entry_var(1)] = val[vocab.entry_var(j)]
         keys, table = sub_choice[j - 1]
         label = table.get(tuple(sorted((k, v) for k, v in sub_val.items() if k in keys)))
         if label is None or not label.endswith("_1"):
@@ -380,23 +408,37 @@ def composition_mask_json(comp: Composition) -> dict:
     "rooms", "states": [{"state": {<sub-model variable>: value}, "allowed": [label]}]}]}``.
     Robot ``i``'s sub-model is single-robot, so its labels end in ``_1`` and its state uses
     ``r1``, ``e1`` and the counters of its own rooms."""
-    from .masks import mask_to_json
+    from assured_marl.synthesis.masks import mask_to_json
 
     robots = []
     for p in comp.parts:
-        robots.append({"robot": p.robot, "rooms": sorted(p.option.rooms), "quota": {str(k): q for k, q in p.option.quota}, "states": mask_to_json(p.amdp, p.mask)["states"]})
+        robots.append(
+            {
+                "robot": p.robot,
+                "rooms": sorted(p.option.rooms),
+                "quota": {str(k): q for k, q in p.option.quota},
+                "states": mask_to_json(p.amdp, p.mask)["states"],
+            }
+        )
     for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
         robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
     return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
 
 
 def composition_policy_json(comp: Composition) -> dict:
-    from .policy import policy_to_json
-    from .synthesis import plan_probs
+    from assured_marl.synthesis.column_generation import plan_probs
+    from assured_marl.synthesis.policy_files import policy_to_json
 
     return {
         "domain": comp.domain.name,
-        "robots": [{"robot": p.robot, "quota": {str(k): q for k, q in p.option.quota}, **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))])} for p in comp.parts],
+        "robots": [
+            {
+                "robot": p.robot,
+                "quota": {str(k): q for k, q in p.option.quota},
+                **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))]),
+            }
+            for p in comp.parts
+        ],
     }
 
 

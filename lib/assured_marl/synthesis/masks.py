@@ -21,7 +21,7 @@ quantity: each robot's battery, the joint risk and the failure probability of th
   being spent by the first few moves. The plan's own choice always passes, so every admitted
   state keeps an action, and every run inside the mask finishes or fails within its budgets.
 
-Storm checks the final mask anyway (:func:`assured_marl.verification.worst_case`) and
+Storm checks the final mask anyway (:func:`assured_marl.synthesis.verification.worst_case`) and
 :func:`refine` removes what it finds, never a state's last action.
 
 Modes restrict which choices may be admitted:
@@ -42,11 +42,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json
-from .model import AMDP
-from .verification import Values, restrict, worst_case
-from .vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
-from .vocabulary import MASK_MODES as MODES
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.atomic import write_json
+from assured_marl.synthesis.verification import Values, restrict, worst_case
+from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
+from assured_marl.vocabulary import MASK_MODES as MODES
+
+HIT = "hit"
+"""A reward made here, on a plan's DTMC: 1 for a move of robot i into room k."""
 
 
 class MaskError(ValueError):
@@ -82,7 +86,7 @@ class Mask:
 def _nominal_successor(amdp: AMDP) -> np.ndarray:
     """For each choice, its successor when nothing fails (-1 if every branch fails)."""
     P = amdp.matrix.tocsr()
-    failed = amdp.state_mask("failed")
+    failed = amdp.state_mask(vocab.FAILED)
     nxt = -np.ones(P.shape[0], dtype=np.int64)
     rows = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
     ok = ~failed[P.indices]
@@ -100,7 +104,7 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
     moves; a value still growing after that many rounds belongs to a run that cycles.
     """
     d = amdp.domain
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     succ = nxt[choice]
     r = np.where(done, 0.0, reward[choice])
     W = np.zeros(len(choice))
@@ -110,13 +114,13 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
             return W
         W = new
     new = np.where(done, 0.0, r + np.where(succ >= 0, W[np.maximum(succ, 0)], 0.0))
-    return np.where(new > W + 1e-12, np.inf, W)
+    return np.where(new > W + vocab.NEGLIGIBLE, np.inf, W)
 
 
 def freedom(amdp: AMDP, allowed: np.ndarray) -> dict:
     """Allowed actions per reachable non-done state under the mask."""
     sub, states, _ = restrict(amdp, allowed)
-    done = amdp.state_mask("done")[states]
+    done = amdp.state_mask(vocab.DONE)[states]
     counts = np.diff(np.asarray(list(sub.nondeterministic_choice_indices)))[~done]
     if counts.size == 0:
         return {"states": 0, "with_choice": 0, "mean_actions": 0.0, "max_actions": 0, "log10_plans": 0.0}
@@ -141,12 +145,19 @@ def expected_visits(amdp: AMDP, choice: np.ndarray) -> dict[str, dict[int, float
     for i in range(1, amdp.domain.robots + 1):
         out[f"robot_{i}"] = {}
         for k in amdp.domain.room_ids:
-            hit = np.array([1.0 if (a := amdp.actions.get(labels[c])) and a.robot == i and a.move.dst == k else 0.0 for c in old_choice])
+            hit = np.array(
+                [
+                    1.0 if (a := amdp.actions.get(labels[c])) and a.robot == i and a.move.dst == k else 0.0
+                    for c in old_choice
+                ]
+            )
             comps = stormpy.models.SparseModelComponents(
-                transition_matrix=sub.transition_matrix, state_labeling=sub.labeling, reward_models={"hit": stormpy.models.SparseRewardModel(optional_state_action_reward_vector=hit.tolist())}
+                transition_matrix=sub.transition_matrix,
+                state_labeling=sub.labeling,
+                reward_models={HIT: stormpy.models.SparseRewardModel(optional_state_action_reward_vector=hit.tolist())},
             )
             # one choice per state: max and min agree, and equal the plan's expected visits
-            out[f"robot_{i}"][k] = float(amdp.check('R{"hit"}max=? [F "done"]', stormpy.models.SparseMdp(comps)))
+            out[f"robot_{i}"][k] = float(amdp.check(vocab.total(HIT, "max"), stormpy.models.SparseMdp(comps)))
     return out
 
 
@@ -179,14 +190,23 @@ def candidates(amdp: AMDP, mode: str, policy_choices: list[np.ndarray]) -> np.nd
         [
             a is None  # done loops and stuck
             or (a.move.dst in share.get(a.robot, ()) and (a.move.src, a.move.dst, a.move.via) in routes)
-            or (a.move.src in rad and (a.move.src, a.move.dst, a.move.via) in routes)  # a robot may always leave the hazard
+            or (
+                a.move.src in rad and (a.move.src, a.move.dst, a.move.via) in routes
+            )  # a robot may always leave the hazard
             for a in acts
         ]
     )
     return out | used
 
 
-def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = DEFAULT_MODE, policy_choices: list[np.ndarray] | None = None, domain=None, spread: float = 0.0) -> Mask:
+def derive_mask(
+    amdp: AMDP,
+    plan: np.ndarray,
+    mode: str = DEFAULT_MODE,
+    policy_choices: list[np.ndarray] | None = None,
+    domain=None,
+    spread: float = 0.0,
+) -> Mask:
     """Grow a verified mask from a feasible deterministic ``plan`` (see the module docstring).
 
     Args:
@@ -216,9 +236,11 @@ def derive_mask(amdp: AMDP, plan: np.ndarray, mode: str = DEFAULT_MODE, policy_c
 
 def run_costs(amdp: AMDP, domain) -> tuple[list[str], np.ndarray, np.ndarray]:
     """The quantities a run's totals are bounded in: names, cost per (quantity, choice), bounds."""
-    names = [f"energy_{i}" for i in range(1, domain.robots + 1)] + ["risk", "fail"]
+    names = vocab.energy_rewards(domain.robots) + [vocab.RISK, vocab.FAIL]
     costs = np.vstack([amdp.reward_vector(n) for n in names])
-    bounds = np.array([domain.energy_budget] * domain.robots + [domain.constraints.c3_risk, 1.0 - domain.constraints.c1_finished])
+    bounds = np.array(
+        [domain.energy_budget] * domain.robots + [domain.constraints.c3_risk, 1.0 - domain.constraints.c1_finished]
+    )
     return names, costs, bounds
 
 
@@ -227,17 +249,20 @@ def visits_to_go(amdp: AMDP) -> np.ndarray:
     d = amdp.domain
     cols = amdp.variables
     n = amdp.model.nr_states
-    return sum((d.visits_of(k) - cols[f"v{k}"] if f"v{k}" in cols else np.zeros(n, dtype=np.int64)) for k in d.room_ids)
+    return sum(
+        (d.visits_of(k) - cols[vocab.visits_var(k)] if vocab.visits_var(k) in cols else np.zeros(n, dtype=np.int64))
+        for k in d.room_ids
+    )
 
 
 def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -> np.ndarray:
     """The admitted choices of the forward run certificate (module docstring)."""
     _, costs, bounds = run_costs(amdp, d)
     nxt = _nominal_successor(amdp)
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     W = np.vstack([_plan_per_run(amdp, plan, c, nxt) for c in costs])  # plan's totals to the end
     s0 = amdp.initial_state
-    if np.any(W[:, s0] > bounds + 1e-9):
+    if np.any(W[:, s0] > bounds + vocab.TOLERANCE):
         # The plan meets the bounds in expectation but its failure-free run does not (a tight
         # risk share on a sub-model of the compositional path): no run certificate, so the mask
         # is the plan alone, which Storm still checks.
@@ -254,7 +279,11 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     groups = amdp.row_groups
     admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
     t_, s_ = np.maximum(nxt, 0), amdp.choice_state
-    forward = (nxt >= 0) & (done[t_] | (togo[t_] < togo[s_]) | ((togo[t_] == togo[s_]) & (energy_to_go[t_] < energy_to_go[s_] - 1e-12)))
+    forward = (nxt >= 0) & (
+        done[t_]
+        | (togo[t_] < togo[s_])
+        | ((togo[t_] == togo[s_]) & (energy_to_go[t_] < energy_to_go[s_] - vocab.NEGLIGIBLE))
+    )
     usable = cand & forward  # a choice may be admitted only if it leads forward in the order
     slack_at = cap - W  # how much a run's total may exceed the plan's from each state on
     F = {s0: np.zeros(len(bounds))}
@@ -267,7 +296,9 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
         f = F.pop(s)
         lo, hi = groups[s], groups[s + 1]
         ts = nxt[lo:hi]
-        ok = usable[lo:hi] & np.all(f[:, None] + costs[:, lo:hi] <= slack_at[:, np.maximum(ts, 0)] + 1e-9, axis=0)
+        ok = usable[lo:hi] & np.all(
+            f[:, None] + costs[:, lo:hi] <= slack_at[:, np.maximum(ts, 0)] + vocab.TOLERANCE, axis=0
+        )
         ok[plan[s] - lo] = True
         admitted[lo:hi] = ok
         for c in np.flatnonzero(ok):
@@ -330,12 +361,12 @@ def _offending_choices(amdp: AMDP, allowed: np.ndarray, worst: Values, d) -> np.
     props = []
     m = worst.meets(d)
     if not m["C1"]:
-        props.append('Pmin=? [F "finished"]')
+        props.append(vocab.reach(vocab.FINISHED, "min"))
     if not m["C3"]:
-        props.append('R{"risk"}max=? [F "done"]')
+        props.append(vocab.total(vocab.RISK, "max"))
     for i in range(1, d.robots + 1):
         if not m[f"C2_{i}"]:
-            props.append(f'R{{"energy_{i}"}}max=? [F "done"]')
+            props.append(vocab.total(vocab.energy_reward(i), "max"))
     sub, states, old = restrict(amdp, allowed)
     groups = np.asarray(list(sub.nondeterministic_choice_indices))
     bad = np.zeros(amdp.model.nr_choices, dtype=bool)
@@ -359,13 +390,15 @@ def mask_to_json(amdp: AMDP, mask: Mask) -> dict:
     """``{"domain", "states": [{"state": {var: value}, "allowed": [label, ...]}]}``, for the
     reachable non-done states of the mask."""
     labels = amdp.choice_labels
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     rows = []
     for s in reachable_states(amdp, mask.allowed):
         if done[s]:
             continue
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
-        rows.append({"state": amdp.prism_valuation(int(s)), "allowed": [labels[c] for c in range(lo, hi) if mask.allowed[c]]})
+        rows.append(
+            {"state": amdp.prism_valuation(int(s)), "allowed": [labels[c] for c in range(lo, hi) if mask.allowed[c]]}
+        )
     return {"domain": amdp.domain.name, "mode": mask.mode, "states": rows}
 
 
@@ -376,9 +409,13 @@ def save_mask(amdp: AMDP, mask: Mask, path: str | Path) -> Path:
 def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
     """Read a mask; unlisted states are unrestricted. Errors name the file, field and value."""
     if not isinstance(data, dict) or not isinstance(data.get("states"), list):
-        raise MaskError(f"{source}: states: expected a list (got {type(data.get('states') if isinstance(data, dict) else data).__name__})")
+        raise MaskError(
+            f"{source}: states: expected a list (got {type(data.get('states') if isinstance(data, dict) else data).__name__})"
+        )
     if data.get("domain", amdp.domain.name) != amdp.domain.name:
-        raise MaskError(f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, model is {amdp.domain.name!r})")
+        raise MaskError(
+            f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, model is {amdp.domain.name!r})"
+        )
     allowed = np.ones(amdp.model.nr_choices, dtype=bool)
     labels = amdp.choice_labels
     for j, row in enumerate(data["states"]):

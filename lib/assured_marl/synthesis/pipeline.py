@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .atomic import check_output_directory, replaced_directory, write_json, write_text
-from .domain import Domain
-from .masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
-from .model import AMDP
-from .policy import policy_to_json, rin_rto_lines
-from .synthesis import Synthesis, SynthesisConfig, synthesise
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.atomic import check_output_directory, replaced_directory, write_json, write_text
+from assured_marl.domain import Domain
+from assured_marl.synthesis.column_generation import Synthesis, SynthesisConfig, synthesise
+from assured_marl.synthesis.masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
+from assured_marl.synthesis.policy_files import policy_to_json, rin_rto_lines
 
 
 @dataclass
@@ -47,22 +48,59 @@ class Stage2:
         v = self.synthesis.verified
         w = self.mask.worst if self.mask else None
         c = d.constraints
-        rows = [("C1", 'P>=%g [F "finished"]' % c.c1_finished, ">=", c.c1_finished, v.finished if v else None, w.finished if w else None)]
-        readings = (("expected", "energy_per_robot", '[F "done"]'), ("every run", "energy_per_run", "(failure-free runs)"))
+        rows = [
+            (
+                "C1",
+                vocab.at_least_reach(f"{c.c1_finished:g}"),
+                ">=",
+                c.c1_finished,
+                v.finished if v else None,
+                w.finished if w else None,
+            )
+        ]
+        readings = (
+            ("expected", "energy_per_robot", vocab.at_most_total),
+            ("every run", "energy_per_run", vocab.at_most_every_run),
+        )
         for i in range(d.robots):
-            for reading, field_name, where in readings:
-                op = "max<=" if reading == "every run" else "<="
-                pctl = f'R{{"energy_{i + 1}"}}{op}{d.energy_budget:g} {where}'
+            for reading, field_name, pctl in readings:
                 values = [getattr(x, field_name)[i] if x else None for x in (v, w)]
-                rows.append((f"C2 robot {i + 1} ({reading})", pctl, "<=", d.energy_budget, *values))
-        rows.append(("C3", f'R{{"risk"}}<={c.c3_risk:g} [F "done"]', "<=", c.c3_risk, v.risk if v else None, w.risk if w else None))
+                rows.append(
+                    (
+                        f"C2 robot {i + 1} ({reading})",
+                        pctl(vocab.energy_reward(i + 1), f"{d.energy_budget:g}"),
+                        "<=",
+                        d.energy_budget,
+                        *values,
+                    )
+                )
+        rows.append(
+            (
+                "C3",
+                vocab.at_most_total(vocab.RISK, f"{c.c3_risk:g}"),
+                "<=",
+                c.c3_risk,
+                v.risk if v else None,
+                w.risk if w else None,
+            )
+        )
 
         def ok(x, op, bound):
-            return None if x is None else (x >= bound - 1e-9 if op == ">=" else x <= bound + 1e-9)
+            return None if x is None else (vocab.at_least(x, bound) if op == ">=" else vocab.at_most(x, bound))
 
         out = []
         for name, pctl, op, bound, pol, worst in rows:
-            out.append({"constraint": name, "PCTL": pctl, "bound": bound, "policy": pol, "policy ok": ok(pol, op, bound), "mask worst case": worst, "mask ok": ok(worst, op, bound)})
+            out.append(
+                {
+                    "constraint": name,
+                    "PCTL": pctl,
+                    "bound": bound,
+                    "policy": pol,
+                    "policy ok": ok(pol, op, bound),
+                    "mask worst case": worst,
+                    "mask ok": ok(worst, op, bound),
+                }
+            )
         return pd.DataFrame(out)
 
     def report(self, amdp: AMDP) -> dict:
@@ -83,13 +121,22 @@ class Stage2:
             "verified": s.verified.as_dict() if s.verified else None,
             "relaxation_expected_c2": s.relaxation,
             "storm_multi": s.storm_multi,
-            "components": [{"weight": c.weight, "deterministic": c.deterministic, "values": c.values.as_dict()} for c in s.components],
+            "components": [
+                {"weight": c.weight, "deterministic": c.deterministic, "values": c.values.as_dict()}
+                for c in s.components
+            ],
             "deterministic": s.deterministic.values.as_dict() if s.deterministic else None,
             "infeasibility": s.infeasibility,
             "timings": {**s.timings, "stage2_total": self.seconds},
         }
         if self.mask:
-            rep["mask"] = {"mode": self.mask.mode, "worst_case": self.mask.worst.as_dict(), "freedom": self.mask.freedom, "refinement_rounds": self.mask.rounds, "timings": self.mask.timings}
+            rep["mask"] = {
+                "mode": self.mask.mode,
+                "worst_case": self.mask.worst.as_dict(),
+                "freedom": self.mask.freedom,
+                "refinement_rounds": self.mask.rounds,
+                "timings": self.mask.timings,
+            }
             rep["partition"] = self.partition
         return rep
 
@@ -123,7 +170,14 @@ def plan_choices(probs: np.ndarray) -> np.ndarray:
     return np.flatnonzero(probs > 0.5)
 
 
-def run_stage2(amdp: AMDP, domain: Domain | None = None, config: SynthesisConfig | None = None, *, mask_mode: str = DEFAULT_MODE, compare_with_storm: bool = True) -> Stage2:
+def run_stage2(
+    amdp: AMDP,
+    domain: Domain | None = None,
+    config: SynthesisConfig | None = None,
+    *,
+    mask_mode: str = DEFAULT_MODE,
+    compare_with_storm: bool = True,
+) -> Stage2:
     """Synthesise, re-verify with Storm, and derive and verify the mask."""
     t0 = time.perf_counter()
     syn = synthesise(amdp, config, domain=domain, compare_with_storm=compare_with_storm)
@@ -144,7 +198,10 @@ def partition_summary(partition: dict, threshold: float = 0.5) -> dict:
     serves = {r: {k for k, v in rooms.items() if v > threshold} for r, rooms in partition.items()}
     robots = list(serves)
     shared = set.intersection(*serves.values()) if serves else set()
-    return {"sole": {r: sorted(serves[r] - set().union(*(serves[o] for o in robots if o != r))) for r in robots}, "shared": sorted(shared)}
+    return {
+        "sole": {r: sorted(serves[r] - set().union(*(serves[o] for o in robots if o != r))) for r in robots},
+        "shared": sorted(shared),
+    }
 
 
 def needs_composition(domain: Domain) -> bool:
@@ -158,12 +215,12 @@ def mask_for_learning(domain: Domain, *, compositional: bool | None = None) -> d
     if compositional is None:
         compositional = needs_composition(domain)
     if compositional:
-        from .composition import compose, composition_mask_json
+        from assured_marl.synthesis.composition import compose, composition_mask_json
 
         comp = compose(domain, workers=2, **composition_limits(domain))
         return composition_mask_json(comp) if comp.feasible else None
-    from .masks import mask_to_json
-    from .model import build_amdp
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.masks import mask_to_json
 
     amdp = build_amdp(domain)
     st = run_stage2(amdp, domain, compare_with_storm=False)

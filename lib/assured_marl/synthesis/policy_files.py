@@ -5,7 +5,7 @@
 that other tools can read it::
 
     {"domain": "nuclear_plant",
-     "states": [{"state": {"r1": 0, "r2": 0, "v0": 0, ...}, "actions": {"visit0_3_1": 1.0}}, ...]}
+     "states": [{"state": {vocab.robot_var(1): 0, "r2": 0, "v0": 0, ...}, "actions": {"visit0_3_1": 1.0}}, ...]}
 
 A mix of plans, drawn once at the start of a run, is
 ``{"domain": ..., "components": [{"weight": w, "states": [...]}, ...]}``.
@@ -19,8 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import AMDP
-from .verification import Values, restrict, verify_plan, verify_randomised
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.synthesis.verification import Values, restrict, verify_plan, verify_randomised
+
+SUM_SLACK = 1e-6
+"""How far a file's probabilities (or weights) may sum from 1: files round what they write."""
 
 
 class PolicyError(ValueError):
@@ -29,14 +33,19 @@ class PolicyError(ValueError):
 
 def _component_json(amdp: AMDP, probs: np.ndarray) -> list[dict]:
     labels = amdp.choice_labels
-    done = amdp.state_mask("done")
-    _, states, _ = restrict(amdp, probs > 1e-12)
+    done = amdp.state_mask(vocab.DONE)
+    _, states, _ = restrict(amdp, probs > vocab.NEGLIGIBLE)
     rows = []
     for s in states:
         if done[s]:
             continue
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
-        rows.append({"state": amdp.prism_valuation(int(s)), "actions": {labels[c]: float(probs[c]) for c in range(lo, hi) if probs[c] > 1e-12}})
+        rows.append(
+            {
+                "state": amdp.prism_valuation(int(s)),
+                "actions": {labels[c]: float(probs[c]) for c in range(lo, hi) if probs[c] > vocab.NEGLIGIBLE},
+            }
+        )
     return rows
 
 
@@ -44,7 +53,10 @@ def policy_to_json(amdp: AMDP, components: list[tuple[float, np.ndarray]]) -> di
     """The JSON form of a policy: its reachable non-done states with their action distribution."""
     if len(components) == 1:
         return {"domain": amdp.domain.name, "states": _component_json(amdp, components[0][1])}
-    return {"domain": amdp.domain.name, "components": [{"weight": float(w), "states": _component_json(amdp, p)} for w, p in components]}
+    return {
+        "domain": amdp.domain.name,
+        "components": [{"weight": float(w), "states": _component_json(amdp, p)} for w, p in components],
+    }
 
 
 def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
@@ -57,7 +69,9 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
         f = f"{where}[{j}]"
         s = amdp.find_state(row.get("state", {}) if isinstance(row, dict) else {})
         if s is None:
-            raise PolicyError(f"{f}.state: no such state in the model (got {row.get('state') if isinstance(row, dict) else row!r})")
+            raise PolicyError(
+                f"{f}.state: no such state in the model (got {row.get('state') if isinstance(row, dict) else row!r})"
+            )
         acts = row.get("actions")
         if not isinstance(acts, dict) or not acts:
             raise PolicyError(f"{f}.actions: expected a non-empty mapping (got {acts!r})")
@@ -70,7 +84,7 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
                 raise PolicyError(f"{f}.actions.{name}: must be a probability (got {p!r})")
             probs[here[name]] = float(p)
         total = sum(acts.values())
-        if abs(total - 1.0) > 1e-6:
+        if abs(total - 1.0) > SUM_SLACK:
             raise PolicyError(f"{f}.actions: probabilities must sum to 1 (got {total!r})")
         seen[s] = True
     # states the file does not list (unreachable under it, or done) take their first choice
@@ -83,7 +97,9 @@ def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[f
     if not isinstance(data, dict):
         raise PolicyError(f"{source}: expected a JSON object (got {type(data).__name__})")
     if data.get("domain") != amdp.domain.name:
-        raise PolicyError(f"{source}: domain: policy is for another domain (got {data.get('domain')!r}, model is {amdp.domain.name!r})")
+        raise PolicyError(
+            f"{source}: domain: policy is for another domain (got {data.get('domain')!r}, model is {amdp.domain.name!r})"
+        )
     if "components" in data:
         comps = data["components"]
         if not isinstance(comps, list) or not comps:
@@ -95,7 +111,7 @@ def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[f
                 raise PolicyError(f"{source}: components[{k}].weight: must be a probability (got {w!r})")
             out.append((float(w), _component_from_json(amdp, c.get("states"), f"{source}: components[{k}].states")))
         total = sum(w for w, _ in out)
-        if abs(total - 1.0) > 1e-6:
+        if abs(total - 1.0) > SUM_SLACK:
             raise PolicyError(f"{source}: components: weights must sum to 1 (got {total!r})")
         return out
     return [(1.0, _component_from_json(amdp, data.get("states"), f"{source}: states"))]
@@ -115,7 +131,7 @@ def verify_components(amdp: AMDP, components: list[tuple[float, np.ndarray]]) ->
     """Storm's values of each component and of the mix (per-run battery: the worst component)."""
     each = []
     for _, probs in components:
-        det = np.all((probs < 1e-12) | (probs > 1 - 1e-12))
+        det = np.all((probs < vocab.NEGLIGIBLE) | (probs > 1 - vocab.NEGLIGIBLE))
         each.append(verify_plan(amdp, np.flatnonzero(probs > 0.5)) if det else verify_randomised(amdp, probs))
     w = np.array([c[0] for c in components])
     n = amdp.domain.robots
@@ -132,7 +148,7 @@ def verify_components(amdp: AMDP, components: list[tuple[float, np.ndarray]]) ->
 def rin_rto_lines(amdp: AMDP, probs: np.ndarray) -> list[str]:
     """The paper's ``rin_rto_id`` lines along the policy's most likely run."""
     P = amdp.matrix
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     s = amdp.initial_state
     lines = []
     for _ in range(amdp.model.nr_states):

@@ -28,14 +28,22 @@ import numpy as np
 import stormpy
 from scipy.optimize import linprog
 
-from .abstraction import multi_objective_query
-from .domain import Domain
-from .model import AMDP
-from .verification import Values, verify_plan, verify_randomised
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.domain import Domain
+from assured_marl.synthesis.verification import Values, verify_plan, verify_randomised
+from assured_marl.vocabulary import multi_objective_query
 
 
 class SynthesisError(ValueError):
     """Bad synthesis input (one line)."""
+
+
+PATH_SLACK = 1e-6
+"""Slack on a shortest-path bound on battery, for the tiny cost that keeps free moves in the graph."""
+
+PRICE = "price"
+"""The reward pricing builds on the fly: the weighted sum a column must beat."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +83,7 @@ class Component:
 
     @property
     def deterministic(self) -> bool:
-        return bool(np.all((self.probs < 1e-12) | (self.probs > 1 - 1e-12)))
+        return bool(np.all((self.probs < vocab.NEGLIGIBLE) | (self.probs > 1 - vocab.NEGLIGIBLE)))
 
 
 @dataclass
@@ -127,9 +135,9 @@ class _Pricer:
 
     def __init__(self, amdp: AMDP):
         self.amdp = amdp
-        names = ["energy", "risk", "fail"] + [f"energy_{i}" for i in range(1, amdp.domain.robots + 1)]
+        names = [vocab.ENERGY, vocab.RISK, vocab.FAIL] + vocab.energy_rewards(amdp.domain.robots)
         self.vectors = {n: amdp.reward_vector(n) for n in names}
-        self.prop = stormpy.parse_properties('R{"price"}min=? [F "done"]')[0]
+        self.prop = stormpy.parse_properties(vocab.total(PRICE, "min"))[0]
         self.calls = 0
 
     def plan(self, weights: dict[str, float], banned: np.ndarray | None = None) -> np.ndarray:
@@ -142,11 +150,17 @@ class _Pricer:
         comps = stormpy.models.SparseModelComponents(
             transition_matrix=m.transition_matrix,
             state_labeling=m.labeling,
-            reward_models={"price": stormpy.models.SparseRewardModel(optional_state_action_reward_vector=w.tolist())},
+            reward_models={PRICE: stormpy.models.SparseRewardModel(optional_state_action_reward_vector=w.tolist())},
         )
-        res = stormpy.model_checking(stormpy.models.SparseMdp(comps), self.prop, extract_scheduler=True, environment=self.amdp.env)
+        res = stormpy.model_checking(
+            stormpy.models.SparseMdp(comps), self.prop, extract_scheduler=True, environment=self.amdp.env
+        )
         sch = res.get_scheduler()
-        offsets = np.fromiter((sch.get_choice(s).get_deterministic_choice() for s in range(m.nr_states)), dtype=np.int64, count=m.nr_states)
+        offsets = np.fromiter(
+            (sch.get_choice(s).get_deterministic_choice() for s in range(m.nr_states)),
+            dtype=np.int64,
+            count=m.nr_states,
+        )
         self.calls += 1
         return self.amdp.row_groups[:-1] + offsets
 
@@ -170,12 +184,12 @@ class _Column:
         return np.array([v.finished, v.risk, *v.energy_per_robot[:robots]])
 
     def per_run_ok(self, budget: float) -> bool:
-        return max(self.values.energy_per_run) <= budget + 1e-9
+        return vocab.at_most(max(self.values.energy_per_run), budget)
 
     def deliverable(self, d: Domain) -> bool:
         """Whether the plan may be drawn on its own: C2 on every run, and C1 by itself, so that
         no plan in a delivered mix gives up the mission (whichever plan is drawn meets C1)."""
-        return self.per_run_ok(d.energy_budget) and self.values.finished >= d.constraints.c1_finished - 1e-9
+        return self.per_run_ok(d.energy_budget) and vocab.at_least(self.values.finished, d.constraints.c1_finished)
 
 
 BIG = 1e4  # cost of the artificial column that makes the first master feasible
@@ -193,7 +207,9 @@ def _master(cols: list[_Column], domain: Domain, risk_weight: float):
     cost = np.append(cost, BIG)
     A_ub = np.vstack([-A[0], A[1:]])
     b_ub = np.array([-c.c1_finished, c.c3_risk] + [domain.energy_budget] * n)
-    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(cost))), b_eq=[1.0], bounds=(0, None), method="highs")
+    res = linprog(
+        cost, A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(cost))), b_eq=[1.0], bounds=(0, None), method="highs"
+    )
     if res.status != 0:  # cannot happen: the artificial column is always feasible
         raise RuntimeError(f"master LP: {res.message}")
     y = res.ineqlin.marginals  # <= 0 for <= rows
@@ -202,16 +218,24 @@ def _master(cols: list[_Column], domain: Domain, risk_weight: float):
     return res.x, duals, float(res.fun)
 
 
-def _price_weights(duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None, fail_penalty: float = 0.0) -> dict[str, float]:
+def _price_weights(
+    duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None, fail_penalty: float = 0.0
+) -> dict[str, float]:
     w = {"energy": 1.0, "risk": risk_weight + duals["risk"], "fail": duals["finished"] + fail_penalty}
     for i in range(n):
-        w[f"energy_{i + 1}"] = duals["energy"][i] + (0.0 if penalty is None else penalty[i])
+        w[vocab.energy_reward(i + 1)] = duals["energy"][i] + (0.0 if penalty is None else penalty[i])
     return w
 
 
 def _reduced_cost(col: _Column, duals: dict, risk_weight: float) -> float:
     v = col.values
-    return v.energy + (risk_weight + duals["risk"]) * v.risk + sum(d * e for d, e in zip(duals["energy"], v.energy_per_robot)) - duals["finished"] * v.finished - duals["mu"]
+    return (
+        v.energy
+        + (risk_weight + duals["risk"]) * v.risk
+        + sum(d * e for d, e in zip(duals["energy"], v.energy_per_robot))
+        - duals["finished"] * v.finished
+        - duals["mu"]
+    )
 
 
 def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
@@ -225,32 +249,40 @@ def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
     from scipy.sparse.csgraph import dijkstra
 
     P = amdp.matrix.tocsr()
-    failed = amdp.state_mask("failed")
-    done = amdp.state_mask("done")
+    failed = amdp.state_mask(vocab.FAILED)
+    done = amdp.state_mask(vocab.DONE)
     n = amdp.model.nr_states
     rows = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
     ok = ~failed[P.indices] & ~done[amdp.choice_state[rows]]
     choice, succ = rows[ok], P.indices[ok]
     src = amdp.choice_state[choice]
     banned = np.zeros(P.shape[0], dtype=bool)
-    eps = 1e-9  # csgraph drops explicit zeros: robot i pays nothing when another robot moves
+    eps = PATH_SLACK / 1000  # csgraph drops explicit zeros: robot i pays nothing when another robot moves
     sink = n  # one extra node joined to every done state, so "to the end" is one search
     for i in range(1, amdp.domain.robots + 1):
-        r = amdp.reward_vector(f"energy_{i}")[choice] + eps
+        r = amdp.reward_vector(vocab.energy_reward(i))[choice] + eps
         order = np.lexsort((r, succ, src))  # keep the cheapest of parallel choices
         keep = np.ones(len(order), dtype=bool)
         keep[1:] = (src[order][1:] != src[order][:-1]) | (succ[order][1:] != succ[order][:-1])
         o = order[keep]
         dn = np.flatnonzero(done)
-        g = sp.csr_matrix((np.concatenate([r[o], np.full(len(dn), eps)]), (np.concatenate([src[o], dn]), np.concatenate([succ[o], np.full(len(dn), sink)]))), shape=(n + 1, n + 1))
+        g = sp.csr_matrix(
+            (
+                np.concatenate([r[o], np.full(len(dn), eps)]),
+                (np.concatenate([src[o], dn]), np.concatenate([succ[o], np.full(len(dn), sink)])),
+            ),
+            shape=(n + 1, n + 1),
+        )
         to_reach = dijkstra(g, indices=amdp.initial_state)
         to_end = dijkstra(g.T.tocsr(), indices=sink)
         lower = to_reach[src] + r + to_end[succ]
-        banned[choice[lower > budget + 1e-6]] = True
+        banned[choice[lower > budget + PATH_SLACK]] = True  # a run has far fewer than 1000 moves of eps
     return banned
 
 
-def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pricer, cfg: SynthesisConfig, *, only_per_run: bool):
+def _column_generation(
+    amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pricer, cfg: SynthesisConfig, *, only_per_run: bool
+):
     """Price until no column improves the master. Returns (columns, weights, objective, rounds)."""
     budget = d.energy_budget
     penalty = np.zeros(d.robots)
@@ -273,10 +305,10 @@ def _column_generation(amdp: AMDP, d: Domain, cols: list[_Column], pricer: _Pric
             # The price led to a plan that drains a battery on some run, or that finishes less
             # often than C1 asks: make that robot's battery (or failing) dearer in the pricing
             # step (a Lagrangian heuristic) and try again.
-            over = np.array(col.values.energy_per_run) > budget + 1e-9
+            over = np.array(col.values.energy_per_run) > budget + vocab.TOLERANCE
             scale = max(1.0, max(duals["energy"]), duals["risk"], duals["finished"])
             penalty = np.where(over, np.maximum(2 * penalty, 0.01 * scale), penalty)
-            if col.values.finished < d.constraints.c1_finished - 1e-9:
+            if not vocab.at_least(col.values.finished, d.constraints.c1_finished):
                 fail_penalty = max(2 * fail_penalty, 0.01 * scale * d.total_visits)
             if max(penalty.max(), fail_penalty) > 1e3 * scale * max(1, d.total_visits):
                 break
@@ -292,10 +324,15 @@ def _initial_columns(amdp: AMDP, pricer: _Pricer) -> list[_Column]:
     """A few plans that span the trade-offs: cheapest, safest, most reliable, balanced."""
     n = amdp.domain.robots
     seeds = [
-        {"energy": 1.0, "fail": 100.0},
-        {"energy": 1.0, "fail": 100.0, "risk": 100.0},
-        {"energy": 0.01, "fail": 1000.0},
-        {"energy": 1.0, "fail": 100.0, "risk": 30.0, **{f"energy_{i}": 1.0 for i in range(1, n + 1)}},
+        {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
+        {vocab.ENERGY: 1.0, vocab.FAIL: 100.0, vocab.RISK: 100.0},
+        {vocab.ENERGY: 0.01, vocab.FAIL: 1000.0},
+        {
+            vocab.ENERGY: 1.0,
+            vocab.FAIL: 100.0,
+            vocab.RISK: 30.0,
+            **{vocab.energy_reward(i): 1.0 for i in range(1, n + 1)},
+        },
     ]
     cols: list[_Column] = []
     for w in seeds:
@@ -320,7 +357,9 @@ def _mix_values(components: list[Component], robots: int) -> Values:
 # --------------------------------------------------------------------------------- entry point
 
 
-def synthesise(amdp: AMDP, config: SynthesisConfig | None = None, *, domain: Domain | None = None, compare_with_storm: bool = False) -> Synthesis:
+def synthesise(
+    amdp: AMDP, config: SynthesisConfig | None = None, *, domain: Domain | None = None, compare_with_storm: bool = False
+) -> Synthesis:
     """Synthesise a policy for ``domain``'s bounds (default: the AMDP's own domain).
 
     Args:
@@ -358,22 +397,40 @@ def _synthesise_colgen(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis
     usable, x, obj, it = _column_generation(amdp, d, cols, pricer, cfg, only_per_run=False)
     timings["relaxation"] = time.perf_counter() - t
     artificial = x[-1]
-    if artificial > 1e-7:
+    if artificial > cfg.tolerance:
         return Synthesis(d, "infeasible", "colgen", timings=timings, iterations=it)
     relaxation = obj
     budget = d.energy_budget
     it2 = 0
-    if cfg.per_run_battery and any(x[k] > 1e-9 and not c.deliverable(d) for k, c in enumerate(usable)):
+    if cfg.per_run_battery and any(x[k] > vocab.TOLERANCE and not c.deliverable(d) for k, c in enumerate(usable)):
         t = time.perf_counter()
         usable, x, obj, it2 = _column_generation(amdp, d, cols, pricer, cfg, only_per_run=True)
         timings["per_run"] = time.perf_counter() - t
-        if x[-1] > 1e-7:
+        if x[-1] > cfg.tolerance:
             # the bounds hold in expectation, but no mix of plans found meets C2 on every run
             x_c2, _, _ = _master([c for c in cols if c.per_run_ok(budget)], d, cfg.risk_weight)
-            failing = ["C1 (every plan)"] if x_c2[-1] <= 1e-7 else [f"C2_{i} (every run)" for i in range(1, d.robots + 1)]
-            info = {"failing": failing, "kind": "by any mix of the plans found whose every plan meets C1 and C2 on every run (the bounds hold in expectation)", "relaxation": relaxation}
-            return Synthesis(d, "infeasible", "colgen", relaxation=relaxation, timings=timings, iterations=it + it2, infeasibility=info)
-    comps = [Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > 1e-9]
+            failing = (
+                ["C1 (every plan)"]
+                if x_c2[-1] <= cfg.tolerance
+                else [f"C2_{i} (every run)" for i in range(1, d.robots + 1)]
+            )
+            info = {
+                "failing": failing,
+                "kind": "by any mix of the plans found whose every plan meets C1 and C2 on every run (the bounds hold in expectation)",
+                "relaxation": relaxation,
+            }
+            return Synthesis(
+                d,
+                "infeasible",
+                "colgen",
+                relaxation=relaxation,
+                timings=timings,
+                iterations=it + it2,
+                infeasibility=info,
+            )
+    comps = [
+        Component(float(w), plan_probs(amdp, c.choice), c.values) for w, c in zip(x[:-1], usable) if w > vocab.TOLERANCE
+    ]
     total = sum(c.weight for c in comps)
     for c in comps:
         c.weight /= total
@@ -400,7 +457,7 @@ def _best_plan(cols: list[_Column], d: Domain) -> _Column | None:
 
 
 def _synthesise_lp(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
-    from .occupation import solve_occupation_lp
+    from assured_marl.synthesis.occupation import solve_occupation_lp
 
     t = time.perf_counter()
     sol = solve_occupation_lp(amdp, d, risk_weight=cfg.risk_weight)
@@ -411,7 +468,16 @@ def _synthesise_lp(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
     verified = verify_randomised(amdp, sol.policy)
     timings["verification"] = time.perf_counter() - t
     comp = Component(1.0, sol.policy, verified)
-    return Synthesis(d, "optimal", "lp", components=[comp], predicted=sol.predicted, verified=verified, relaxation=sol.objective, timings=timings)
+    return Synthesis(
+        d,
+        "optimal",
+        "lp",
+        components=[comp],
+        predicted=sol.predicted,
+        verified=verified,
+        relaxation=sol.objective,
+        timings=timings,
+    )
 
 
 # --------------------------------------------------------------------------------- infeasibility
@@ -422,18 +488,26 @@ def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
     c, b = d.constraints, d.energy_budget
     n = d.robots
     best = {
-        "C1": {"bound": c.c1_finished, "best": amdp.check('Pmax=? [F "finished"]'), "query": 'Pmax=? [F "finished"]'},
-        "C3": {"bound": c.c3_risk, "best": amdp.check('R{"risk"}min=? [F "done"]'), "query": 'R{"risk"}min=? [F "done"]'},
+        "C1": {
+            "bound": c.c1_finished,
+            "best": amdp.check(vocab.reach(vocab.FINISHED, "max")),
+            "query": vocab.reach(vocab.FINISHED, "max"),
+        },
+        "C3": {
+            "bound": c.c3_risk,
+            "best": amdp.check(vocab.total(vocab.RISK, "min")),
+            "query": vocab.total(vocab.RISK, "min"),
+        },
     }
     for i in range(1, n + 1):
-        q = f'R{{"energy_{i}"}}min=? [F "done"]'
+        q = vocab.total(vocab.energy_reward(i), "min")
         best[f"C2_{i}"] = {"bound": b, "best": amdp.check(q), "query": q}
     # best each can reach while C1 holds (alone, the minima above are met by failing at once)
     if best["C1"]["best"] >= c.c1_finished:
-        q = f'multi(R{{"risk"}}min=? [F "done"], P>={c.c1_finished} [F "finished"])'
+        q = vocab.multi(vocab.total(vocab.RISK, "min"), vocab.at_least_reach(c.c1_finished))
         best["C3"]["best_given_C1"] = amdp.check(q)
         for i in range(1, n + 1):
-            q = f'multi(R{{"energy_{i}"}}min=? [F "done"], P>={c.c1_finished} [F "finished"])'
+            q = vocab.multi(vocab.total(vocab.energy_reward(i), "min"), vocab.at_least_reach(c.c1_finished))
             best[f"C2_{i}"]["best_given_C1"] = amdp.check(q)
     failing = [k for k, v in best.items() if not _reachable(k, v)]
     if not failing:
@@ -448,17 +522,17 @@ def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
 
 def _reachable(key: str, v: dict) -> bool:
     best = v.get("best_given_C1", v["best"])
-    return best >= v["bound"] - 1e-9 if key == "C1" else best <= v["bound"] + 1e-9
+    return vocab.at_least(best, v["bound"]) if key == "C1" else vocab.at_most(best, v["bound"])
 
 
 def _feasible_without(amdp: AMDP, d: Domain, key: str) -> bool:
     """Storm's achievability query with every bound but ``key`` (``key`` alone removed)."""
     c, b = d.constraints, d.energy_budget
-    parts = [f'P>={c.c1_finished} [F "finished"]'] if key != "C1" else []
+    parts = [vocab.at_least_reach(c.c1_finished)] if key != "C1" else []
     if key != "C3":
-        parts.append(f'R{{"risk"}}<={c.c3_risk} [F "done"]')
-    parts += [f'R{{"energy_{i}"}}<={b} [F "done"]' for i in range(1, d.robots + 1) if key != f"C2_{i}"]
-    return bool(amdp.check("multi(" + ", ".join(parts) + ")")) if len(parts) > 1 else True
+        parts.append(vocab.at_most_total(vocab.RISK, c.c3_risk))
+    parts += [vocab.at_most_total(vocab.energy_reward(i), b) for i in range(1, d.robots + 1) if key != f"C2_{i}"]
+    return bool(amdp.check(vocab.multi(*parts))) if len(parts) > 1 else True
 
 
 # --------------------------------------------------------------------------------- Pareto front
@@ -498,7 +572,7 @@ def storm_pareto(amdp: AMDP):
     refuses a Pareto query mixed with constraints, so this front ignores C1 and C2."""
     import pandas as pd
 
-    prop = stormpy.parse_properties('multi(R{"energy"}min=? [F "done"], R{"risk"}min=? [F "done"])')[0]
+    prop = stormpy.parse_properties(vocab.multi(vocab.total(vocab.ENERGY, "min"), vocab.total(vocab.RISK, "min")))[0]
     res = stormpy.model_checking(amdp.model, prop, environment=amdp.env)
     pts = [[float(v) for v in p] for p in res.get_under_approximation().vertices]
     return pd.DataFrame(pts, columns=["energy", "risk"]).drop_duplicates().sort_values("risk").reset_index(drop=True)

@@ -23,8 +23,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 
-from .domain import Domain
-from .model import AMDP
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.domain import Domain
+
+UNVISITED = 1e-15
+"""Occupation below this: the LP never visits the state (HiGHS leaves round-off near 0)."""
 
 
 @dataclass
@@ -39,13 +43,17 @@ class OccupationLP:
 
     @property
     def size(self) -> dict:
-        return {"variables": len(self.choices), "rows": self.A_eq.shape[0] + 2 + len(self.rewards) - 2, "nonzeros": int(self.A_eq.nnz)}
+        return {
+            "variables": len(self.choices),
+            "rows": self.A_eq.shape[0] + 2 + len(self.rewards) - 2,
+            "nonzeros": int(self.A_eq.nnz),
+        }
 
 
 def build_lp(amdp: AMDP) -> OccupationLP:
     P = amdp.matrix
-    done = amdp.state_mask("done")
-    fin = amdp.state_mask("finished")
+    done = amdp.state_mask(vocab.DONE)
+    fin = amdp.state_mask(vocab.FINISHED)
     cs = amdp.choice_state
     choices = np.flatnonzero(~done[cs])
     Pc = P[choices]
@@ -58,7 +66,7 @@ def build_lp(amdp: AMDP) -> OccupationLP:
     b_eq = np.zeros(len(transient))
     b_eq[row_of[amdp.initial_state]] = 1.0
     finish = np.asarray(Pc[:, np.flatnonzero(fin)].sum(axis=1)).ravel()
-    names = ["energy", "risk"] + [f"energy_{i}" for i in range(1, amdp.domain.robots + 1)]
+    names = [vocab.ENERGY, vocab.RISK] + vocab.energy_rewards(amdp.domain.robots)
     return OccupationLP(choices, A_eq, b_eq, finish, {k: amdp.reward_vector(k)[choices] for k in names})
 
 
@@ -73,8 +81,11 @@ class LPSolution:
 
 
 def _rows(lp: OccupationLP, d: Domain):
-    robots = [f"energy_{i}" for i in range(1, d.robots + 1)]
-    A_ub = sp.vstack([sp.csr_matrix(-lp.finish), sp.csr_matrix(lp.rewards["risk"])] + [sp.csr_matrix(lp.rewards[r]) for r in robots]).tocsr()
+    robots = vocab.energy_rewards(d.robots)
+    A_ub = sp.vstack(
+        [sp.csr_matrix(-lp.finish), sp.csr_matrix(lp.rewards[vocab.RISK])]
+        + [sp.csr_matrix(lp.rewards[r]) for r in robots]
+    ).tocsr()
     b_ub = np.array([-d.constraints.c1_finished, d.constraints.c3_risk] + [d.energy_budget] * d.robots)
     return A_ub, b_ub
 
@@ -85,7 +96,7 @@ def _policy(amdp: AMDP, lp: OccupationLP, x: np.ndarray) -> np.ndarray:
     probs[lp.choices] = np.maximum(x, 0.0)
     groups = amdp.row_groups
     totals = np.add.reduceat(probs, groups[:-1])
-    for s in np.flatnonzero(totals <= 1e-15):
+    for s in np.flatnonzero(totals <= UNVISITED):
         probs[groups[s]] = 1.0
         totals[s] = 1.0
     return probs / totals[amdp.choice_state]
@@ -94,9 +105,9 @@ def _policy(amdp: AMDP, lp: OccupationLP, x: np.ndarray) -> np.ndarray:
 def _predicted(lp: OccupationLP, x: np.ndarray, d: Domain) -> dict:
     return {
         "finished": float(lp.finish @ x),
-        "risk": float(lp.rewards["risk"] @ x),
-        "energy": float(lp.rewards["energy"] @ x),
-        "energy_per_robot": [float(lp.rewards[f"energy_{i}"] @ x) for i in range(1, d.robots + 1)],
+        "risk": float(lp.rewards[vocab.RISK] @ x),
+        "energy": float(lp.rewards[vocab.ENERGY] @ x),
+        "energy_per_robot": [float(lp.rewards[vocab.energy_reward(i)] @ x) for i in range(1, d.robots + 1)],
     }
 
 
@@ -106,10 +117,14 @@ def solve_occupation_lp(amdp: AMDP, d: Domain, *, risk_weight: float = 0.0, meth
     A_ub, b_ub = _rows(lp, d)
     built = time.perf_counter() - t
     t = time.perf_counter()
-    cost = lp.rewards["energy"] + risk_weight * lp.rewards["risk"]
+    cost = lp.rewards[vocab.ENERGY] + risk_weight * lp.rewards[vocab.RISK]
     res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=lp.A_eq, b_eq=lp.b_eq, bounds=(0, None), method=method)
     timings = {"lp_build": built, "lp_solve": time.perf_counter() - t}
-    size = {"variables": len(lp.choices), "rows": lp.A_eq.shape[0] + A_ub.shape[0], "nonzeros": int(lp.A_eq.nnz + A_ub.nnz)}
+    size = {
+        "variables": len(lp.choices),
+        "rows": lp.A_eq.shape[0] + A_ub.shape[0],
+        "nonzeros": int(lp.A_eq.nnz + A_ub.nnz),
+    }
     if res.status == 2:
         return LPSolution("infeasible", size=size, timings=timings)
     if res.status != 0:
@@ -117,7 +132,9 @@ def solve_occupation_lp(amdp: AMDP, d: Domain, *, risk_weight: float = 0.0, meth
     return LPSolution("optimal", float(res.fun), _policy(amdp, lp, res.x), _predicted(lp, res.x, d), size, timings)
 
 
-def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0, visits_bound: float | None = None) -> LPSolution:
+def solve_deterministic_milp(
+    amdp: AMDP, d: Domain, *, time_limit: float = 60.0, visits_bound: float | None = None
+) -> LPSolution:
     """The best deterministic memoryless policy, C2 on every run, as a MILP on HiGHS.
 
     Binary ``delta[c]`` picks one choice per transient state; ``x[c] <= M delta[c]`` ties the
@@ -130,13 +147,13 @@ def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0,
     A_ub, b_ub = _rows(lp, d)
     n = len(lp.choices)
     m_rows = lp.A_eq.shape[0]
-    failed = amdp.state_mask("failed")
+    failed = amdp.state_mask(vocab.FAILED)
     P = amdp.matrix[lp.choices]
     # failure-free successor of each choice (every command has exactly one), as a 0/1 matrix
     Pn = P.multiply(~failed[np.newaxis, :]).tocsr()
     Pn.data[:] = 1.0
     cs = amdp.choice_state[lp.choices]
-    done = amdp.state_mask("done")
+    done = amdp.state_mask(vocab.DONE)
     transient = np.flatnonzero(~done)
     row_of = -np.ones(amdp.model.nr_states, dtype=np.int64)
     row_of[transient] = np.arange(len(transient))
@@ -145,22 +162,40 @@ def solve_deterministic_milp(amdp: AMDP, d: Domain, *, time_limit: float = 60.0,
     M = visits_bound if visits_bound is not None else _visits_bound(amdp)
     eye = sp.identity(n, format="csr")
     Z = sp.csr_matrix((m_rows, n))
-    robots = [f"energy_{i}" for i in range(1, d.robots + 1)]
+    robots = vocab.energy_rewards(d.robots)
     cons = [
         LinearConstraint(sp.hstack([lp.A_eq, Z, Z]), lp.b_eq, lp.b_eq),  # x flow
         LinearConstraint(sp.hstack([Z, A_y, Z]), lp.b_eq, lp.b_eq),  # y flow (nominal run)
-        LinearConstraint(sp.hstack([A_ub, sp.csr_matrix((A_ub.shape[0], 2 * n))]), -np.inf, b_ub),  # C1, C3, C2 expected
-        LinearConstraint(sp.hstack([sp.csr_matrix((d.robots, n)), sp.vstack([sp.csr_matrix(lp.rewards[r]) for r in robots]), sp.csr_matrix((d.robots, n))]), -np.inf, d.energy_budget),
+        LinearConstraint(
+            sp.hstack([A_ub, sp.csr_matrix((A_ub.shape[0], 2 * n))]), -np.inf, b_ub
+        ),  # C1, C3, C2 expected
+        LinearConstraint(
+            sp.hstack(
+                [
+                    sp.csr_matrix((d.robots, n)),
+                    sp.vstack([sp.csr_matrix(lp.rewards[r]) for r in robots]),
+                    sp.csr_matrix((d.robots, n)),
+                ]
+            ),
+            -np.inf,
+            d.energy_budget,
+        ),
         LinearConstraint(sp.hstack([eye, sp.csr_matrix((n, n)), -M * eye]), -np.inf, 0.0),  # x <= M delta
         LinearConstraint(sp.hstack([sp.csr_matrix((n, n)), eye, -eye]), -np.inf, 0.0),  # y <= delta
         LinearConstraint(sp.hstack([sp.csr_matrix((m_rows, 2 * n)), out]), 1.0, 1.0),  # one choice per state
     ]
-    cost = np.concatenate([lp.rewards["energy"], np.zeros(2 * n)])
+    cost = np.concatenate([lp.rewards[vocab.ENERGY], np.zeros(2 * n)])
     integrality = np.concatenate([np.zeros(2 * n), np.ones(n)])
     bounds = Bounds(np.zeros(3 * n), np.concatenate([np.full(2 * n, np.inf), np.ones(n)]))
     built = time.perf_counter() - t
     t = time.perf_counter()
-    res = milp(cost, constraints=cons, integrality=integrality, bounds=bounds, options={"time_limit": time_limit, "disp": False})
+    res = milp(
+        cost,
+        constraints=cons,
+        integrality=integrality,
+        bounds=bounds,
+        options={"time_limit": time_limit, "disp": False},
+    )
     timings = {"milp_build": built, "milp_solve": time.perf_counter() - t}
     size = {"variables": 3 * n, "binaries": n, "rows": sum(c.A.shape[0] for c in cons)}
     if res.status == 2:
@@ -183,9 +218,13 @@ def _visits_bound(amdp: AMDP) -> float:
     import stormpy
 
     m = amdp.model
-    steps = np.where(amdp.state_mask("done")[amdp.choice_state], 0.0, 1.0)
+    steps = np.where(amdp.state_mask(vocab.DONE)[amdp.choice_state], 0.0, 1.0)
     comps = stormpy.models.SparseModelComponents(
-        transition_matrix=m.transition_matrix, state_labeling=m.labeling, reward_models={"steps": stormpy.models.SparseRewardModel(optional_state_action_reward_vector=steps.tolist())}
+        transition_matrix=m.transition_matrix,
+        state_labeling=m.labeling,
+        reward_models={
+            vocab.STEPS: stormpy.models.SparseRewardModel(optional_state_action_reward_vector=steps.tolist())
+        },
     )
-    v = amdp.check('R{"steps"}max=? [F "done"]', stormpy.models.SparseMdp(comps))
+    v = amdp.check(vocab.total(vocab.STEPS, "max"), stormpy.models.SparseMdp(comps))
     return float(v) + 1.0 if np.isfinite(v) else 1e4

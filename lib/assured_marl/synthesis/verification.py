@@ -14,7 +14,9 @@ import numpy as np
 import scipy.sparse as sp
 import stormpy
 
-from .model import AMDP, action_rewards, row_groups, sparse_matrix
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP, action_rewards, row_groups, sparse_matrix
+from assured_marl.vocabulary import energy_rewards, meets
 
 DS = stormpy.datastructures
 MD = stormpy.models
@@ -33,7 +35,13 @@ def restrict(amdp: AMDP, allowed: np.ndarray):
     opts = stormpy.transformations.SubsystemBuilderOptions()
     opts.build_state_mapping = True
     opts.build_action_mapping = True
-    res = stormpy.transformations.build_submodel(amdp.model, DS.BitVector(amdp.model.nr_states, True), bitvector(allowed), keep_unreachable_states=False, options=opts)
+    res = stormpy.transformations.build_submodel(
+        amdp.model,
+        DS.BitVector(amdp.model.nr_states, True),
+        bitvector(allowed),
+        keep_unreachable_states=False,
+        options=opts,
+    )
     return res.model, np.asarray(res.new_to_old_state_index_mapping), np.asarray(res.new_to_old_action_index_mapping)
 
 
@@ -43,7 +51,9 @@ def worst_run_mdp(model, reward_names: list[str]) -> MD.SparseMdp:
     groups = row_groups(model)
     n = model.nr_states
     rewards = {name: action_rewards(model, name) for name in reward_names}
-    builder = DS.SparseMatrixBuilder[float](rows=P.nnz, columns=n, entries=P.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n)
+    builder = DS.SparseMatrixBuilder[float](
+        rows=P.nnz, columns=n, entries=P.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n
+    )
     new_rewards = {name: [] for name in reward_names}
     row = 0
     for s in range(n):
@@ -90,29 +100,28 @@ class Values:
             "energy_per_run": self.energy_per_run,
         }
 
-    def meets(self, domain, tol: float = 1e-9) -> dict[str, bool]:
-        c, b = domain.constraints, domain.energy_budget
-        out = {"C1": self.finished >= c.c1_finished - tol, "C3": self.risk <= c.c3_risk + tol}
-        for i, (e, r) in enumerate(zip(self.energy_per_robot, self.energy_per_run), start=1):
-            out[f"C2_{i}"] = e <= b + tol and r <= b + tol
-        return out
-
-
-def _robots(amdp: AMDP) -> range:
-    return range(1, amdp.domain.robots + 1)
+    def meets(self, domain) -> dict[str, bool]:
+        """C1, C2 per robot (in expectation and on every run) and C3: :func:`~assured_marl.vocabulary.meets`."""
+        return meets(
+            domain,
+            finished=self.finished,
+            risk=self.risk,
+            energy_expected=self.energy_per_robot,
+            energy_per_run=self.energy_per_run,
+        )
 
 
 def worst_case(amdp: AMDP, allowed: np.ndarray) -> Values:
     """Worst case over every scheduler (randomised, history-dependent) that keeps to ``allowed``."""
     sub, _, _ = restrict(amdp, allowed)
-    names = [f"energy_{i}" for i in _robots(amdp)]
+    names = energy_rewards(amdp.domain.robots)
     runs = worst_run_mdp(sub, names)
     return Values(
-        finished=amdp.check('Pmin=? [F "finished"]', sub),
-        risk=amdp.check('R{"risk"}max=? [F "done"]', sub),
-        energy=amdp.check('R{"energy"}max=? [F "done"]', sub),
-        energy_per_robot=[amdp.check(f'R{{"{n}"}}max=? [F "done"]', sub) for n in names],
-        energy_per_run=[amdp.check(f'R{{"{n}"}}max=? [F "done"]', runs) for n in names],
+        finished=amdp.check(vocab.reach(vocab.FINISHED, "min"), sub),
+        risk=amdp.check(vocab.total(vocab.RISK, "max"), sub),
+        energy=amdp.check(vocab.total(vocab.ENERGY, "max"), sub),
+        energy_per_robot=[amdp.check(vocab.total(n, "max"), sub) for n in names],
+        energy_per_run=[amdp.check(vocab.total(n, "max"), runs) for n in names],
     )
 
 
@@ -144,15 +153,22 @@ def verify_randomised(amdp: AMDP, probs: sp.csr_matrix | np.ndarray) -> Values:
             builder.add_next_value(s, s, 1.0)
         for k in range(lo, hi):
             builder.add_next_value(s, int(T.indices[k]), float(T.data[k]))
-    names = ["energy", "risk"] + [f"energy_{i}" for i in _robots(amdp)]
-    rewards = {name: MD.SparseRewardModel(optional_state_reward_vector=list(weights @ amdp.reward_vector(name))) for name in names}
-    dtmc = MD.SparseDtmc(MD.SparseModelComponents(transition_matrix=builder.build(), state_labeling=amdp.model.labeling, reward_models=rewards))
-    support = probs > 1e-12
+    names = [vocab.ENERGY, vocab.RISK, *energy_rewards(amdp.domain.robots)]
+    rewards = {
+        name: MD.SparseRewardModel(optional_state_reward_vector=list(weights @ amdp.reward_vector(name)))
+        for name in names
+    }
+    dtmc = MD.SparseDtmc(
+        MD.SparseModelComponents(
+            transition_matrix=builder.build(), state_labeling=amdp.model.labeling, reward_models=rewards
+        )
+    )
+    support = probs > vocab.NEGLIGIBLE
     per_run = worst_case(amdp, support).energy_per_run
     return Values(
-        finished=amdp.check('P=? [F "finished"]', dtmc),
-        risk=amdp.check('R{"risk"}=? [F "done"]', dtmc),
-        energy=amdp.check('R{"energy"}=? [F "done"]', dtmc),
-        energy_per_robot=[amdp.check(f'R{{"energy_{i}"}}=? [F "done"]', dtmc) for i in _robots(amdp)],
+        finished=amdp.check(vocab.reach(vocab.FINISHED), dtmc),
+        risk=amdp.check(vocab.total(vocab.RISK), dtmc),
+        energy=amdp.check(vocab.total(vocab.ENERGY), dtmc),
+        energy_per_robot=[amdp.check(vocab.total(n), dtmc) for n in names[2:]],
         energy_per_run=per_run,
     )

@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .atomic import write_json, write_text
-from .domain import Domain, load_domain
-from .env import MaskTable, PatrolEnv, RewardConfig
-from .learning import QConfig, QLearner, greedy_rollouts, run_episode
+from assured_marl.atomic import write_json, write_text
+from assured_marl.domain import Domain, load_domain
+from assured_marl.learning.env import PatrolEnv, RewardConfig
+from assured_marl.learning.mask_table import MaskTable
+from assured_marl.learning.q_learning import QConfig, QLearner, greedy_rollouts, run_episode
 
 CONDITIONS = ("unconstrained", "constrained")
 

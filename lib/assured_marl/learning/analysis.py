@@ -8,8 +8,10 @@ import numpy as np
 import pandas as pd
 from scipy.stats import beta, t
 
-from .domain import Domain
-from .env import MaskTable, PatrolEnv
+from assured_marl import vocabulary as vocab
+from assured_marl.domain import Domain
+from assured_marl.learning.env import PatrolEnv
+from assured_marl.learning.mask_table import MaskTable
 
 CONSISTENT_RUN = 10
 """Episodes in a row that "consistently" means in claim (c)."""
@@ -71,11 +73,17 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "(a/b) mean joint risk": risk,
                 "(a/b) mean joint risk, 95% low": risk_lo,
                 "(a/b) mean joint risk, 95% high": risk_hi,
-                "(a/b) mean risk within C3": bool(risk_hi <= c.c3_risk),
+                "(a/b) mean risk within C3": vocab.at_most(risk_hi, c.c3_risk),
                 "episodes with risk over C3": float((~g.c3_ok).mean()),
                 "(a/b) breaks C2 or risk over C3": float((~g.c2_ok | ~g.c3_ok).mean()),
-                f"(c) first episode, greedy finish >= {c.c1_finished:g} for {run}": first_consistent_episode(greedy, c.c1_finished, run),
-                "(c) the same, finishing within C2": first_consistent_episode(per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run) if "greedy_finished_c2" in g else None,
+                f"(c) first episode, greedy finish >= {c.c1_finished:g} for {run}": first_consistent_episode(
+                    greedy, c.c1_finished, run
+                ),
+                "(c) the same, finishing within C2": first_consistent_episode(
+                    per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run
+                )
+                if "greedy_finished_c2" in g
+                else None,
                 f"(d) greedy return, first {window}": float(first_w.mean()),
                 f"(d) greedy return, last {window}": float(last_w.mean()),
                 "(d) gain": gain,
@@ -118,7 +126,18 @@ def abstraction_gap(evaluation: pd.DataFrame, domain: Domain, guarantees: dict |
                 "n": n,
             }
         )
-        rows.append({"condition": cond, "quantity": "P(C2 holds)", "estimate": c2 / n, "ci_low": c2lo, "ci_high": c2hi, "guarantee": 1.0 if g_ok else None, "bound": 1.0, "n": n})
+        rows.append(
+            {
+                "condition": cond,
+                "quantity": "P(C2 holds)",
+                "estimate": c2 / n,
+                "ci_low": c2lo,
+                "ci_high": c2hi,
+                "guarantee": 1.0 if g_ok else None,
+                "bound": 1.0,
+                "n": n,
+            }
+        )
         rows.append(
             {
                 "condition": cond,
@@ -146,7 +165,9 @@ def abstraction_gap(evaluation: pd.DataFrame, domain: Domain, guarantees: dict |
     return pd.DataFrame(rows)
 
 
-def mask_freedom_in_simulator(domain: Domain, mask: dict | MaskTable, episodes: int = 300, seed: int = 0) -> pd.DataFrame:
+def mask_freedom_in_simulator(
+    domain: Domain, mask: dict | MaskTable, episodes: int = 300, seed: int = 0
+) -> pd.DataFrame:
     """How much choice a mask leaves each robot, as the simulator meets it.
 
     Robots take uniformly random allowed actions for ``episodes`` episodes. Per robot: its own

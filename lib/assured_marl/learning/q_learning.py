@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from assured_marl import vocabulary as vocab
+
 
 @dataclass(frozen=True)
 class QConfig:
@@ -145,7 +147,10 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
         "greedy_finished_c2": float(np.mean([r["c1_ok"] and r["c2_ok"] for r in rows])),
         "greedy_return": float(np.mean([r["return"] for r in rows])),
         "greedy_joint_risk": float(np.mean([r["joint_risk"] for r in rows])),
-        **{f"greedy_battery_robot_{i}": float(np.mean([r[f"battery_robot_{i}"] for r in rows])) for i in range(1, len(learners) + 1)},
+        **{
+            f"greedy_battery_robot_{i}": float(np.mean([r[f"battery_robot_{i}"] for r in rows]))
+            for i in range(1, len(learners) + 1)
+        },
     }
 
 
@@ -157,7 +162,7 @@ def episode_summary(env, steps: int) -> dict:
     (seconds in radioactive rooms), ``visits_room_k``, ``c1_ok`` (the mission finished),
     ``c2_ok`` (every robot kept at least C2's fraction), ``c3_ok`` (this episode's realised risk
     is within C3's bound: a per-episode exceedance; C3 itself bounds the *mean*, see
-    :func:`assured_marl.analysis.claims`), ``robots_out`` (batteries that ran empty),
+    :func:`assured_marl.learning.analysis.claims`), ``robots_out`` (batteries that ran empty),
     ``failure`` (``none``, ``fault``, ``damage``, ``battery``, ``deadlock`` or ``time``),
     ``decisions``, ``steps``, ``sim_time`` (seconds), ``idleness_mean`` and ``idleness_max``
     (seconds since each room's last visit, at the end).
@@ -173,7 +178,7 @@ def episode_summary(env, steps: int) -> dict:
     row.update({f"visits_room_{k}": v for k, v in env.visits.items()})
     row["c1_ok"] = bool(env.success)
     row["c2_ok"] = bool(min(battery) >= c.c2_battery)
-    row["c3_ok"] = bool(joint <= c.c3_risk)
+    row["c3_ok"] = vocab.at_most(joint, c.c3_risk)
     row["robots_out"] = int(sum(env.out))
     row["failure"] = env.failure or "none"
     row["decisions"] = env.decisions

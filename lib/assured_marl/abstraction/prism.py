@@ -35,7 +35,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import NamedTuple
 
-from .domain import Domain, Move
+from assured_marl import vocabulary as vocab
+from assured_marl.domain import Domain, Move
 
 
 @dataclass(frozen=True)
@@ -59,12 +60,14 @@ class Action:
 
 
 def action_label(move: Move, robot: int) -> str:
-    return f"visit{move.stem}_{robot}"
+    return vocab.action_label(move.stem, robot)
 
 
 def actions(domain: Domain) -> dict[str, Action]:
     """Every movement action of the AMDP, keyed by label."""
-    return {action_label(m, i): Action(action_label(m, i), i, m) for i in range(1, domain.robots + 1) for m in domain.moves}
+    return {
+        action_label(m, i): Action(action_label(m, i), i, m) for i in range(1, domain.robots + 1) for m in domain.moves
+    }
 
 
 def _frac(p: Fraction) -> str:
@@ -98,11 +101,14 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
         V = domain.visits_of(m.dst)
         if domain.quota is not None and V == 0:
             continue  # a robot's sub-model (composition) touches only the rooms it owns
-        upd = [f"(r{robot}'={m.dst})", f"(v{m.dst}'=min(v{m.dst}+1,{V}))"]
+        upd = [
+            f"({vocab.robot_var(robot)}'={m.dst})",
+            f"({vocab.visits_var(m.dst)}'=min({vocab.visits_var(m.dst)}+1,{V}))",
+        ]
         if m.dst in rad:
-            upd.append(f"(e{robot}'={_hall_index(domain, m.via)})")
+            upd.append(f"({vocab.entry_var(robot)}'={_hall_index(domain, m.via)})")
         elif m.src in rad:
-            upd.append(f"(e{robot}'=0)")
+            upd.append(f"({vocab.entry_var(robot)}'=0)")
         update = "&".join(upd)
         fault = domain.fault_probability(m)
         if m.src in rad:
@@ -113,19 +119,25 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
                 ex = [e for e in domain.exposures if (e.room, e.entry, e.exit) == (m.src, h, m.via)]
                 if not ex:
                     continue
-                guard = f"r{robot}={m.src} & e{robot}={_hall_index(domain, h)}" + (f" & v{m.dst}<{V}" if shared else "")
+                guard = f"{vocab.robot_var(robot)}={m.src} & {vocab.entry_var(robot)}={_hall_index(domain, h)}" + (
+                    f" & {vocab.visits_var(m.dst)}<{V}" if shared else ""
+                )
                 out.append(Command(label, guard, update, fault + domain.damage_probability(ex[0]), m, h))
         else:
             # the joint model lets a robot pass through a finished room (the counter is capped);
             # a compositional sub-model keeps it out of rooms it has no visits left in
-            guard = f"r{robot}={m.src}" if m.dst in rad or domain.quota is None else f"r{robot}={m.src} & v{m.dst}<{V}"
+            guard = (
+                f"{vocab.robot_var(robot)}={m.src}"
+                if m.dst in rad or domain.quota is None
+                else f"{vocab.robot_var(robot)}={m.src} & {vocab.visits_var(m.dst)}<{V}"
+            )
             out.append(Command(label, guard, update, fault, m, None))
     return out
 
 
 def finished_expression(domain: Domain) -> str:
-    parts = [f"v{k}={domain.visits_of(k)}" for k in domain.room_ids]
-    parts += [f"r{i}!={k}" for i in range(1, domain.robots + 1) for k in domain.radioactive]
+    parts = [f"{vocab.visits_var(k)}={domain.visits_of(k)}" for k in domain.room_ids]
+    parts += [f"{vocab.robot_var(i)}!={k}" for i in range(1, domain.robots + 1) for k in domain.radioactive]
     return " & ".join(parts)
 
 
@@ -153,14 +165,18 @@ def to_prism(domain: Domain) -> str:
         lines.append(f"formula can_move_{i} = " + (" | ".join(f"({g})" for g in guards) or "false") + ";")
     lines += ["", "module plant"]
     for i in range(1, n + 1):
-        lines.append(f"  r{i} : [0..{top}] init {domain.start}; // room of robot {i}")
+        lines.append(f"  {vocab.robot_var(i)} : [0..{top}] init {domain.start}; // room of robot {i}")
     for k in domain.room_ids:
         Vk = domain.visits_of(k)
-        lines.append(f"  v{k} : [0..{Vk}] init 0; // visits to room {k} ({domain.room(k).name}), capped at {Vk}")
+        lines.append(
+            f"  {vocab.visits_var(k)} : [0..{Vk}] init 0; // visits to room {k} ({domain.room(k).name}), capped at {Vk}"
+        )
     if domain.radioactive:
         names = ", ".join(f"{j + 1}={h}" for j, h in enumerate(domain.hallways))
         for i in range(1, n + 1):
-            lines.append(f"  e{i} : [0..{H}] init 0; // hallway robot {i} entered a radioactive room by ({names}), 0 outside")
+            lines.append(
+                f"  {vocab.entry_var(i)} : [0..{H}] init 0; // hallway robot {i} entered a radioactive room by ({names}), 0 outside"
+            )
     lines.append("  failed : bool init false; // navigation fault or radiation damage" + (" or stuck" if stuck else ""))
     lines.append("")
     for i, cmds in per_robot.items():
@@ -175,16 +191,16 @@ def to_prism(domain: Domain) -> str:
         lines += [
             "",
             "  // no robot can move and rooms still need visits: the plan cannot complete",
-            f"  [stuck] !done & !({can}) -> (failed'=true);",
+            f"  [{vocab.STUCK}] !done & !({can}) -> (failed'=true);",
         ]
     lines += [
         "  // finished and failed are absorbing",
         "  [] done -> true;",
         "endmodule",
         "",
-        'label "finished" = finished;',
-        'label "failed" = failed;',
-        'label "done" = done;',
+        f'label "{vocab.FINISHED}" = finished;',
+        f'label "{vocab.FAILED}" = failed;',
+        f'label "{vocab.DONE}" = done;',
         "",
     ]
     lines += _rewards(domain, per_robot)
@@ -195,15 +211,15 @@ def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
     out = []
     all_moves = [(i, c) for i, cmds in per_robot.items() for c in cmds]
     energy = {c.label: (i, c.move.energy) for i, c in all_moves}
-    out.append('rewards "energy" // battery used by all robots, worst case per move')
+    out.append(f'rewards "{vocab.ENERGY}" // battery used by all robots, worst case per move')
     out += [f"  [{lab}] true : {_num(e)};" for lab, (_, e) in energy.items()] or ["  true : 0;"]
     out += ["endrewards", ""]
     for r in range(1, domain.robots + 1):
-        out.append(f'rewards "energy_{r}" // battery used by robot {r}')
+        out.append(f'rewards "{vocab.energy_reward(r)}" // battery used by robot {r}')
         out += [f"  [{lab}] true : {_num(e)};" for lab, (i, e) in energy.items() if i == r] or ["  true : 0;"]
         out += ["endrewards", ""]
     risky = [(i, c) for i, c in all_moves if c.entry is not None]
-    for name, who in [("risk", None)] + [(f"risk_{r}", r) for r in range(1, domain.robots + 1)]:
+    for name, who in [(vocab.RISK, None)] + [(vocab.risk_reward(r), r) for r in range(1, domain.robots + 1)]:
         what = "joint risk of all robots" if who is None else f"risk of robot {who}"
         out.append(f'rewards "{name}" // {what}: Table 1, charged on leaving a radioactive room')
         if not risky:
@@ -212,11 +228,13 @@ def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
             if who is not None and i != who:
                 continue
             ex = domain.exposure(c.move.src, c.entry, c.move.via)
-            out.append(f"  [{c.label}] e{i}={_hall_index(domain, c.entry)} : {_num(ex.risk)};")
+            out.append(f"  [{c.label}] {vocab.entry_var(i)}={_hall_index(domain, c.entry)} : {_num(ex.risk)};")
         out += ["endrewards", ""]
-    out.append('rewards "fail" // probability that the move ends the mission in failure: P(F failed) = R{"fail"}[F "done"]')
+    out.append(
+        f'rewards "{vocab.FAIL}" // probability that the move ends the mission in failure: P(F failed) = R{{"{vocab.FAIL}"}}[F "done"]'
+    )
     fails = [f"  [{c.label}] !done & {c.guard} : {_num(float(c.p_fail))};" for _i, c in all_moves if c.p_fail > 0]
-    fails += ["  [stuck] true : 1;"] if can_get_stuck(domain) else []
+    fails += [f"  [{vocab.STUCK}] true : 1;"] if can_get_stuck(domain) else []
     out += (fails or ["  true : 0; // nothing can fail"]) + ["endrewards", ""]
     return out
 
@@ -225,49 +243,3 @@ def can_get_stuck(domain: Domain) -> bool:
     """Whether a robot can run out of moves: only in a compositional sub-model, whose robot
     enters only the rooms it serves (in the joint model every move is always enabled)."""
     return domain.quota is not None
-
-
-def properties(domain: Domain) -> dict[str, str]:
-    """PCTL properties of Table 2 in Storm's form (rewards accumulate until ``done``)."""
-    c = domain.constraints
-    budget = domain.energy_budget
-    props = {
-        "C1": f'P>={c.c1_finished} [F "finished"]',
-        "C3": f'R{{"risk"}}<={c.c3_risk} [F "done"]',
-    }
-    for i in range(1, domain.robots + 1):
-        props[f"C2_{i}"] = f'R{{"energy_{i}"}}<={budget} [F "done"]'
-    return props
-
-
-def multi_objective_query(domain: Domain, *, c1: bool = True, c2: bool = True, c3: bool = True) -> str:
-    """Storm's numerical multi-objective query: min energy subject to the chosen constraints."""
-    p = properties(domain)
-    parts = ['R{"energy"}min=? [F "done"]']
-    if c1:
-        parts.append(p["C1"])
-    if c2:
-        parts += [p[f"C2_{i}"] for i in range(1, domain.robots + 1)]
-    if c3:
-        parts.append(p["C3"])
-    return "multi(" + ", ".join(parts) + ")"
-
-
-def prism_properties_file(domain: Domain) -> str:
-    """A properties file in the form PRISM 4.x accepts: multi-objective queries take only
-    cumulative ``[C]`` reward operators (which equal ``[F "done"]`` here, since every reward is
-    earned before ``done`` and done states are absorbing)."""
-    c = domain.constraints
-    b = domain.energy_budget
-    c2 = ", ".join(f'R{{"energy_{i}"}}<={b} [C]' for i in range(1, domain.robots + 1))
-    return "\n".join(
-        [
-            "// Table 2 for PRISM 4.x (Storm accepts these too).",
-            'Pmax=? [ F "finished" ]',
-            'R{"energy"}min=? [ F "done" ]',
-            'R{"risk"}min=? [ F "done" ]',
-            f'multi(R{{"energy"}}min=? [C], P>={c.c1_finished} [ F "finished" ], {c2}, R{{"risk"}}<={c.c3_risk} [C])',
-            'multi(R{"energy"}min=? [C], R{"risk"}min=? [C])',
-            "",
-        ]
-    )

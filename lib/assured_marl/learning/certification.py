@@ -20,12 +20,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .analysis import clopper_pearson, mean_interval
-from .domain import Domain
-from .env import MaskTable, PatrolEnv
-from .masks import mask_from_json
-from .model import AMDP
-from .verification import worst_case
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import AMDP
+from assured_marl.domain import Domain
+from assured_marl.learning.analysis import clopper_pearson, mean_interval
+from assured_marl.learning.env import PatrolEnv
+from assured_marl.learning.mask_table import MaskTable
+from assured_marl.synthesis.masks import mask_from_json
+from assured_marl.synthesis.verification import worst_case
 
 
 def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tuple]:
@@ -39,10 +41,10 @@ def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tupl
     V = domain.visits
     rooms = domain.room_ids
     rad = set(domain.radioactive)
-    room = valuation[f"r{i + 1}"]
-    entry = valuation.get(f"e{i + 1}", 0) if room in rad else 0
-    visits = {k: valuation.get(f"v{k}", V) for k in rooms}
-    others = {valuation[f"r{j + 1}"] for j in range(domain.robots) if j != i}
+    room = valuation[vocab.robot_var(i + 1)]
+    entry = valuation.get(vocab.entry_var(i + 1), 0) if room in rad else 0
+    visits = {k: valuation.get(vocab.visits_var(k), V) for k in rooms}
+    others = {valuation[vocab.robot_var(j + 1)] for j in range(domain.robots) if j != i}
     unsure = sorted(k for k in others if visits[k] == V)  # the in-flight visit may be the last one
     maybe_new = {k for k in others if visits[k] == 1}  # the in-flight visit may be the first one
     never = [k for k in rooms if visits[k] == 0]
@@ -59,7 +61,9 @@ def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tupl
             idle = sorted(k for k in idle if flags[k]) or needed
         else:
             idle = needed
-        out += [(room, entry, *(flags[k] for k in rooms), m + 1) for m in idle] or [(room, entry, *(flags[k] for k in rooms), 0)]
+        out += [(room, entry, *(flags[k] for k in rooms), m + 1) for m in idle] or [
+            (room, entry, *(flags[k] for k in rooms), 0)
+        ]
     return out
 
 
@@ -81,8 +85,8 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
     labels = amdp.choice_labels
     groups = amdp.row_groups
     P = amdp.matrix.tocsr()
-    done = amdp.state_mask("done")
-    failed = amdp.state_mask("failed")
+    done = amdp.state_mask(vocab.DONE)
+    failed = amdp.state_mask(vocab.FAILED)
     s0 = amdp.initial_state
     seen, todo, rows = {s0}, deque([s0]), []
     while todo:
@@ -95,13 +99,15 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
         for i in range(d.robots):
             if table is not None:
                 row = table.table.get(key)
-                candidates = np.array(row.get(i + 1, ()) if row is not None else env._from[val[f"r{i + 1}"]], dtype=np.int64)
+                candidates = np.array(
+                    row.get(i + 1, ()) if row is not None else env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64
+                )
             else:
-                candidates = np.array(env._from[val[f"r{i + 1}"]], dtype=np.int64)
+                candidates = np.array(env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64)
             if candidates.size == 0:
                 continue
             chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in observations(d, val, i)))
-            allowed_labels += [f"visit{env.moves[a - 1].stem}_{i + 1}" for a in sorted(chosen)]
+            allowed_labels += [vocab.action_label(env.moves[a - 1].stem, i + 1) for a in sorted(chosen)]
         here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in set(allowed_labels)]
         rows.append({"state": amdp.prism_valuation(s), "allowed": [labels[c] for c in here]})
         for c in here:
@@ -144,14 +150,22 @@ def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
 
 
 def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None) -> pd.DataFrame:
-    """Certificates of learned Q-tables straight from :func:`~assured_marl.experiments.run_experiment`
+    """Certificates of learned Q-tables straight from :func:`~assured_marl.learning.experiments.run_experiment`
     (``keep_tables=True``), without files: one row per condition and seed, as in
     :func:`certify_results`."""
     rows = []
     for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
         data = greedy_mask(amdp, q, mask if condition == "constrained" else None)
         mc = monte_carlo(evaluation, condition, seed) if evaluation is not None else {}
-        rows.append({"condition": condition, "seed": seed, "states": len(data["states"]), **certify_mask(amdp, data, f"{condition}_seed{seed}"), **mc})
+        rows.append(
+            {
+                "condition": condition,
+                "seed": seed,
+                "states": len(data["states"]),
+                **certify_mask(amdp, data, f"{condition}_seed{seed}"),
+                **mc,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -160,8 +174,8 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
     the Monte Carlo interval of the same seed's greedy evaluation beside it."""
     import json
 
-    from .masks import MaskError
-    from .model import build_amdp
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.masks import MaskError
 
     folder = policies_folder(results)
     files = sorted(folder.glob("*_seed*.json")) if folder.is_dir() else []
@@ -177,9 +191,21 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
             data = json.loads(f.read_text(encoding="utf-8"))
         except ValueError as exc:
             raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
-        rows.append({"condition": condition, "seed": int(seed), "states": len(data.get("states", [])), **certify_mask(amdp, data, str(f)), **monte_carlo(evaluation, condition, int(seed))})
+        rows.append(
+            {
+                "condition": condition,
+                "seed": int(seed),
+                "states": len(data.get("states", [])),
+                **certify_mask(amdp, data, str(f)),
+                **monte_carlo(evaluation, condition, int(seed)),
+            }
+        )
     order = {"constrained": 0, "unconstrained": 1}
-    return pd.DataFrame(rows).sort_values(["condition", "seed"], key=lambda c: c.map(order) if c.name == "condition" else c).reset_index(drop=True)
+    return (
+        pd.DataFrame(rows)
+        .sort_values(["condition", "seed"], key=lambda c: c.map(order) if c.name == "condition" else c)
+        .reset_index(drop=True)
+    )
 
 
 def policies_folder(results: str | Path) -> Path:

@@ -48,7 +48,6 @@ fails.
 from __future__ import annotations
 
 import heapq
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +56,9 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .domain import Domain, Move, load_domain
+from assured_marl import vocabulary as vocab
+from assured_marl.domain import Domain, Move, load_domain
+from assured_marl.learning.mask_table import MaskTable
 
 
 @dataclass(frozen=True)
@@ -82,91 +83,9 @@ WAIT_SECONDS = 10.0
 sample actions without masks; masked learners never do this)."""
 
 
-class MaskTable:
-    """A stage-2 mask as a lookup from AMDP state to each robot's allowed move indices.
-
-    A compositional mask (``"mode": "composition"``) holds one mask per robot over the robot's
-    own sub-model state instead: its room, its entry hallway and the counters of its own rooms.
-    """
-
-    def __init__(self, domain: Domain, data: dict, source: str = "<mask>"):
-        self.order = _state_vars(domain)
-        by_label = {f"visit{m.stem}_{i}": (i, k + 1) for k, m in enumerate(domain.moves) for i in range(1, domain.robots + 1)}
-        if data.get("domain", domain.name) != domain.name:
-            raise ValueError(f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, env is {domain.name!r})")
-        self.table: dict[tuple, dict[int, tuple[int, ...]]] = {}
-        self.per_robot: dict[int, tuple[list[str], dict[tuple, tuple[int, ...]]]] | None = None
-        if data.get("mode") == "composition":
-            self._load_composition(domain, data, source, by_label)
-            return
-        for j, row in enumerate(data.get("states", [])):
-            try:
-                key = tuple(int(row["state"][v]) for v in self.order)
-            except KeyError as exc:
-                raise ValueError(f"{source}: states[{j}].state: missing variable {exc.args[0]!r}") from None
-            allowed: dict[int, list[int]] = {i: [] for i in range(1, domain.robots + 1)}
-            for lab in row.get("allowed", []):
-                if lab in by_label:
-                    i, k = by_label[lab]
-                    allowed[i].append(k)
-                elif lab != "stuck":
-                    raise ValueError(f"{source}: states[{j}].allowed: unknown action (got {lab!r})")
-            self.table[key] = {i: tuple(v) for i, v in allowed.items()}
-
-    def _load_composition(self, domain: Domain, data: dict, source: str, by_label: dict) -> None:
-        self.per_robot = {}
-        self.quota: dict[int, dict[int, int]] = {}
-        for j, robot in enumerate(data.get("robots", [])):
-            i = int(robot["robot"])
-            self.quota[i] = {int(k): int(q) for k, q in robot.get("quota", {str(k): domain.visits for k in robot.get("rooms", [])}).items()}
-            rows = robot.get("states", [])
-            order = sorted(rows[0]["state"]) if rows else []
-            table = {}
-            for k, row in enumerate(rows):
-                key = tuple(int(row["state"][v]) for v in order)
-                moves = []
-                for lab in row.get("allowed", []):
-                    if lab == "stuck":
-                        continue
-                    if lab not in by_label or by_label[lab][0] != 1:
-                        raise ValueError(f"{source}: robots[{j}].states[{k}].allowed: unknown action (got {lab!r})")
-                    moves.append(by_label[lab][1])
-                table[key] = tuple(moves)
-            self.per_robot[i] = (order, table)
-
-    def allowed_for(self, i: int, env: "PatrolEnv") -> tuple[int, ...] | None:
-        """Robot ``i``'s allowed moves under a compositional mask (``None`` for a joint mask)."""
-        if self.per_robot is None:
-            return None
-        order, table = self.per_robot.get(i + 1, ([], {}))
-        if not table:
-            return ()  # an idle robot: it owns no rooms
-        value = {"r1": env.dest[i], "e1": env.entry[i], "failed": 0}
-        quota = self.quota.get(i + 1, {})
-        key = tuple(value[v] if v in value else min(env.own_visits[i][int(v[1:])], quota.get(int(v[1:]), 0)) for v in order)
-        return table.get(key, ())  # off its mask only once its own rooms are done: it waits
-
-    @classmethod
-    def load(cls, domain: Domain, mask) -> "MaskTable | None":
-        if mask is None or isinstance(mask, MaskTable):
-            return mask
-        if isinstance(mask, (str, Path)):
-            return cls(domain, json.loads(Path(mask).read_text()), str(mask))
-        return cls(domain, mask)
-
-    def __len__(self) -> int:
-        return len(self.table)
-
-
-def _state_vars(domain: Domain) -> list[str]:
-    """The AMDP's variable names in the sorted order Storm's valuations use."""
-    names = [f"r{i}" for i in range(1, domain.robots + 1)] + [f"v{k}" for k in domain.room_ids] + ["failed"]
-    if domain.radioactive:
-        names += [f"e{i}" for i in range(1, domain.robots + 1)]
-    return sorted(names)
-
-
-def draw_move(rng: np.random.Generator, domain: Domain, m: Move, exposure_row=None, fault: float | None = None) -> tuple[float, float, float, float, str | None]:
+def draw_move(
+    rng: np.random.Generator, domain: Domain, m: Move, exposure_row=None, fault: float | None = None
+) -> tuple[float, float, float, float, str | None]:
     """One traversal of ``m`` in the simulator: ``(duration, energy, exposure, risk, failure)``.
 
     ``exposure_row`` is the Table-1 row of the pass when ``m`` leaves a radioactive room;
@@ -213,14 +132,16 @@ class PatrolEnv(ParallelEnv):
         self._rad = set(domain.radioactive)
         self._hall = {h: j + 1 for j, h in enumerate(domain.hallways)}
         self._exposure = {(e.room, self._hall[e.entry], e.exit): e for e in domain.exposures}
-        self._order = _state_vars(domain)
+        self._order = vocab.state_variables(domain.robots, domain.room_ids, bool(domain.radioactive))
         self._max_energy = max(m.energy for m in self.moves)
         self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._rng = np.random.default_rng()
         self._obs_space = spaces.Dict(
             {
-                "observation": spaces.MultiDiscrete([max(self._rooms) + 1, len(domain.hallways) + 1] + [2] * len(self._rooms) + [max(self._rooms) + 2]),
+                "observation": spaces.MultiDiscrete(
+                    [max(self._rooms) + 1, len(domain.hallways) + 1] + [2] * len(self._rooms) + [max(self._rooms) + 2]
+                ),
                 "action_mask": spaces.MultiBinary(self.n_actions),
             }
         )
@@ -350,7 +271,9 @@ class PatrolEnv(ParallelEnv):
         return all(v >= V for v in self.abstract_visits.values()) and not any(r in self._rad for r in self.dest)
 
     def _commit(self, i: int, m: Move) -> None:
-        duration, energy, exposure, risk, failure = draw_move(self._rng, self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m])
+        duration, energy, exposure, risk, failure = draw_move(
+            self._rng, self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m]
+        )
         self._ready[i] = False
         self.travelling[i] = True
         self.current[i] = (m, energy, exposure, risk, failure)
@@ -399,7 +322,9 @@ class PatrolEnv(ParallelEnv):
         used = cfg.battery_bonus * energy / self._max_energy
         if self.visits[m.dst] < self.domain.visits:
             most = max(t - self.last_visit[r] for r in self._rooms)
-            self._pending[i] += (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used if most > 0 else cfg.battery_bonus - used
+            self._pending[i] += (
+                (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used if most > 0 else cfg.battery_bonus - used
+            )
         else:
             self._pending[i] -= used
         self.visits[m.dst] += 1
@@ -414,11 +339,11 @@ class PatrolEnv(ParallelEnv):
         if self._abstract is not None:
             return dict(self._abstract)
         d = self.domain
-        v = {f"r{i + 1}": self.dest[i] for i in range(d.robots)}
-        v.update({f"v{k}": self.abstract_visits[k] for k in self._rooms})
-        v["failed"] = 0
+        v = {vocab.robot_var(i + 1): self.dest[i] for i in range(d.robots)}
+        v.update({vocab.visits_var(k): self.abstract_visits[k] for k in self._rooms})
+        v[vocab.FAILED] = 0
         if d.radioactive:
-            v.update({f"e{i + 1}": self.entry[i] for i in range(d.robots)})
+            v.update({vocab.entry_var(i + 1): self.entry[i] for i in range(d.robots)})
         self._abstract = v
         return dict(v)
 
@@ -435,7 +360,12 @@ class PatrolEnv(ParallelEnv):
         V = self.domain.visits
         need = [r for r in self._rooms if self.visits[r] < V]
         most = max(need, key=lambda r: (self.time - self.last_visit[r], -r)) + 1 if need else 0
-        return (max(self.room[i], 0), self.entry[i] if not self.travelling[i] else 0, *(int(self.visits[r] < V) for r in self._rooms), most)
+        return (
+            max(self.room[i], 0),
+            self.entry[i] if not self.travelling[i] else 0,
+            *(int(self.visits[r] < V) for r in self._rooms),
+            most,
+        )
 
     def action_mask(self, i: int) -> np.ndarray:
         allowed = self._allowed(i) if self._decider() == i else (0,)
@@ -447,7 +377,10 @@ class PatrolEnv(ParallelEnv):
         return m.copy()
 
     def _observations(self) -> dict:
-        return {a: {"observation": np.array(self.observe(i), dtype=np.int64), "action_mask": self.action_mask(i)} for i, a in enumerate(self.possible_agents)}
+        return {
+            a: {"observation": np.array(self.observe(i), dtype=np.int64), "action_mask": self.action_mask(i)}
+            for i, a in enumerate(self.possible_agents)
+        }
 
     def _infos(self) -> dict:
         idle = {r: self.time - self.last_visit[r] for r in self._rooms}

@@ -1,0 +1,109 @@
+"""Mask files read for the simulator: from AMDP state to each robot's allowed move indices.
+
+A joint mask (``mask.json`` from ``assured-marl synthesise``) is keyed by the joint AMDP's state
+variables. A compositional mask (``"mode": "composition"``) holds one mask per robot over the
+robot's own sub-model state: its room, its entry hallway and the counters of its own rooms. The
+simulator looks a robot's allowed moves up here after every committed move.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from assured_marl import vocabulary as vocab
+from assured_marl.domain import Domain
+
+if TYPE_CHECKING:
+    from assured_marl.learning.env import PatrolEnv
+
+
+class MaskTable:
+    """A stage-2 mask as a lookup from AMDP state to each robot's allowed move indices.
+
+    A compositional mask (``"mode": "composition"``) holds one mask per robot over the robot's
+    own sub-model state instead: its room, its entry hallway and the counters of its own rooms.
+    """
+
+    def __init__(self, domain: Domain, data: dict, source: str = "<mask>"):
+        self.order = vocab.state_variables(domain.robots, domain.room_ids, bool(domain.radioactive))
+        by_label = {
+            vocab.action_label(m.stem, i): (i, k + 1)
+            for k, m in enumerate(domain.moves)
+            for i in range(1, domain.robots + 1)
+        }
+        if data.get("domain", domain.name) != domain.name:
+            raise ValueError(
+                f"{source}: domain: mask is for another domain (got {data.get('domain')!r}, env is {domain.name!r})"
+            )
+        self.table: dict[tuple, dict[int, tuple[int, ...]]] = {}
+        self.per_robot: dict[int, tuple[list[str], dict[tuple, tuple[int, ...]]]] | None = None
+        if data.get("mode") == "composition":
+            self._load_composition(domain, data, source, by_label)
+            return
+        for j, row in enumerate(data.get("states", [])):
+            try:
+                key = tuple(int(row["state"][v]) for v in self.order)
+            except KeyError as exc:
+                raise ValueError(f"{source}: states[{j}].state: missing variable {exc.args[0]!r}") from None
+            allowed: dict[int, list[int]] = {i: [] for i in range(1, domain.robots + 1)}
+            for lab in row.get("allowed", []):
+                if lab in by_label:
+                    i, k = by_label[lab]
+                    allowed[i].append(k)
+                elif lab != vocab.STUCK:
+                    raise ValueError(f"{source}: states[{j}].allowed: unknown action (got {lab!r})")
+            self.table[key] = {i: tuple(v) for i, v in allowed.items()}
+
+    def _load_composition(self, domain: Domain, data: dict, source: str, by_label: dict) -> None:
+        self.per_robot = {}
+        self.quota: dict[int, dict[int, int]] = {}
+        for j, robot in enumerate(data.get("robots", [])):
+            i = int(robot["robot"])
+            self.quota[i] = {
+                int(k): int(q)
+                for k, q in robot.get("quota", {str(k): domain.visits for k in robot.get("rooms", [])}).items()
+            }
+            rows = robot.get("states", [])
+            order = sorted(rows[0]["state"]) if rows else []
+            table = {}
+            for k, row in enumerate(rows):
+                key = tuple(int(row["state"][v]) for v in order)
+                moves = []
+                for lab in row.get("allowed", []):
+                    if lab == vocab.STUCK:
+                        continue
+                    if lab not in by_label or by_label[lab][0] != 1:
+                        raise ValueError(f"{source}: robots[{j}].states[{k}].allowed: unknown action (got {lab!r})")
+                    moves.append(by_label[lab][1])
+                table[key] = tuple(moves)
+            self.per_robot[i] = (order, table)
+
+    def allowed_for(self, i: int, env: "PatrolEnv") -> tuple[int, ...] | None:
+        """Robot ``i``'s allowed moves under a compositional mask (``None`` for a joint mask)."""
+        if self.per_robot is None:
+            return None
+        order, table = self.per_robot.get(i + 1, ([], {}))
+        if not table:
+            return ()  # an idle robot: it owns no rooms
+        value = {vocab.robot_var(1): env.dest[i], vocab.entry_var(1): env.entry[i], vocab.FAILED: 0}
+        quota = self.quota.get(i + 1, {})
+        key = tuple(
+            value[v]
+            if v in value
+            else min(env.own_visits[i][vocab.room_of_visits_var(v)], quota.get(vocab.room_of_visits_var(v), 0))
+            for v in order
+        )
+        return table.get(key, ())  # off its mask only once its own rooms are done: it waits
+
+    @classmethod
+    def load(cls, domain: Domain, mask) -> "MaskTable | None":
+        if mask is None or isinstance(mask, MaskTable):
+            return mask
+        if isinstance(mask, (str, Path)):
+            return cls(domain, json.loads(Path(mask).read_text()), str(mask))
+        return cls(domain, mask)
+
+    def __len__(self) -> int:
+        return len(self.table)
