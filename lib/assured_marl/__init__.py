@@ -10,16 +10,21 @@ The three stages of Riley et al. (ICAART 2021):
    :func:`run_experiment` runs independent Q-learners inside the mask; :func:`claims` measures
    the paper's claims and :func:`certify_tables` checks what was learned with Storm.
 
-Names from stage 3 are imported when first used, so that ``import assured_marl`` needs neither
-PettingZoo nor Gymnasium.
+Every name but the domain's is imported when first used, so that ``import assured_marl`` needs
+neither Storm nor PettingZoo, and the simulator runs without Storm.
 """
 
 from importlib import import_module
 
-from assured_marl.abstraction.model import AMDP, CheckError, build_amdp
 from assured_marl.domain import Domain, DomainError, load_domain
 
 _LAZY = {
+    "AMDP": ".abstraction.model",
+    "CheckError": ".abstraction.model",
+    "build_amdp": ".abstraction.model",
+    "stage2_for": ".synthesis.pipeline",
+    "read_stage2": ".synthesis.files",
+    "write_stage2": ".synthesis.files",
     "synthesise": ".synthesis.column_generation",
     "SynthesisConfig": ".synthesis.column_generation",
     "run_stage2": ".synthesis.pipeline",
@@ -36,7 +41,7 @@ _LAZY = {
     "certify_tables": ".learning.certification",
 }
 
-__all__ = ["AMDP", "CheckError", "Domain", "DomainError", "build_amdp", "load_domain", *_LAZY]
+__all__ = ["Domain", "DomainError", "load_domain", *_LAZY]
 
 
 def __getattr__(name: str):

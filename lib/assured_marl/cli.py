@@ -12,7 +12,10 @@ import signal
 import sys
 from pathlib import Path
 
+from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError, load_domain
+from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig
+from assured_marl.learning.q_learning import QConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
@@ -117,39 +120,22 @@ def _print_infeasible(syn) -> None:
 
 
 def cmd_compose(args: argparse.Namespace, d) -> int:
-    from assured_marl.atomic import replaced_directory, write_json
-    from assured_marl.synthesis.composition import (
-        compose,
-        composition_mask_json,
-        composition_policy_json,
-        composition_report,
-        verify_on_monolithic,
-    )
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.composition import compose, verify_on_monolithic
+    from assured_marl.synthesis.files import write_stage2
     from assured_marl.synthesis.pipeline import composition_limits
 
     comp = compose(d, workers=2, **composition_limits(d))
-    mono = None
     if comp.feasible and args.check_monolithic:
-        from assured_marl.abstraction.model import build_amdp
-
         amdp = build_amdp(d)
         values, unmapped = verify_on_monolithic(amdp, comp)
-        mono = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
+        comp.monolithic_check = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
     out = Path(args.output)
-    if not comp.feasible and (out / "policy.json").exists():
-        write_json(out.with_name(out.name + ".infeasible.json"), composition_report(comp, mono))
-        print(
-            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}.infeasible.json, {out}/ left as it was"
-        )
-        return EXIT_INFEASIBLE
-    with replaced_directory(out, command="synthesise", force=args.force) as tmp:
-        write_json(tmp / "report.json", composition_report(comp, mono))
-        if comp.feasible:
-            write_json(tmp / "policy.json", composition_policy_json(comp))
-            write_json(tmp / "mask.json", composition_mask_json(comp))
+    report = write_stage2(comp, out, force=args.force)
     if not comp.feasible:
+        kept = "" if report.parent == out else f"; {out}/ is left as it was"
         print(
-            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {out}/report.json"
+            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {report}{kept}"
         )
         return EXIT_INFEASIBLE
     v, w = comp.values, comp.worst
@@ -158,14 +144,16 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
         f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})"
     )
     print(f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})")
+    battery = [round(x, 4) for x in v["energy_per_run"]]
     print(
-        f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})"
+        f"  battery on every run {battery} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})"
     )
-    if mono:
+    if comp.monolithic_check:
+        mono = comp.monolithic_check
         print(
             f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}"
         )
-    print(f"stage 2 took {comp.timings['total']:.2f} s; wrote {out}/")
+    print(f"stage 2 took {comp.seconds:.2f} s; wrote {out}/")
     return 0
 
 
@@ -184,7 +172,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
     st = run_stage2(amdp, d, cfg, mask_mode=args.mask, compare_with_storm=args.storm_multi)
     syn = st.synthesis
-    report = st.write(amdp, args.output, force=args.force)
+    report = st.write(args.output, force=args.force)
     if not syn.feasible:
         _print_infeasible(syn)
         kept = "" if report.parent == Path(args.output) else f"; the earlier result in {args.output}/ is left as it was"
@@ -217,29 +205,51 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from assured_marl.abstraction.model import build_amdp, storm_environment
-    from assured_marl.synthesis.masks import load_mask
-    from assured_marl.synthesis.policy_files import load_policy, verify_components
-    from assured_marl.synthesis.verification import worst_case
-
     d = _domain(args)
-    amdp = build_amdp(d)
-    if args.sound or args.exact:
-        amdp.env = storm_environment(sound=args.sound, exact=args.exact)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
-    if args.policy:
-        checks.append((f"policy {args.policy}", verify_components(amdp, load_policy(amdp, args.policy))[0]))
-    if args.mask:
-        checks.append((f"worst case of mask {args.mask}", worst_case(amdp, load_mask(amdp, args.mask).allowed)))
+    mask = _read_mask(args.mask) if args.mask else None
+    if mask is not None and mask.get("mode") == "composition":
+        if args.policy:
+            raise UsageError(
+                "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
+            )
+        from assured_marl.synthesis.composition import check_composition_mask
+
+        values, meets = check_composition_mask(d, mask, args.mask)
+        checks.append((f"worst case of compositional mask {args.mask} (each robot on its sub-model)", values, meets))
+    else:
+        from assured_marl.abstraction.model import build_amdp, storm_environment
+        from assured_marl.synthesis.masks import mask_from_json
+        from assured_marl.synthesis.policy_files import load_policy, verify_components
+        from assured_marl.synthesis.verification import worst_case
+
+        amdp = build_amdp(d)
+        if args.sound or args.exact:
+            amdp.env = storm_environment(sound=args.sound, exact=args.exact)
+        if args.policy:
+            values = verify_components(amdp, load_policy(amdp, args.policy))[0]
+            checks.append((f"policy {args.policy}", values.as_dict(), values.meets(d)))
+        if mask is not None:
+            values = worst_case(amdp, mask_from_json(amdp, mask, args.mask).allowed)
+            checks.append((f"worst case of mask {args.mask}", values.as_dict(), values.meets(d)))
     ok = True
-    for what, values in checks:
-        meets = values.meets(d)
+    for what, values, meets in checks:
         ok &= all(meets.values())
         print(what)
-        for k, v in values.as_dict().items():
+        for k, v in values.items():
             print(f"  {k}: {v}")
         print("  " + "  ".join(f"{k}: {'pass' if good else 'FAIL'}" for k, good in meets.items()))
     return 0 if ok else EXIT_INFEASIBLE
+
+
+def _read_mask(path: str) -> dict:
+    """The one reader of mask files, with its errors as the command line's (one line)."""
+    from assured_marl.synthesis.files import Stage2FileError, read_mask
+
+    try:
+        return read_mask(path)
+    except Stage2FileError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -372,38 +382,29 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
 
 
 def _checked_mask(d, path: str) -> dict:
-    """A mask file for this domain whose worst case Storm has just checked against its bounds.
+    """A mask file for this domain whose worst case Storm has just checked against C1 to C3.
 
-    A policy file is refused, and so is a mask whose worst case breaks C1-C3. A compositional
-    mask carries per-robot masks that stage 2 checked on each robot's sub-model; it is trusted.
+    A policy file is refused, and so is a mask whose worst case breaks a bound. A joint mask is
+    checked on the joint model; a compositional one robot by robot, on each robot's sub-model.
     """
-    import json
-
     from assured_marl.synthesis.masks import MaskError
 
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise MaskError(f"{path}: cannot read mask ({str(exc).splitlines()[0][:100]})") from None
-    if not isinstance(data, dict):
-        raise MaskError(f"{path}: not a mask file (got {type(data).__name__})")
-    if "components" in data or any(isinstance(r, dict) and "actions" in r for r in data.get("states", [])):
-        raise MaskError(f"{path}: not a mask file: it is a policy (states carry 'actions', a mask's carry 'allowed')")
+    data = _read_mask(path)
     if data.get("mode") == "composition":
-        return data
-    if not isinstance(data.get("states"), list) or not all(
-        isinstance(r, dict) and "allowed" in r for r in data["states"]
-    ):
-        raise MaskError(f"{path}: states: not a mask file (every state needs an 'allowed' list)")
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.masks import mask_from_json
-    from assured_marl.synthesis.verification import worst_case
+        from assured_marl.synthesis.composition import check_composition_mask
 
-    amdp = build_amdp(d)
-    worst = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
-    broken = [k for k, ok in worst.meets(d).items() if not ok]
+        worst, meets = check_composition_mask(d, data, path)
+    else:
+        from assured_marl.abstraction.model import build_amdp
+        from assured_marl.synthesis.masks import mask_from_json
+        from assured_marl.synthesis.verification import worst_case
+
+        amdp = build_amdp(d)
+        values = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
+        worst, meets = values.as_dict(), values.meets(d)
+    broken = [k for k, ok in meets.items() if not ok]
     if broken:
-        raise MaskError(f"{path}: worst case breaks {', '.join(broken)} (Storm: {worst.as_dict()})")
+        raise MaskError(f"{path}: worst case breaks {', '.join(broken)} (Storm: {worst})")
     return data
 
 
@@ -507,16 +508,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--exact", action="store_true", help="exact arithmetic")
 
     p = _domain_command(sub, "learn", "stage 3: independent Q-learning, constrained and unconstrained", cmd_learn)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--seed", type=int, default=2021, help="root of the SeedSequence")
-    p.add_argument("--conditions", default="constrained,unconstrained")
+    add_arguments(p, QConfig, {"episodes": "--episodes"})
+    add_arguments(p, ExperimentConfig, {"seeds": "--seeds", "root_seed": "--seed"})
+    p.add_argument("--conditions", default=",".join(sorted(CONDITIONS)), help="comma-separated")
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
-    p.add_argument("--alpha", type=float, default=0.3)
-    p.add_argument("--gamma", type=float, default=0.7)
-    p.add_argument("--epsilon", type=float, default=0.5)
-    p.add_argument("--evaluate", type=int, default=1000, help="greedy episodes per condition after learning")
-    p.add_argument("--greedy-rollouts", type=int, default=10, help="greedy rollouts after every learning episode")
+    add_arguments(p, QConfig, {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon"})
+    add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})
     p.add_argument("--force", action="store_true", help="replace an output file this command did not write")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")

@@ -20,8 +20,11 @@ from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
+from assured_marl.synthesis.column_generation import pareto_sweep
 from assured_marl.synthesis.masks import mask_to_json
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
+
+_Q = QConfig()  # the sliders start at the paper's values
 
 
 class Explorer:
@@ -72,15 +75,17 @@ class Explorer:
         self.synth_button = w.Button(description="Synthesise", button_style="primary")
         self.synth_out = w.Output()
         self.alpha = w.FloatSlider(
-            value=0.3, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False
+            value=_Q.alpha, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False
         )
         self.gamma = w.FloatSlider(
-            value=0.7, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False
+            value=_Q.gamma, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False
         )
         self.epsilon = w.FloatSlider(
-            value=0.5, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False
+            value=_Q.epsilon, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False
         )
-        self.episodes = w.IntSlider(value=30, min=5, max=200, step=5, description="episodes", continuous_update=False)
+        self.episodes = w.IntSlider(
+            value=30, min=5, max=_Q.episodes, step=5, description="episodes", continuous_update=False
+        )
         self.learn_button = w.Button(description="Learn", button_style="primary")
         self.learn_out = w.Output()
         self.synth_button.on_click(lambda _b: self.on_synthesise())
@@ -173,7 +178,6 @@ class Explorer:
 
 def explorer_sweep(amdp: AMDP, points: int = 6) -> pd.DataFrame:
     """The Pareto sweep the explorer draws its front from."""
-    from assured_marl.synthesis.column_generation import pareto_sweep
 
     table, _ = pareto_sweep(amdp, np.linspace(0.1, 0.24, points))
     return table

@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 
 from assured_marl.atomic import write_text
+from assured_marl.domain import DomainError, parse_domain
 
 ENERGY_PER_METRE = 0.25
 
@@ -94,7 +95,6 @@ def write_plant(path, robots: int, rooms: int, *, force: bool = False, **kwargs)
 
     An existing file is never overwritten unless ``force``: a domain file is the user's.
     """
-    from assured_marl.domain import DomainError, parse_domain
 
     path = Path(path)
     if path.exists() and not force:

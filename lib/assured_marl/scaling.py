@@ -14,9 +14,12 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import build_amdp
+from assured_marl.abstraction.model import build_amdp, parse_program
+from assured_marl.abstraction.prism import to_prism
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import synthesise
+from assured_marl.synthesis.composition import compose
+from assured_marl.synthesis.pipeline import composition_limits, run_stage2
 
 
 def peak_rss_gb() -> float:
@@ -26,7 +29,6 @@ def peak_rss_gb() -> float:
 
 def measure_team(base: Domain, robots: int, *, with_mask: bool = False) -> dict:
     """The joint AMDP for ``robots`` robots: sparse build, synthesis, and optionally the mask."""
-    from assured_marl.synthesis.pipeline import run_stage2
 
     d = base.with_(robots=robots)
     amdp = build_amdp(d)
@@ -51,9 +53,6 @@ def measure_symbolic(d: Domain) -> dict:
     """Storm's symbolic (dd) engine: build and a qualitative check (P>0 of finishing)."""
     import stormpy
 
-    from assured_marl.abstraction.model import parse_program
-    from assured_marl.abstraction.prism import to_prism
-
     prog = parse_program(to_prism(d)).substitute_constants().substitute_formulas()
     t = time.perf_counter()
     model = stormpy.build_symbolic_model(prog)
@@ -75,8 +74,6 @@ def measure_symbolic(d: Domain) -> dict:
 
 def measure_composition(d: Domain, workers: int = 2) -> dict:
     """The compositional path: options, assignment, plans and per-robot masks."""
-    from assured_marl.synthesis.composition import compose
-    from assured_marl.synthesis.pipeline import composition_limits
 
     t = time.perf_counter()
     comp = compose(d, workers=workers, **composition_limits(d))

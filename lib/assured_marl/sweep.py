@@ -35,7 +35,12 @@ import yaml
 
 from assured_marl.atomic import write_json, write_text
 from assured_marl.domain import Domain, load_domain
+from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
+from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored
+from assured_marl.synthesis.pipeline import mask_for_learning
+
+_Q, _E = QConfig(), ExperimentConfig()  # a sweep's defaults are the dataclasses'
 
 
 class SweepError(ValueError):
@@ -108,11 +113,11 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
     for b in bounds:
         if not isinstance(b, dict) or set(b) - {"c1", "c2", "c3"}:
             raise SweepError(f"{src}: bounds: each entry takes c1, c2 and c3 only (got {b!r})")
-    episodes = raw.get("episodes", 200)
+    episodes = raw.get("episodes", _Q.episodes)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise SweepError(f"{src}: episodes: must be a positive integer (got {episodes!r})")
-    conditions = tuple(raw.get("conditions", ["constrained", "unconstrained"]))
-    rollouts = raw.get("greedy_rollouts", 10)
+    conditions = tuple(raw.get("conditions", sorted(CONDITIONS)))
+    rollouts = raw.get("greedy_rollouts", _E.greedy_rollouts)
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 0:
         raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {rollouts!r})")
     cells = [
@@ -130,9 +135,9 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
         for d, b, a, g, e, s in itertools.product(
             domains,
             bounds,
-            listed("alpha", [0.3], float),
-            listed("gamma", [0.7], float),
-            listed("epsilon", [0.5], float),
+            listed("alpha", [_Q.alpha], float),
+            listed("gamma", [_Q.gamma], float),
+            listed("epsilon", [_Q.epsilon], float),
             listed("seeds", [0], int),
         )
     ]
@@ -147,8 +152,6 @@ def _domain(cell: Cell) -> Domain:
 
 def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
     """Learn for one cell and write its rows to ``<out_dir>/<cell id>.csv`` (atomically)."""
-    from assured_marl.learning.experiments import ExperimentConfig, run_experiment
-    from assured_marl.learning.q_learning import QConfig
 
     d = _domain(cell)
     cfg = ExperimentConfig(
@@ -171,7 +174,6 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
 
 
 def _masks(cells: list[Cell]) -> dict[tuple, dict | None]:
-    from assured_marl.synthesis.pipeline import mask_for_learning
 
     out = {}
     for c in cells:

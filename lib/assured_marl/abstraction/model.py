@@ -20,6 +20,7 @@ import scipy.sparse as sp
 import stormpy
 
 from assured_marl.abstraction.prism import Action, actions, to_prism
+from assured_marl.atomic import write_text
 from assured_marl.domain import Domain
 
 
@@ -270,6 +271,5 @@ def build_amdp(domain: Domain, *, prism_text: str | None = None) -> AMDP:
 
 
 def write_prism(amdp: AMDP, path: str | Path) -> Path:
-    from assured_marl.atomic import write_text
-
+    """Write the model's PRISM text to ``path``, atomically."""
     return write_text(path, amdp.prism)

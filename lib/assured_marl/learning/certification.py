@@ -21,12 +21,12 @@ import numpy as np
 import pandas as pd
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP
+from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.learning.analysis import clopper_pearson, mean_interval
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
-from assured_marl.synthesis.masks import mask_from_json
+from assured_marl.synthesis.masks import MaskError, mask_from_json
 from assured_marl.synthesis.verification import worst_case
 
 
@@ -173,9 +173,6 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
     """One row per learned policy of a results CSV: Storm's worst case, which of C1-C3 hold, and
     the Monte Carlo interval of the same seed's greedy evaluation beside it."""
     import json
-
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.masks import MaskError
 
     folder = policies_folder(results)
     files = sorted(folder.glob("*_seed*.json")) if folder.is_dir() else []

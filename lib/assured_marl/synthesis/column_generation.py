@@ -31,6 +31,7 @@ from scipy.optimize import linprog
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
+from assured_marl.synthesis.occupation import solve_occupation_lp
 from assured_marl.synthesis.verification import Values, verify_plan, verify_randomised
 from assured_marl.vocabulary import multi_objective_query
 
@@ -457,7 +458,6 @@ def _best_plan(cols: list[_Column], d: Domain) -> _Column | None:
 
 
 def _synthesise_lp(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
-    from assured_marl.synthesis.occupation import solve_occupation_lp
 
     t = time.perf_counter()
     sol = solve_occupation_lp(amdp, d, risk_weight=cfg.risk_weight)

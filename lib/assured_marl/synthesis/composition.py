@@ -41,8 +41,11 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
-from assured_marl.synthesis.masks import Mask, derive_mask
-from assured_marl.synthesis.verification import Values, verify_plan
+from assured_marl.synthesis.column_generation import _Pricer, plan_probs
+from assured_marl.synthesis.files import guarantee
+from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from_json, mask_to_json
+from assured_marl.synthesis.policy_files import policy_to_json
+from assured_marl.synthesis.verification import Values, verify_plan, worst_case
 
 WEIGHTS = (
     {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
@@ -107,10 +110,34 @@ class Composition:
     timings: dict = field(default_factory=dict)
     options: int = 0
     sets: int = 0
+    monolithic_check: dict | None = None
 
     @property
     def feasible(self) -> bool:
+        """Whether an assignment meeting C1 to C3 was found."""
         return self.status == "optimal"
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the compositional stage 2."""
+        return self.timings.get("total", 0.0)
+
+    @property
+    def guarantee(self) -> dict | None:
+        """The composed worst case of the per-robot masks and whether it meets C1 to C3."""
+        return guarantee(self.worst, self.worst["meets"]) if self.worst else None
+
+    def mask_json(self) -> dict | None:
+        """``mask.json``: :func:`composition_mask_json`, with the :attr:`guarantee`."""
+        return {**composition_mask_json(self), "guarantee": self.guarantee} if self.feasible else None
+
+    def files(self) -> dict[str, dict]:
+        """policy.json and mask.json when feasible (see :mod:`assured_marl.synthesis.files`)."""
+        return {"policy.json": composition_policy_json(self), "mask.json": self.mask_json()} if self.feasible else {}
+
+    def report(self) -> dict:
+        """``report.json``: :func:`composition_report`."""
+        return composition_report(self, self.monolithic_check)
 
     def partition(self) -> dict[str, dict[int, int]]:
         """Visits each robot makes to each room it serves."""
@@ -167,7 +194,6 @@ def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int 
 
 def options_for(domain: Domain, quota) -> list[Option]:
     """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
-    from assured_marl.synthesis.column_generation import _Pricer
 
     amdp = build_amdp(sub_domain(domain, quota))
     quota = tuple(sorted(dict(quota).items()))
@@ -269,8 +295,7 @@ def compose(
 
 
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
-    from assured_marl.synthesis.column_generation import _Pricer
-
+    """Robot ``robot``'s sub-model for option ``o``, its plan and Storm's values of the plan."""
     amdp = build_amdp(sub_domain(domain, o.quota))
     plan = _Pricer(amdp).plan(o.weights)
     return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
@@ -408,7 +433,6 @@ def composition_mask_json(comp: Composition) -> dict:
     "rooms", "states": [{"state": {<sub-model variable>: value}, "allowed": [label]}]}]}``.
     Robot ``i``'s sub-model is single-robot, so its labels end in ``_1`` and its state uses
     ``r1``, ``e1`` and the counters of its own rooms."""
-    from assured_marl.synthesis.masks import mask_to_json
 
     robots = []
     for p in comp.parts:
@@ -425,9 +449,38 @@ def composition_mask_json(comp: Composition) -> dict:
     return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
 
 
+def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -> tuple[dict, dict[str, bool]]:
+    """Storm's worst case of a compositional ``mask.json``, without the joint model.
+
+    Each robot's mask is checked on its own sub-model (built from its quota), and the worst cases
+    compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
+    own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
+    """
+    finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
+    for j, robot in enumerate(data.get("robots", [])):
+        if not robot.get("states"):
+            continue  # an idle robot: it owns no rooms
+        try:
+            i = int(robot["robot"])
+            quota = {int(k): int(q) for k, q in robot["quota"].items()}
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise MaskError(f"{source}: robots[{j}]: needs 'robot' and 'quota' ({{room: visits}})") from None
+        if not 1 <= i <= domain.robots or not set(quota) <= set(domain.room_ids):
+            raise MaskError(
+                f"{source}: robots[{j}]: robot or rooms not in this domain (got robot {i}, rooms {sorted(quota)})"
+            )
+        amdp = build_amdp(sub_domain(domain, quota))
+        worst = worst_case(amdp, mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed)
+        finished *= worst.finished
+        risk += worst.risk
+        per_run[i - 1] = worst.energy_per_run[0]
+    values = {"finished": finished, "risk": risk, "energy_per_run": per_run}
+    return values, vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
+
+
 def composition_policy_json(comp: Composition) -> dict:
-    from assured_marl.synthesis.column_generation import plan_probs
-    from assured_marl.synthesis.policy_files import policy_to_json
+    """``{"domain", "robots": [{"robot", "quota", "states": [...]}]}``: each robot's plan on its
+    own sub-model, in ``policy.json``'s form."""
 
     return {
         "domain": comp.domain.name,
@@ -443,6 +496,9 @@ def composition_policy_json(comp: Composition) -> dict:
 
 
 def composition_report(comp: Composition, monolithic: dict | None = None) -> dict:
+    """``report.json`` of the compositional path: status, partition, composed values and worst
+    case, each robot's quota, values, slack bounds, mask worst case, freedom and sub-model size,
+    the number of room sets and plans priced, the check on the joint model, and timings."""
     return {
         "domain": comp.domain.name,
         "status": comp.status,

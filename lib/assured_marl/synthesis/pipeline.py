@@ -1,7 +1,9 @@
 """Stage 2 end to end: synthesis, Storm's re-verification, the verified mask and the report.
 
-The command line (``assured-marl synthesise``) and the notebooks both call
-:func:`run_stage2`, so the numbers they show are the same.
+The command line (``assured-marl synthesise``) and the notebooks both call :func:`run_stage2`
+(joint model) or :func:`stage2_for` (joint or compositional, whichever fits), so the numbers
+they show are the same. Both paths' results are written by one writer,
+:func:`~assured_marl.synthesis.files.write_stage2`.
 """
 
 from __future__ import annotations
@@ -14,10 +16,11 @@ import numpy as np
 import pandas as pd
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP
-from assured_marl.atomic import check_output_directory, replaced_directory, write_json, write_text
+from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import Synthesis, SynthesisConfig, synthesise
+from assured_marl.synthesis.composition import compose
+from assured_marl.synthesis.files import guarantee, write_stage2
 from assured_marl.synthesis.masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json, rin_rto_lines
 
@@ -31,12 +34,28 @@ class Stage2:
         mask: The verified mask (None when no feasible plan was found).
         partition: Expected visits of each robot to each room under the plan the mask grew from.
         seconds: Wall time of stage 2 (synthesis, verification, mask), not counting the build.
+        amdp: The joint AMDP it was synthesised on.
     """
 
     synthesis: Synthesis
     mask: Mask | None = None
     partition: dict = field(default_factory=dict)
     seconds: float = 0.0
+    amdp: AMDP | None = None
+
+    @property
+    def feasible(self) -> bool:
+        """Whether a policy meeting C1 to C3 was found."""
+        return self.synthesis.feasible
+
+    @property
+    def guarantee(self) -> dict | None:
+        """The mask's worst case (Storm) and whether it meets C1 to C3; None without a mask."""
+        return guarantee(self.mask.worst.as_dict(), self.mask.worst.meets(self.domain)) if self.mask else None
+
+    def mask_json(self) -> dict | None:
+        """``mask.json``: the mask, with its :attr:`guarantee`."""
+        return {**mask_to_json(self.amdp, self.mask), "guarantee": self.guarantee} if self.mask else None
 
     @property
     def domain(self) -> Domain:
@@ -103,7 +122,12 @@ class Stage2:
             )
         return pd.DataFrame(out)
 
-    def report(self, amdp: AMDP) -> dict:
+    def report(self) -> dict:
+        """``report.json``: bounds; model size; status, method and column-generation iterations;
+        the values predicted by the LP and verified by Storm; the relaxation with C2 in
+        expectation (and Storm's ``multi(...)`` when asked); each plan of the mix with its weight
+        and values; the deterministic plan; why it is infeasible, when it is; timings in seconds;
+        and the mask's mode, worst case, freedom and refinement rounds, with the partition."""
         s = self.synthesis
         rep = {
             "domain": self.domain.name,
@@ -113,7 +137,7 @@ class Stage2:
                 "c3_risk": self.domain.constraints.c3_risk,
                 "energy_budget": self.domain.energy_budget,
             },
-            "model": amdp.summary(),
+            "model": self.amdp.summary(),
             "status": s.status,
             "method": s.method,
             "iterations": s.iterations,
@@ -140,33 +164,26 @@ class Stage2:
             rep["partition"] = self.partition
         return rep
 
-    def write(self, amdp: AMDP, outdir: str | Path, *, force: bool = False) -> Path:
-        """Write policy.json, plan.json, policy.txt, mask.json and report.json; all or nothing.
+    def files(self) -> dict[str, dict | str]:
+        """policy.json, policy.txt and plan.json when feasible; mask.json when there is a mask."""
+        s, amdp, out = self.synthesis, self.amdp, {}
+        if s.feasible:
+            out["policy.json"] = policy_to_json(amdp, [(c.weight, c.probs) for c in s.components])
+            heaviest = max(s.components, key=lambda c: c.weight)
+            out["policy.txt"] = "\n".join(rin_rto_lines(amdp, heaviest.probs)) + "\n"
+            if s.deterministic:
+                out["plan.json"] = policy_to_json(amdp, [(1.0, s.deterministic.probs)])
+        if self.mask:
+            out["mask.json"] = self.mask_json()
+        return out
 
-        An infeasible result never replaces an earlier feasible one: its report then goes beside
-        the folder, as ``<outdir>.infeasible.json``, and the folder is left as it was. Returns the
-        path of the report.
-        """
-        outdir = Path(outdir)
-        s = self.synthesis
-        if not s.feasible and (outdir / "policy.json").exists():
-            check_output_directory(outdir, force=force)
-            return write_json(outdir.with_name(outdir.name + ".infeasible.json"), self.report(amdp))
-        with replaced_directory(outdir, command="synthesise", force=force) as tmp:
-            if s.feasible:
-                comps = [(c.weight, c.probs) for c in s.components]
-                write_json(tmp / "policy.json", policy_to_json(amdp, comps))
-                heaviest = max(s.components, key=lambda c: c.weight)
-                write_text(tmp / "policy.txt", "\n".join(rin_rto_lines(amdp, heaviest.probs)) + "\n")
-                if s.deterministic:
-                    write_json(tmp / "plan.json", policy_to_json(amdp, [(1.0, s.deterministic.probs)]))
-            if self.mask:
-                write_json(tmp / "mask.json", mask_to_json(amdp, self.mask))
-            write_json(tmp / "report.json", self.report(amdp))
-        return outdir / "report.json"
+    def write(self, outdir: str | Path, *, force: bool = False) -> Path:
+        """:func:`~assured_marl.synthesis.files.write_stage2` of this result."""
+        return write_stage2(self, outdir, force=force)
 
 
 def plan_choices(probs: np.ndarray) -> np.ndarray:
+    """The global choice indices of a deterministic plan."""
     return np.flatnonzero(probs > 0.5)
 
 
@@ -181,7 +198,7 @@ def run_stage2(
     """Synthesise, re-verify with Storm, and derive and verify the mask."""
     t0 = time.perf_counter()
     syn = synthesise(amdp, config, domain=domain, compare_with_storm=compare_with_storm)
-    out = Stage2(syn)
+    out = Stage2(syn, amdp=amdp)
     if syn.feasible and syn.deterministic is not None:
         plan = plan_choices(syn.deterministic.probs)
         comps = [plan_choices(c.probs) for c in syn.components if c.deterministic]
@@ -209,22 +226,23 @@ def needs_composition(domain: Domain) -> bool:
     return domain.robots >= 4 or len(domain.rooms) >= 8 or (domain.robots >= 3 and len(domain.rooms) >= 7)
 
 
-def mask_for_learning(domain: Domain, *, compositional: bool | None = None) -> dict | None:
-    """The verified mask for constrained learners: joint when the joint model fits, otherwise
-    per robot from the compositional path. None when stage 2 is infeasible."""
+def stage2_for(domain: Domain, *, compositional: bool | None = None, mask_mode: str = DEFAULT_MODE):
+    """Stage 2 on whichever path fits: the joint model when it can be built here, otherwise the
+    compositional one. Both results have ``feasible``, ``guarantee``, ``mask_json()``,
+    ``files()`` and ``report()``."""
     if compositional is None:
         compositional = needs_composition(domain)
     if compositional:
-        from assured_marl.synthesis.composition import compose, composition_mask_json
+        return compose(domain, workers=2, **composition_limits(domain))
 
-        comp = compose(domain, workers=2, **composition_limits(domain))
-        return composition_mask_json(comp) if comp.feasible else None
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.masks import mask_to_json
+    return run_stage2(build_amdp(domain), domain, mask_mode=mask_mode, compare_with_storm=False)
 
-    amdp = build_amdp(domain)
-    st = run_stage2(amdp, domain, compare_with_storm=False)
-    return mask_to_json(amdp, st.mask) if st.mask is not None else None
+
+def mask_for_learning(domain: Domain, *, compositional: bool | None = None) -> dict | None:
+    """The verified mask, with its guarantee, for constrained learners: joint when the joint
+    model fits, otherwise per robot. None when stage 2 is infeasible."""
+    result = stage2_for(domain, compositional=compositional)
+    return result.mask_json() if result.feasible else None
 
 
 def composition_limits(domain: Domain) -> dict:
