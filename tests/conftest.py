@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import copy
+import subprocess
+import sys
 
 import pytest
 import yaml
 from assured_marl.abstraction.model import build_amdp
 from assured_marl.domain import load_domain, parse_domain
-from assured_marl.paths import DATA, PAPER_DOMAIN
+from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
 EXAMPLES = DATA / "examples"
 
@@ -65,3 +67,13 @@ def trained_on_two_routes(episodes: int = 400):
     for ep in range(episodes):
         run_episode(env, [learner], seed=ep)
     return d, env, learner
+
+
+def run_cli(*args, cwd=ROOT, timeout: float | None = None) -> subprocess.CompletedProcess:
+    """``assured-marl ARGS`` in a fresh process, as a user runs it; output captured as text."""
+    cmd = [sys.executable, "-m", "assured_marl.cli", *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+TINY_LEARN = ("--episodes", 3, "--seeds", 2, "--quiet")
+"""``assured-marl learn`` flags for a run that takes seconds: the real entry point, tiny budgets."""

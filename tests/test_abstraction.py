@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from assured_marl.abstraction.model import CheckError, build_amdp
 from assured_marl.abstraction.prism import to_prism
-from assured_marl.paths import DATA, ROOT
+from assured_marl.paths import DATA
 from assured_marl.vocabulary import multi_objective_query
 from hypothesis import HealthCheck, given, settings
 
-from .conftest import example
+from .conftest import example, run_cli
 from .reference import reachable_states
 from .strategies import small_domains
 
@@ -157,7 +154,7 @@ def test_unknown_label_is_one_line(paper_amdp):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "assured_marl.cli", *args], capture_output=True, text=True, cwd=ROOT)
+    return run_cli(*args)
 
 
 def test_cli_abstract_and_check(tmp_path):

@@ -15,14 +15,10 @@ from pathlib import Path
 import pytest
 from assured_marl.paths import DATA, ROOT
 
+from .conftest import run_cli as _cli
+
 HALLWAYS = str(DATA / "examples" / "two_hallways.yaml")
 PAPER = str(DATA / "nuclear_plant.yaml")
-
-
-def _cli(*args, cwd=ROOT):
-    return subprocess.run(
-        [sys.executable, "-m", "assured_marl.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd
-    )
 
 
 def _snapshot(folder: Path) -> dict:
@@ -370,3 +366,131 @@ def test_verify_checks_a_policy_and_a_mask_given_together(good_result):
         f"policy {good_result / 'policy.json'}" in r.stdout
         and f"worst case of mask {good_result / 'mask.json'}" in r.stdout
     )
+
+
+# ------------------------------------------------------------------------- resource limits
+
+
+def test_a_joint_model_too_large_is_refused_before_it_is_built():
+    t0 = time.time()
+    line = _one_line_error(
+        _cli("check", DATA / "nuclear_plant_4robots.yaml", 'Pmax=? [F "finished"]'),
+        "nuclear_plant_4robots.yaml",
+        "16,777,217 states estimated",
+        "--max-states 3,000,000",
+        "compositional",
+    )
+    assert time.time() - t0 < 30, line  # refused from the domain alone, not after a build
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["check", PAPER, 'Pmax=? [F "finished"]', "--max-states", "1000"], ["262,145 states", "--max-states 1,000"]),
+        (["check", PAPER, 'Pmax=? [F "finished"]', "--max-states", "0"], ["--max-states", "(got 0)"]),
+        (["verify", PAPER, "--mask", "x.json", "--max-states", "-5"], ["--max-states", "(got -5)"]),
+    ],
+)
+def test_max_states_is_checked(args, words):
+    _one_line_error(_cli(*args), *words)
+
+
+def test_two_synthesise_runs_into_one_folder_one_wins_whole(tmp_path):
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "assured_marl.cli", "synthesise", PAPER, "-o", str(out)]
+    first = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (tmp_path / ".s.lock").exists() and time.time() < deadline:
+        time.sleep(0.02)
+    second = _cli("synthesise", PAPER, "-o", out)
+    _one_line_error(second, str(out), "another assured-marl command is writing it")
+    _, err = first.communicate(timeout=600)
+    assert first.returncode == 0, err
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "optimal"
+    manifest = json.loads((out / ".assured-marl.json").read_text())
+    assert sorted(manifest["files"]) == sorted(p.name for p in out.iterdir() if p.name != ".assured-marl.json")
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no lock or temporary left
+
+
+# ------------------------------------------------------------------------- sweeps and Dask
+
+
+def _sweep_config(tmp_path, text):
+    p = tmp_path / "sweep.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("domains: [nope.yaml]\n", ["domains", "no such file", "nope.yaml"]),
+        ("episodes: 5\n", ["domains", "missing"]),
+        ("[1, 2]\n", ["expected a mapping"]),
+        (f"domains: [{PAPER}]\nbounds: [{{c4: 0.1}}]\n", ["bounds", "c4"]),
+        (f"domains: [{PAPER}]\nepisodes: 0\n", ["episodes", "(got 0)"]),
+        (f"domains: [{PAPER}]\ngreedy_rollouts: -1\n", ["greedy_rollouts", "(got -1)"]),
+        (f"domains: [{PAPER}]\nseeds: [a]\n", ["seeds", "integers"]),
+    ],
+)
+def test_bad_sweep_configs_are_one_line(tmp_path, text, words):
+    _one_line_error(_cli("sweep", _sweep_config(tmp_path, text)), "sweep.yaml", *words)
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:9", "no-such-scheme://x"])
+def test_an_unreachable_or_malformed_dask_address_fails_in_one_line(tmp_path, address):
+    cfg = _sweep_config(tmp_path, f"domains: [{HALLWAYS}]\nseeds: [0]\nepisodes: 1\nconditions: [unconstrained]\n")
+    t0 = time.time()
+    _one_line_error(_cli("sweep", cfg, "--dask", address, "--quiet"), "--dask", address)
+    assert time.time() - t0 < 60
+
+
+# ------------------------------------------------------------------------- policy and mask files
+
+
+@pytest.mark.parametrize("value", ['"0"', "1.5", "null"])
+def test_a_state_value_that_is_not_an_integer_names_the_file_and_the_state(good_result, tmp_path, value):
+    for name, flag in (("mask.json", "--mask"), ("policy.json", None)):
+        text = (good_result / name).read_text()
+        bad = tmp_path / name
+        bad.write_text(text.replace('"r1": 0', f'"r1": {value}', 1))
+        args = ["verify", HALLWAYS, *([flag] if flag else []), bad]
+        _one_line_error(_cli(*args), name, "r1", "expected an integer or true/false", value.strip('"'))
+
+
+def test_verify_refuses_a_mask_for_another_domain(good_result):
+    _one_line_error(_cli("verify", PAPER, "--mask", good_result / "mask.json"), "mask.json", "domain")
+
+
+def test_verify_with_nothing_to_check_is_one_line():
+    _one_line_error(_cli("verify", HALLWAYS), "give a policy.json or --mask")
+
+
+# ------------------------------------------------------------------------- domain files, more
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("", ["expected a mapping"]),
+        ("- 1\n- 2\n", ["expected a mapping"]),
+        (_PAPER_TEXT.replace("simulator:", "simulator: 5\nunused:"), ["simulator"]),
+        (_PAPER_TEXT.replace("  count: 2", "  count: -1"), ["robots.count", "-1"]),
+        (_PAPER_TEXT.replace("mission:\n  visits: 3", "mission:\n  visits: 0"), ["mission.visits", "0"]),
+    ],
+)
+def test_more_bad_domain_files_are_one_line(tmp_path, text, words):
+    p = tmp_path / "d.yaml"
+    p.write_text(text)
+    _one_line_error(_cli("check", p, 'Pmax=? [F "finished"]'), "d.yaml", *words)
+
+
+@pytest.mark.parametrize("args,words", [(["--robots", "0"], ["--robots"]), (["--rooms", "1"], ["--rooms"])])
+def test_generate_refuses_bad_sizes(tmp_path, args, words):
+    base = {"--robots": "2", "--rooms": "4"}
+    for flag, value in zip(args[::2], args[1::2]):
+        base[flag] = value
+    flat = [x for kv in base.items() for x in kv]
+    _one_line_error(_cli("generate", *flat, "-o", tmp_path / "g.yaml"), *words)
+    assert not (tmp_path / "g.yaml").exists()

@@ -23,7 +23,7 @@ from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
-from .conftest import example, trained_on_two_routes
+from .conftest import TINY_LEARN, example, run_cli, trained_on_two_routes
 
 
 def test_a_learned_policy_certified_by_hand():
@@ -73,29 +73,7 @@ def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json)
 
 def test_cli_learn_then_certify(tmp_path):
     out = tmp_path / "results.csv"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "learn",
-            str(DATA / "nuclear_plant.yaml"),
-            "--episodes",
-            "3",
-            "--seeds",
-            "2",
-            "--evaluate",
-            "4",
-            "--greedy-rollouts",
-            "1",
-            "--quiet",
-            "-o",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 4, "--greedy-rollouts", 1, "-o", out)
     assert r.returncode == 0, r.stderr
     files = sorted(p.name for p in policies_folder(out).glob("*_seed*.json"))
     assert files == [
@@ -114,35 +92,12 @@ def test_cli_learn_then_certify(tmp_path):
     table = pd.read_csv(certificates_path(out))
     assert len(table) == 4 and table[table.condition == "constrained"].certified.all()
     # verify --mask takes the same files unchanged
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "verify",
-            str(DATA / "nuclear_plant.yaml"),
-            "--mask",
-            str(policies_folder(out) / "constrained_seed0.json"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
+    r = run_cli(
+        "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")
     )
     assert r.returncode == 0, r.stderr
 
 
 def test_certify_without_policies_is_one_line(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "certify",
-            str(DATA / "nuclear_plant.yaml"),
-            str(tmp_path / "none.csv"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("certify", str(DATA / "nuclear_plant.yaml"), str(tmp_path / "none.csv"))
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no learned policies" in r.stderr

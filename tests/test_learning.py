@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -12,11 +9,11 @@ from assured_marl.learning.analysis import abstraction_gap, claims
 from assured_marl.learning.env import make_env
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment, save_results
 from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
-from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
+from assured_marl.paths import DATA, PAPER_DOMAIN
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from .conftest import example, trained_on_two_routes
+from .conftest import TINY_LEARN, example, run_cli, trained_on_two_routes
 
 
 def test_q_values_converge_to_hand_computed_values():
@@ -85,27 +82,7 @@ def test_claims_and_gap_tables(paper_mask_json, paper_domain, paper_stage2):
 
 def test_cli_learn(tmp_path):
     out = tmp_path / "results.csv"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "learn",
-            str(DATA / "nuclear_plant.yaml"),
-            "--episodes",
-            "3",
-            "--seeds",
-            "2",
-            "--evaluate",
-            "2",
-            "--quiet",
-            "-o",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 2, "-o", out)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
     assert len(df) == 2 * 2 * 3
@@ -132,23 +109,7 @@ def test_cli_learn(tmp_path):
 
 
 def test_cli_learn_bad_condition(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "learn",
-            "data/nuclear_plant.yaml",
-            "--conditions",
-            "safe",
-            "--quiet",
-            "-o",
-            str(tmp_path / "r.csv"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv"))
     assert r.returncode == 1
     assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
     assert not (tmp_path / "r.csv").exists()

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -17,6 +15,8 @@ from assured_marl.generator import generate_plant
 from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep
 from assured_marl.synthesis.composition import compose, reachable_through, verify_on_monolithic
+
+from .conftest import run_cli
 
 
 @pytest.mark.parametrize("share", [False, True])
@@ -63,20 +63,7 @@ def test_generated_plants_are_valid(robots, rooms, rad):
 
 
 def test_cli_synthesise_switches_to_composition(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "synthesise",
-            "data/nuclear_plant_4robots.yaml",
-            "-o",
-            str(tmp_path / "s"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("synthesise", "data/nuclear_plant_4robots.yaml", "-o", str(tmp_path / "s"))
     assert r.returncode == 0, r.stderr
     assert "compositional" in r.stdout
     assert {"report.json", "policy.json", "mask.json"} <= {p.name for p in (tmp_path / "s").iterdir()}
@@ -88,7 +75,7 @@ def test_cli_synthesise_switches_to_composition(tmp_path):
 def _config(tmp_path, name, seeds=(0, 1), episodes=15):
     p = tmp_path / f"{name}.yaml"
     p.write_text(
-        f"output: {tmp_path / name}\ndomains: [data/nuclear_plant.yaml]\nbounds: [{{}}, {{c3: 0.15}}]\nepsilon: [0.5, 0.2]\nseeds: {list(seeds)}\nepisodes: {episodes}\ngreedy_rollouts: 1\n"
+        f"output: {tmp_path / name}\ndomains: [{DATA / 'nuclear_plant.yaml'}]\nbounds: [{{}}, {{c3: 0.15}}]\nepsilon: [0.5, 0.2]\nseeds: {list(seeds)}\nepisodes: {episodes}\ngreedy_rollouts: 1\n"
     )
     return p
 
@@ -98,9 +85,9 @@ def test_sweep_config_errors(tmp_path):
 
     p = tmp_path / "bad.yaml"
     p.write_text("domains: [data/nope.yaml]\n")
-    with pytest.raises(SweepError, match=r"bad.yaml: domains: no such file \(got 'data/nope.yaml'\)"):
+    with pytest.raises(SweepError, match=r"bad.yaml: domains: no such file \(got 'data/nope.yaml', looked in "):
         load_config(p)
-    p.write_text("domains: [data/nuclear_plant.yaml]\nalpha: [fast]\n")
+    p.write_text(f"domains: [{DATA / 'nuclear_plant.yaml'}]\nalpha: [fast]\n")
     with pytest.raises(SweepError, match=r"alpha: expected numbers \(got 'fast'\)"):
         load_config(p)
 
@@ -153,3 +140,39 @@ def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     clean = _config(tmp_path, "clean", seeds=tuple(range(5)), episodes=30)
     run_sweep(clean, workers=2)
     pd.testing.assert_frame_equal(collect(cfg).drop(columns=[]), collect(clean))
+
+
+def test_sweep_paths_are_relative_to_the_config_file(tmp_path, monkeypatch):
+    sub = tmp_path / "study"
+    sub.mkdir()
+    (sub / "plant.yaml").write_text((DATA / "examples" / "q_two_routes.yaml").read_text())
+    (sub / "sweep.yaml").write_text(
+        "domains: [plant.yaml]\noutput: out\nseeds: [0]\nepisodes: 2\nconditions: [unconstrained]\n"
+    )
+    monkeypatch.chdir(ROOT)  # the config's folder, not the current one, anchors its paths
+    conf, cells = load_config(tmp_path / "study" / "sweep.yaml")
+    assert conf["output"] == str(sub / "out")
+    assert [c.path for c in cells] == [str(sub / "plant.yaml")] and cells[0].domain == "plant.yaml"
+    res = run_sweep(tmp_path / "study" / "sweep.yaml", workers=1)
+    assert res["ran"] == 1 and (sub / "out" / "cells" / f"{cells[0].id}.csv").exists()
+
+
+def test_a_dask_cluster_without_workers_fails_instead_of_hanging(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import assured_marl.sweep as sweep
+
+    monkeypatch.setattr(sweep, "WORKERLESS_SECONDS", 2.0)
+    cfg = _config(tmp_path, "orphan", seeds=tuple(range(3)), episodes=20)
+    with (
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        cluster.scale(0)  # every worker gone before the sweep starts
+        client.wait_for_workers(0)
+        deadline = time.time() + 60
+        while client.scheduler_info()["workers"] and time.time() < deadline:
+            time.sleep(0.1)
+        t0 = time.time()
+        with pytest.raises(sweep.SweepError, match="every Dask worker is gone and 12 cell"):
+            run_sweep(cfg, executor=client.get_executor())
+        assert time.time() - t0 < 60

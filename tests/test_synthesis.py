@@ -4,12 +4,9 @@ Storm's own multi-objective value."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 from assured_marl.abstraction.model import build_amdp
-from assured_marl.paths import ROOT
 from assured_marl.synthesis.column_generation import synthesise
 from assured_marl.synthesis.occupation import solve_deterministic_milp, solve_occupation_lp
 from assured_marl.synthesis.pipeline import run_stage2
@@ -17,7 +14,7 @@ from assured_marl.synthesis.policy_files import PolicyError, load_policy, policy
 from assured_marl.synthesis.verification import verify_randomised
 from hypothesis import HealthCheck, given, settings
 
-from .conftest import example
+from .conftest import example, run_cli
 from .strategies import small_domains
 
 
@@ -79,23 +76,8 @@ def test_infeasible_reports_best_values(hallways):
 
 
 def test_cli_infeasible_exit_code_and_message(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "synthesise",
-            "data/examples/two_hallways.yaml",
-            "--c1",
-            "0.99",
-            "--c3",
-            "0.2",
-            "-o",
-            str(tmp_path / "out"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
+    r = run_cli(
+        "synthesise", "data/examples/two_hallways.yaml", "--c1", "0.99", "--c3", "0.2", "-o", str(tmp_path / "out")
     )
     assert r.returncode == 2, r.stderr
     assert "infeasible" in r.stdout and "C2_1: bound 5.2" in r.stdout and "5.8 while C1 holds" in r.stdout
@@ -103,22 +85,7 @@ def test_cli_infeasible_exit_code_and_message(tmp_path):
 
 
 def test_cli_bad_bound_is_one_line(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "assured_marl.cli",
-            "synthesise",
-            "data/examples/two_hallways.yaml",
-            "--c2",
-            "1.5",
-            "-o",
-            str(tmp_path / "o"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    r = run_cli("synthesise", "data/examples/two_hallways.yaml", "--c2", "1.5", "-o", str(tmp_path / "o"))
     assert r.returncode == 1
     assert (
         r.stderr.strip()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -77,6 +78,32 @@ def check_output_directory(path: str | Path, *, force: bool = False) -> None:
         raise OutputError(
             f"{path}: output: folder holds files this command did not write (got {foreign[:3]}; use an empty or new folder, or --force)"
         )
+
+
+@contextmanager
+def output_lock(path: str | Path):
+    """Hold ``path``'s output for one command: a second command writing the same output at the
+    same time fails at once, in one line, instead of racing the first to the rename.
+
+    The lock is a file beside the output, ``.<name>.lock``, removed when the command ends.
+    """
+    path = Path(path).resolve()  # `-o .` locks beside the folder, not inside it
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = path.parent / f".{path.name}.lock"
+    fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputError(
+                f"{path}: output: another assured-marl command is writing it now (lock {lock.name}); wait for it, or use another -o"
+            ) from None
+        try:
+            yield
+        finally:
+            lock.unlink(missing_ok=True)
+    finally:
+        os.close(fd)
 
 
 def _exchange(a: Path, b: Path) -> bool:

@@ -12,6 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError, load_domain
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig
@@ -60,6 +61,8 @@ def _at_least(flag: str, value: int | None, minimum: int) -> None:
 
 
 def _domain(args: argparse.Namespace):
+    """The domain file named on the command line, with its bounds overridden by --c1 to --c3."""
+    _at_least("--max-states", getattr(args, "max_states", 1), 1)
     d = load_domain(args.domain)
     if any(getattr(args, k, None) is not None for k in ("c1", "c2", "c3")):
         d = d.with_constraints(getattr(args, "c1", None), getattr(args, "c2", None), getattr(args, "c3", None))
@@ -67,11 +70,12 @@ def _domain(args: argparse.Namespace):
 
 
 def cmd_abstract(args: argparse.Namespace) -> int:
+    """``assured-marl abstract``: write the domain's PRISM model and properties file."""
     from assured_marl.abstraction.model import build_amdp, write_prism
     from assured_marl.atomic import write_text
     from assured_marl.vocabulary import prism_properties_file
 
-    amdp = build_amdp(_domain(args))
+    amdp = build_amdp(_domain(args), max_states=args.max_states)
     out = write_prism(amdp, args.output)
     write_text(Path(out).with_suffix(".props"), prism_properties_file(amdp.domain))
     s = amdp.summary()
@@ -83,9 +87,10 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    """``assured-marl check``: build the domain's model and print Storm's value of each PCTL property given."""
     from assured_marl.abstraction.model import build_amdp
 
-    amdp = build_amdp(_domain(args))
+    amdp = build_amdp(_domain(args), max_states=args.max_states)
     for prop in args.property:
         print(f"{prop}: {amdp.check(prop)}")
     return 0
@@ -120,6 +125,7 @@ def _print_infeasible(syn) -> None:
 
 
 def cmd_compose(args: argparse.Namespace, d) -> int:
+    """``assured-marl synthesise`` on the compositional path (one sub-model per robot)."""
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.synthesis.composition import compose, verify_on_monolithic
     from assured_marl.synthesis.files import write_stage2
@@ -127,7 +133,7 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
 
     comp = compose(d, workers=2, **composition_limits(d))
     if comp.feasible and args.check_monolithic:
-        amdp = build_amdp(d)
+        amdp = build_amdp(d, max_states=args.max_states)
         values, unmapped = verify_on_monolithic(amdp, comp)
         comp.monolithic_check = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
     out = Path(args.output)
@@ -158,17 +164,26 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
 
 
 def cmd_synthesise(args: argparse.Namespace) -> int:
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.atomic import check_output_directory
-    from assured_marl.synthesis.column_generation import SynthesisConfig
-    from assured_marl.synthesis.pipeline import needs_composition, partition_summary, run_stage2
+    """``assured-marl synthesise``: stage 2 into an output folder."""
+    from assured_marl.atomic import check_output_directory, output_lock
+    from assured_marl.synthesis.pipeline import needs_composition
 
     d = _domain(args)
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
     check_output_directory(args.output, force=args.force)  # before any work, not after it
-    if args.compositional or needs_composition(d):
-        return cmd_compose(args, d)
-    amdp = build_amdp(d)
+    with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
+        if args.compositional or needs_composition(d, args.max_states):
+            return cmd_compose(args, d)
+        return _synthesise_joint(args, d)
+
+
+def _synthesise_joint(args: argparse.Namespace, d) -> int:
+    """``assured-marl synthesise`` on the joint model."""
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.column_generation import SynthesisConfig
+    from assured_marl.synthesis.pipeline import partition_summary, run_stage2
+
+    amdp = build_amdp(d, max_states=args.max_states)
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
     st = run_stage2(amdp, d, cfg, mask_mode=args.mask, compare_with_storm=args.storm_multi)
     syn = st.synthesis
@@ -205,6 +220,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    """``assured-marl verify``: re-check a policy and/or a mask's worst case with Storm."""
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
     mask = _read_mask(args.mask) if args.mask else None
@@ -223,7 +239,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         from assured_marl.synthesis.policy_files import load_policy, verify_components
         from assured_marl.synthesis.verification import worst_case
 
-        amdp = build_amdp(d)
+        amdp = build_amdp(d, max_states=args.max_states)
         if args.sound or args.exact:
             amdp.env = storm_environment(sound=args.sound, exact=args.exact)
         if args.policy:
@@ -253,6 +269,7 @@ def _read_mask(path: str) -> dict:
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
+    """``assured-marl learn``: stage 3, constrained and unconstrained learners, into a CSV."""
     from assured_marl.learning.experiments import (
         ExperimentConfig,
         config_dict,
@@ -267,11 +284,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
     _check_learn_arguments(args, conditions)
     mask = args.mask
     if mask is not None:
-        mask = _checked_mask(d, mask)
+        mask = _checked_mask(d, mask, args.max_states)
     if "constrained" in conditions and mask is None:
         from assured_marl.synthesis.pipeline import mask_for_learning
 
-        mask = mask_for_learning(d)
+        mask = mask_for_learning(d, max_states=args.max_states)
         if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
@@ -326,7 +343,7 @@ def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | N
 
     if needs_composition(d):
         return None
-    amdp = build_amdp(d)
+    amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
     folder = policies_folder(results)
     with replaced_directory(folder, command="learn", force=True) as tmp:
         for (condition, seed), q in sorted(tables.items()):
@@ -337,6 +354,7 @@ def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | N
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
+    """``assured-marl certify``: Storm's worst case of every learned policy of a results CSV."""
     from assured_marl.learning.certification import certificates_path, certify_results
 
     d = _domain(args)
@@ -381,7 +399,7 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
         )
 
 
-def _checked_mask(d, path: str) -> dict:
+def _checked_mask(d, path: str, max_states: int | None) -> dict:
     """A mask file for this domain whose worst case Storm has just checked against C1 to C3.
 
     A policy file is refused, and so is a mask whose worst case breaks a bound. A joint mask is
@@ -399,7 +417,7 @@ def _checked_mask(d, path: str) -> dict:
         from assured_marl.synthesis.masks import mask_from_json
         from assured_marl.synthesis.verification import worst_case
 
-        amdp = build_amdp(d)
+        amdp = build_amdp(d, max_states=max_states)
         values = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
         worst, meets = values.as_dict(), values.meets(d)
     broken = [k for k, ok in meets.items() if not ok]
@@ -409,8 +427,12 @@ def _checked_mask(d, path: str) -> dict:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    """``assured-marl generate``: write a generated plant (a ring of rooms with a hub) as a domain file."""
     from assured_marl.generator import write_plant
 
+    _at_least("--robots", args.robots, 1)
+    _at_least("--rooms", args.rooms, 3)
+    _at_least("--radioactive", args.radioactive, 0)
     _finite("--battery", args.battery, above=0.0)
     try:
         write_plant(
@@ -427,6 +449,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    """``assured-marl sweep``: run a grid of domains, bounds and hyperparameters, resumably."""
     from assured_marl.learning.experiments import quiet_by_default
     from assured_marl.sweep import SweepError, run_sweep
 
@@ -450,6 +473,12 @@ def _domain_command(sub, name: str, help: str, func) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help)
     p.add_argument("domain")
     _add_bounds(p)
+    p.add_argument(
+        "--max-states",
+        type=int,
+        default=DEFAULT_MAX_STATES,
+        help=f"largest joint model to build, in estimated states (default {DEFAULT_MAX_STATES:,}: what fits this machine)",
+    )
     p.set_defaults(func=func)
     return p
 
@@ -461,6 +490,7 @@ def _add_bounds(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
+    """The command line's argument parser."""
     ap = argparse.ArgumentParser(prog="assured-marl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -559,6 +589,7 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point: run one command; errors are one line and an exit code, never a traceback."""
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.synthesis.column_generation import SynthesisError

@@ -183,17 +183,21 @@ class Domain:
 
     @property
     def total_visits(self) -> int:
+        """Visits the mission needs, over every room."""
         return sum(self.visits_of(k) for k in self.room_ids)
 
     @property
     def room_ids(self) -> list[int]:
+        """Room ids, in file order."""
         return [r.id for r in self.rooms]
 
     @property
     def radioactive(self) -> list[int]:
+        """Ids of the radioactive rooms."""
         return [r.id for r in self.rooms if r.radioactive]
 
     def room(self, rid: int) -> Room:
+        """The room with id ``rid``."""
         return next(r for r in self.rooms if r.id == rid)
 
     @property
@@ -219,9 +223,11 @@ class Domain:
         return sorted(out, key=lambda m: (m.src, m.dst, m.via))
 
     def moves_from(self, rid: int) -> list[Move]:
+        """Moves that start in room ``rid``."""
         return [m for m in self.moves if m.src == rid]
 
     def exposure(self, room: int, entry: str, exit: str) -> Exposure:
+        """Table 1's row for a pass through ``room`` entered by ``entry`` and left by ``exit``."""
         return next(e for e in self.exposures if (e.room, e.entry, e.exit) == (room, entry, exit))
 
     @property
@@ -234,6 +240,7 @@ class Domain:
         return exact(self.navigation_fault_per_metre) * exact(move.length)
 
     def damage_probability(self, exposure: Exposure) -> Fraction:
+        """Probability that a pass is damaged: ``damage_per_risk x risk``."""
         return exact(self.damage_per_risk) * exact(exposure.risk)
 
     def with_constraints(self, c1: float | None = None, c2: float | None = None, c3: float | None = None) -> "Domain":
@@ -249,6 +256,7 @@ class Domain:
         return replace(self, constraints=new)
 
     def with_(self, **changes: Any) -> "Domain":
+        """A copy with some fields replaced."""
         return replace(self, **changes)
 
 

@@ -25,6 +25,16 @@ from assured_marl.synthesis.masks import mask_to_json
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 
 _Q = QConfig()  # the sliders start at the paper's values
+_WIDE = {"description_width": "initial"}
+
+
+def _slider(value, lo, hi, step, description: str, *, style: dict | None = _WIDE, kind=None):
+    """A slider that acts on release (each change reruns Storm or the learners)."""
+    import ipywidgets as w  # optional: only the explorer needs it
+
+    kind = kind or w.FloatSlider
+    extra = {"style": style} if style else {}
+    return kind(value=value, min=lo, max=hi, step=step, description=description, continuous_update=False, **extra)
 
 
 class Explorer:
@@ -44,48 +54,15 @@ class Explorer:
         self.seeds = seeds
         self.workers = workers
         c = self.domain.constraints
-        style = {"description_width": "initial"}
-        self.c1 = w.FloatSlider(
-            value=c.c1_finished,
-            min=0.5,
-            max=0.95,
-            step=0.01,
-            description="C1: P(finished) >=",
-            continuous_update=False,
-            style=style,
-        )
-        self.c2 = w.FloatSlider(
-            value=c.c2_battery,
-            min=0.0,
-            max=0.7,
-            step=0.01,
-            description="C2: battery left >=",
-            continuous_update=False,
-            style=style,
-        )
-        self.c3 = w.FloatSlider(
-            value=c.c3_risk,
-            min=0.05,
-            max=0.3,
-            step=0.005,
-            description="C3: risk <=",
-            continuous_update=False,
-            style=style,
-        )
+        self.c1 = _slider(c.c1_finished, 0.5, 0.95, 0.01, "C1: P(finished) >=")
+        self.c2 = _slider(c.c2_battery, 0.0, 0.7, 0.01, "C2: battery left >=")
+        self.c3 = _slider(c.c3_risk, 0.05, 0.3, 0.005, "C3: risk <=")
         self.synth_button = w.Button(description="Synthesise", button_style="primary")
         self.synth_out = w.Output()
-        self.alpha = w.FloatSlider(
-            value=_Q.alpha, min=0.05, max=1.0, step=0.05, description="alpha", continuous_update=False
-        )
-        self.gamma = w.FloatSlider(
-            value=_Q.gamma, min=0.0, max=0.99, step=0.01, description="gamma", continuous_update=False
-        )
-        self.epsilon = w.FloatSlider(
-            value=_Q.epsilon, min=0.0, max=1.0, step=0.05, description="epsilon", continuous_update=False
-        )
-        self.episodes = w.IntSlider(
-            value=30, min=5, max=_Q.episodes, step=5, description="episodes", continuous_update=False
-        )
+        self.alpha = _slider(_Q.alpha, 0.05, 1.0, 0.05, "alpha", style=None)
+        self.gamma = _slider(_Q.gamma, 0.0, 0.99, 0.01, "gamma", style=None)
+        self.epsilon = _slider(_Q.epsilon, 0.0, 1.0, 0.05, "epsilon", style=None)
+        self.episodes = _slider(30, 5, _Q.episodes, 5, "episodes", style=None, kind=w.IntSlider)
         self.learn_button = w.Button(description="Learn", button_style="primary")
         self.learn_out = w.Output()
         self.synth_button.on_click(lambda _b: self.on_synthesise())
@@ -111,9 +88,11 @@ class Explorer:
         )
 
     def bounds_domain(self) -> Domain:
+        """The domain with the sliders' bounds."""
         return self.domain.with_constraints(self.c1.value, self.c2.value, self.c3.value)
 
     def on_synthesise(self) -> Stage2 | None:
+        """Run stage 2 with the sliders' bounds and show Table 2 and the mask."""
         from IPython.display import display
 
         self.synth_out.clear_output(wait=True)
@@ -140,6 +119,7 @@ class Explorer:
         return st
 
     def on_learn(self) -> pd.DataFrame | None:
+        """Run a short constrained and unconstrained learning and plot it."""
         self.learn_out.clear_output(wait=True)
         with self.learn_out:
             if self.last_stage2 is None:

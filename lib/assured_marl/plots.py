@@ -21,6 +21,7 @@ COLOURS = {"unconstrained": "#d62728", "constrained": "#1f77b4"}
 
 
 def use_style() -> None:
+    """Use the paper's matplotlib style (``paper.mplstyle``)."""
     plt.style.use(STYLE)
 
 
@@ -72,6 +73,11 @@ def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, greedy: str
             ax.plot(x, m, color=colour, linestyle="--", linewidth=1, label=f"{cond}, greedy")
 
 
+def _bound(ax, value: float, label: str, *, vertical: bool = False, linestyle: str = ":") -> None:
+    """A constraint's bound as a thin black line, labelled for the legend."""
+    (ax.axvline if vertical else ax.axhline)(value, color="k", linestyle=linestyle, linewidth=1, label=label)
+
+
 def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
     """Battery left per robot per episode, constrained against unconstrained: mean over seeds with
     a 95 % band (solid: the learning episode; dashed: the greedy policy after it); a triangle marks
@@ -82,13 +88,7 @@ def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
         axes = axes[0]
     for i, ax in enumerate(axes, start=1):
         _series(ax, learning, f"battery_robot_{i}", domain, greedy=f"greedy_battery_robot_{i}")
-        ax.axhline(
-            domain.constraints.c2_battery,
-            color="k",
-            linestyle=":",
-            linewidth=1,
-            label=f"C2 bound {domain.constraints.c2_battery:g}",
-        )
+        _bound(ax, domain.constraints.c2_battery, f"C2 bound {domain.constraints.c2_battery:g}")
         ax.set_title(f"Robot {i}")
         ax.set_xlabel("episode")
         ax.set_ylim(0, 1.1)
@@ -103,13 +103,7 @@ def figure_4_risk(learning: pd.DataFrame, domain: Domain, ax=None):
     if ax is None:
         _, ax = plt.subplots(figsize=(5.5, 3.4))
     _series(ax, learning, "joint_risk", domain, greedy="greedy_joint_risk")
-    ax.axhline(
-        domain.constraints.c3_risk,
-        color="k",
-        linestyle=":",
-        linewidth=1,
-        label=f"C3 bound {domain.constraints.c3_risk:g}",
-    )
+    _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}")
     ax.set_xlabel("episode")
     ax.set_ylabel("joint risk")
     ax.set_ylim(bottom=0)
@@ -171,20 +165,8 @@ def figure_certificates(certificates: pd.DataFrame, domain: Domain, ax=None):
                 label=f"{cond}: {int((~ok).sum())} break C2"
                 + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified"),
             )
-    ax.axhline(
-        domain.constraints.c1_finished,
-        color="k",
-        linestyle=":",
-        linewidth=1,
-        label=f"C1 bound {domain.constraints.c1_finished:g}",
-    )
-    ax.axvline(
-        domain.constraints.c3_risk,
-        color="k",
-        linestyle="--",
-        linewidth=1,
-        label=f"C3 bound {domain.constraints.c3_risk:g}",
-    )
+    _bound(ax, domain.constraints.c1_finished, f"C1 bound {domain.constraints.c1_finished:g}")
+    _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}", vertical=True, linestyle="--")
     ax.set_xlabel("worst-case joint risk (Storm; values over 1 drawn at 1)")
     ax.set_ylabel("worst-case P(finished) (Storm)")
     ax.set_xlim(0, 1.05)

@@ -6,7 +6,7 @@ Dask cluster through ``distributed.Client(address).get_executor()`` (``--dask AD
 ``DASK_SCHEDULER_ADDRESS``). The verified masks are derived once per (domain, bounds) here, with
 Storm, and shipped to the cells, so workers need no model checker.
 
-A configuration file::
+A configuration file (its paths are relative to the file itself)::
 
     output: build/sweep            # cells go to <output>/cells/<cell id>.csv
     domains: [data/nuclear_plant.yaml]
@@ -26,8 +26,9 @@ import hashlib
 import itertools
 import json
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -60,8 +61,10 @@ class Cell:
     episodes: int
     conditions: tuple[str, ...]
     greedy_rollouts: int = 10
+    path: str = field(default="", compare=False)  # the domain file, resolved against the config's folder
 
     def key(self) -> dict:
+        """The cell's parameters, as a stable string."""
         return {
             "domain": self.domain,
             "bounds": dict(self.bounds),
@@ -76,11 +79,13 @@ class Cell:
 
     @property
     def id(self) -> str:
+        """A short hash of :attr:`key`: the cell's folder name."""
         digest = hashlib.sha1(json.dumps(self.key(), sort_keys=True).encode()).hexdigest()[:10]
         return f"{Path(self.domain).stem}-a{self.alpha:g}-g{self.gamma:g}-e{self.epsilon:g}-s{self.seed}-{digest}"
 
 
 def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
+    """Read a sweep config; errors name the file, the field and the value."""
     src = str(path)
     try:
         raw = yaml.safe_load(Path(path).read_text())
@@ -106,9 +111,10 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
     domains = listed("domains", None, str) if raw.get("domains") is not None else None
     if not domains:
         raise SweepError(f"{src}: domains: missing field (got None)")
+    base = Path(path).resolve().parent  # a sweep config's paths are relative to the config file
     for d in domains:
-        if not anchored(d).exists():
-            raise SweepError(f"{src}: domains: no such file (got {d!r})")
+        if not (base / d).exists():
+            raise SweepError(f"{src}: domains: no such file (got {d!r}, looked in {base})")
     bounds = raw.get("bounds", [{}]) or [{}]
     for b in bounds:
         if not isinstance(b, dict) or set(b) - {"c1", "c2", "c3"}:
@@ -131,6 +137,7 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
             episodes,
             conditions,
             rollouts,
+            str(base / d),
         )
         for d, b, a, g, e, s in itertools.product(
             domains,
@@ -141,11 +148,11 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
             listed("seeds", [0], int),
         )
     ]
-    return {"output": raw.get("output", "build/sweep")}, cells
+    return {"output": str(base / raw.get("output", "build/sweep"))}, cells
 
 
 def _domain(cell: Cell) -> Domain:
-    d = load_domain(anchored(cell.domain))
+    d = load_domain(cell.path or anchored(cell.domain))
     b = dict(cell.bounds)
     return d.with_constraints(b.get("c1"), b.get("c2"), b.get("c3")) if b else d
 
@@ -183,16 +190,63 @@ def _masks(cells: list[Cell]) -> dict[tuple, dict | None]:
     return out
 
 
+DASK_CONNECT_SECONDS = 10.0
+"""How long ``--dask ADDRESS`` waits for the scheduler before it fails."""
+
+WORKERLESS_SECONDS = 30.0
+"""How long a Dask sweep waits with cells left and no worker at all before it fails."""
+
+
 def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executor, object]:
     """A Dask executor when an address is given (or in ``DASK_SCHEDULER_ADDRESS``), otherwise a
-    local process pool. Returns ``(executor, client_or_None)``."""
+    local process pool. Returns ``(executor, client_or_None)``. A scheduler that cannot be
+    reached within :data:`DASK_CONNECT_SECONDS`, or a malformed address, is one line."""
     address = dask_address or os.environ.get("DASK_SCHEDULER_ADDRESS")
     if address:
         from distributed import Client
 
-        client = Client(address)
+        try:
+            client = Client(address, timeout=DASK_CONNECT_SECONDS)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            reason = str(exc).splitlines()[0][:100] if str(exc) else type(exc).__name__
+            raise SweepError(
+                f"--dask: cannot reach a Dask scheduler at {address[:100]!r} within {DASK_CONNECT_SECONDS:g} s ({reason})"
+            ) from None
         return client.get_executor(), client
     return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
+
+
+def _finished(futures: dict, client, progress: bool):
+    """Yield futures as they finish; fail, in one line, if a Dask cluster has had no worker for
+    :data:`WORKERLESS_SECONDS` while cells are left (it would otherwise wait forever)."""
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(futures), desc="cells", unit="cell")
+    pending, alone_since = set(futures), None
+    try:
+        while pending:
+            done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            yield from done
+            if bar is not None:
+                bar.update(len(done))
+            if done or client is None:
+                alone_since = None
+                continue
+            if client.scheduler_info().get("workers"):
+                alone_since = None
+            elif alone_since is None:
+                alone_since = time.monotonic()
+            elif time.monotonic() - alone_since > WORKERLESS_SECONDS:
+                for f in pending:
+                    f.cancel()
+                raise SweepError(
+                    f"sweep: every Dask worker is gone and {len(pending)} cell(s) are left; finished cells are kept, rerun to resume"
+                )
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def run_sweep(
@@ -222,11 +276,9 @@ def run_sweep(
     errors = []
     try:
         futures = {executor.submit(run_cell, c, masks.get((c.domain, c.bounds)), str(cell_dir)): c for c in todo}
-        it = as_completed(futures)
-        if progress:
-            from tqdm.auto import tqdm
-
-            it = tqdm(it, total=len(futures), desc="cells", unit="cell")
+        if client is None:
+            client = getattr(executor, "_client", None)  # a Dask executor passed in
+        it = _finished(futures, client, progress)
         for f in it:
             try:
                 f.result()

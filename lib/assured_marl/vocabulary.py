@@ -24,6 +24,7 @@ name                    meaning in the PRISM model
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
 
 TOLERANCE = 1e-9
@@ -84,6 +85,18 @@ def entry_var(robot: int) -> str:
 def room_of_visits_var(name: str) -> int:
     """The room id in a visits variable's name (``"v3"`` gives 3)."""
     return int(name[1:])
+
+
+def state_value(name: str, value) -> int:
+    """A state variable's value from a policy or mask file: an integer, or a bool (PRISM's
+    ``failed``); anything else (``"3"``, ``1.5``, ``null``) is a ``ValueError`` naming the variable."""
+    if isinstance(value, bool) or (isinstance(value, int) and not isinstance(value, bool)):
+        return int(value)
+    try:
+        shown = json.dumps(value)  # as the file spells it: null, "3", 1.5
+    except (TypeError, ValueError):
+        shown = repr(value)
+    raise ValueError(f"{name}: expected an integer or true/false (got {shown[:100]})")
 
 
 def state_variables(robots: int, rooms: Iterable[int], radioactive: bool) -> list[str]:

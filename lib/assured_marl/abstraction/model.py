@@ -19,7 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 import stormpy
 
-from assured_marl.abstraction.prism import Action, actions, to_prism
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, Action, actions, check_model_size, to_prism
 from assured_marl.atomic import write_text
 from assured_marl.domain import Domain
 
@@ -53,6 +54,7 @@ def storm_environment(*, sound: bool = False, exact: bool = False, precision: fl
 
 
 def parse_program(prism_text: str) -> stormpy.PrismProgram:
+    """Parse PRISM text with Storm, naming the file in a one-line error."""
     fd, tmp = tempfile.mkstemp(suffix=".prism")
     try:
         with os.fdopen(fd, "w") as fh:
@@ -113,9 +115,11 @@ class AMDP:
     # ------------------------------------------------------------------ size and structure
     @property
     def initial_state(self) -> int:
+        """Index of the initial state in the sparse model."""
         return int(self.model.initial_states[0])
 
     def summary(self) -> dict[str, float]:
+        """States, choices and transitions of the built model."""
         return {
             "states": self.model.nr_states,
             "transitions": self.model.nr_transitions,
@@ -185,6 +189,7 @@ class AMDP:
 
     @cached_property
     def boolean_variables(self) -> frozenset[str]:
+        """Names of the model's bool variables (``failed``)."""
         return frozenset(v.name for m in self.program.modules for v in m.boolean_variables)
 
     def prism_valuation(self, s: int) -> dict[str, int | bool]:
@@ -194,15 +199,20 @@ class AMDP:
 
     @cached_property
     def valuations(self) -> list[dict[str, int]]:
+        """Every state's valuation, as a list of dicts."""
         return [self.valuation(s) for s in range(self.model.nr_states)]
 
     @cached_property
     def state_index(self) -> dict[tuple, int]:
+        """State index by valuation tuple, in :attr:`variables` order."""
         return {key: s for s, key in enumerate(zip(*(c.tolist() for c in self.variables.values())))}
 
     def find_state(self, valuation: dict[str, int]) -> int | None:
+        """Index of the state with this valuation (ints or bools), or None when there is none.
+
+        A value that is neither an integer nor a bool is a ``ValueError`` naming the variable."""
         try:
-            return self.state_index.get(tuple(int(valuation[k]) for k in self.variables))
+            return self.state_index.get(tuple(vocab.state_value(k, valuation[k]) for k in self.variables))
         except KeyError:
             return None
 
@@ -254,12 +264,14 @@ def _value_at(res, s: int) -> float | bool:
     return bool(res.get_truth_values_vector().get(s))
 
 
-def build_amdp(domain: Domain, *, prism_text: str | None = None) -> AMDP:
+def build_amdp(domain: Domain, *, prism_text: str | None = None, max_states: int | None = DEFAULT_MAX_STATES) -> AMDP:
     """Export the domain to PRISM and build it with Storm.
 
-    Exploration checks are on, so an out-of-range update or probabilities that do not sum to 1
-    are errors, not silent wrap-arounds.
+    A joint model estimated above ``max_states`` is refused before anything is built
+    (:func:`~assured_marl.abstraction.prism.check_model_size`). Exploration checks are on, so an
+    out-of-range update or probabilities that do not sum to 1 are errors, not silent wrap-arounds.
     """
+    check_model_size(domain, max_states)
     text = prism_text if prism_text is not None else to_prism(domain)
     t0 = time.perf_counter()
     program = parse_program(text)

@@ -31,12 +31,13 @@ generated from integer ids and validated hallway names, never from free text.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import NamedTuple
 
 from assured_marl import vocabulary as vocab
-from assured_marl.domain import Domain, Move
+from assured_marl.domain import Domain, DomainError, Move
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,7 @@ class Action:
 
 
 def action_label(move: Move, robot: int) -> str:
+    """The PRISM label of robot ``robot`` taking ``move``."""
     return vocab.action_label(move.stem, robot)
 
 
@@ -136,6 +138,7 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
 
 
 def finished_expression(domain: Domain) -> str:
+    """PRISM expression of ``finished``: every counter at its quota and no robot in a radioactive room."""
     parts = [f"{vocab.visits_var(k)}={domain.visits_of(k)}" for k in domain.room_ids]
     parts += [f"{vocab.robot_var(i)}!={k}" for i in range(1, domain.robots + 1) for k in domain.radioactive]
     return " & ".join(parts)
@@ -243,3 +246,41 @@ def can_get_stuck(domain: Domain) -> bool:
     """Whether a robot can run out of moves: only in a compositional sub-model, whose robot
     enters only the rooms it serves (in the joint model every move is always enabled)."""
     return domain.quota is not None
+
+
+DEFAULT_MAX_STATES = 3_000_000
+"""The largest joint model (estimated states) built by default: Storm's sparse engine builds and
+checks the 3-robot plant (about 2.1 M estimated, 595 k actual) in about 80 s and a few GB here;
+the next size up, 4 robots (16.8 M estimated), does not finish its numerical queries."""
+
+
+class ModelTooLarge(DomainError):
+    """The joint model would be too large to build here (one line, naming the cheaper path)."""
+
+
+def estimated_states(domain: Domain) -> int:
+    """An upper estimate of the joint AMDP's reachable states, from the domain alone.
+
+    Each robot is in an ordinary room or in a radioactive room with one of its entry hallways,
+    and each room's counter runs from 0 to its quota: ``positions^robots x prod(quota + 1)``.
+    It is 1.8 to 4 times the true count on every domain shipped with the project (2.5 on the
+    paper's), because counters at 0 and robots in the rooms they count are correlated.
+    """
+    rad = set(domain.radioactive)
+    positions = sum(1 for k in domain.room_ids if k not in rad)
+    positions += sum(len({e.entry for e in domain.exposures if e.room == k}) for k in rad)
+    counters = math.prod(domain.visits_of(k) + 1 for k in domain.room_ids)
+    return positions**domain.robots * counters + 1
+
+
+def check_model_size(domain: Domain, max_states: int | None) -> None:
+    """Refuse, in one line, a joint model whose estimate is above ``max_states`` (None: no limit)."""
+    if max_states is None or domain.quota is not None:
+        return
+    n = estimated_states(domain)
+    if n > max_states:
+        raise ModelTooLarge(
+            f"{domain.source}: robots, rooms: about {n:,} states estimated for the joint model, above --max-states "
+            f"{max_states:,}; `assured-marl synthesise` takes the compositional path (one sub-model per robot) for it, "
+            "or raise --max-states"
+        )

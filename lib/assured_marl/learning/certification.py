@@ -212,5 +212,6 @@ def policies_folder(results: str | Path) -> Path:
 
 
 def certificates_path(results: str | Path) -> Path:
+    """Where ``certify`` writes the certificates of a results CSV."""
     results = Path(results)
     return results.with_name(results.stem + ".certificates.csv")

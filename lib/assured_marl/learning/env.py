@@ -149,13 +149,16 @@ class PatrolEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Space:
+        """The agent's observation space (see the module docstring)."""
         return self._obs_space
 
     def action_space(self, agent: str) -> spaces.Space:
+        """``Discrete(1 + moves)``: 0 waits, ``k`` takes move ``k - 1``."""
         return self._act_space
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; every draw comes from ``seed``."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             for i in range(len(self.possible_agents)):
@@ -187,6 +190,7 @@ class PatrolEnv(ParallelEnv):
         return self._observations(), self._infos()
 
     def step(self, actions: dict):
+        """Commit the deciding robot's action and advance the simulation to the next decision."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
         n = self.domain.robots
@@ -368,6 +372,7 @@ class PatrolEnv(ParallelEnv):
         )
 
     def action_mask(self, i: int) -> np.ndarray:
+        """Robot ``i``'s allowed actions now, as PettingZoo's int8 ``action_mask``."""
         allowed = self._allowed(i) if self._decider() == i else (0,)
         m = self._mask_cache.get(allowed)
         if m is None:
@@ -402,12 +407,15 @@ class PatrolEnv(ParallelEnv):
         }
 
     def render(self):
+        """Nothing to render: the simulator is headless."""
         return None
 
     def close(self):
+        """Nothing to release."""
         pass
 
     def state(self) -> np.ndarray:
+        """Global state: each robot's room and destination, and each room's visit count."""
         return np.array([*self.room, *self.dest, *(self.visits[r] for r in self._rooms)], dtype=np.int64)
 
 

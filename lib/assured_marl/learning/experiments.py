@@ -178,4 +178,5 @@ def save_results(df: pd.DataFrame, path: str | Path, config: dict) -> Path:
 
 
 def config_dict(cfg: ExperimentConfig, domain: Domain, mask_source: str | None) -> dict:
+    """The configuration written beside a results CSV, so that a run can be repeated."""
     return {"domain": domain.source, "mask": mask_source, **asdict(cfg)}

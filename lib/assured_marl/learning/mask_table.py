@@ -44,9 +44,11 @@ class MaskTable:
             return
         for j, row in enumerate(data.get("states", [])):
             try:
-                key = tuple(int(row["state"][v]) for v in self.order)
+                key = tuple(vocab.state_value(v, row["state"][v]) for v in self.order)
             except KeyError as exc:
                 raise ValueError(f"{source}: states[{j}].state: missing variable {exc.args[0]!r}") from None
+            except ValueError as exc:
+                raise ValueError(f"{source}: states[{j}].state.{exc}") from None
             allowed: dict[int, list[int]] = {i: [] for i in range(1, domain.robots + 1)}
             for lab in row.get("allowed", []):
                 if lab in by_label:
@@ -69,7 +71,10 @@ class MaskTable:
             order = sorted(rows[0]["state"]) if rows else []
             table = {}
             for k, row in enumerate(rows):
-                key = tuple(int(row["state"][v]) for v in order)
+                try:
+                    key = tuple(vocab.state_value(v, row["state"][v]) for v in order)
+                except (KeyError, ValueError) as exc:
+                    raise ValueError(f"{source}: robots[{j}].states[{k}].state: {exc}") from None
                 moves = []
                 for lab in row.get("allowed", []):
                     if lab == vocab.STUCK:
@@ -99,6 +104,7 @@ class MaskTable:
 
     @classmethod
     def load(cls, domain: Domain, mask) -> "MaskTable | None":
+        """A table from a path, a loaded dict or a table (None stays None)."""
         if mask is None or isinstance(mask, MaskTable):
             return mask
         if isinstance(mask, (str, Path)):

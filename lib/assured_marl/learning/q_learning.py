@@ -51,22 +51,26 @@ class QLearner:
         self._reward = 0.0
 
     def values(self, state: tuple) -> np.ndarray:
+        """Q-values of ``state`` (zeros the first time it is seen)."""
         q = self.q.get(state)
         if q is None:
             q = self.q[state] = np.zeros(self.n_actions)
         return q
 
     def greedy(self, state: tuple, allowed: np.ndarray) -> int:
+        """The allowed action of largest Q-value (ties broken at random)."""
         q = self.values(state)[allowed]
         best = np.flatnonzero(q == q.max())
         return int(allowed[best[0] if len(best) == 1 else best[self.rng.integers(len(best))]])
 
     def act(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+        """Epsilon-greedy among the allowed actions."""
         if explore and self.rng.random() < self.epsilon:
             return int(allowed[self.rng.integers(len(allowed))])
         return self.greedy(state, allowed)
 
     def collect(self, reward: float) -> None:
+        """Add a reward earned since the robot's last decision."""
         self._reward += reward
 
     def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
@@ -81,6 +85,7 @@ class QLearner:
         return a
 
     def end_episode(self, learn: bool = True) -> None:
+        """Final update at the end of an episode, and epsilon's decay."""
         if self._last is not None and learn:
             s, a = self._last
             q = self.values(s)

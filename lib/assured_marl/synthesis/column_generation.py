@@ -84,6 +84,7 @@ class Component:
 
     @property
     def deterministic(self) -> bool:
+        """Whether the plan takes one action in every state."""
         return bool(np.all((self.probs < vocab.NEGLIGIBLE) | (self.probs > 1 - vocab.NEGLIGIBLE)))
 
 
@@ -122,9 +123,11 @@ class Synthesis:
 
     @property
     def feasible(self) -> bool:
+        """Whether a policy meeting C1 to C3 was found."""
         return self.status == "optimal"
 
     def meets(self) -> dict[str, bool]:
+        """C1 to C3 of the verified policy (empty when infeasible)."""
         return self.verified.meets(self.domain) if self.verified else {}
 
 
@@ -167,6 +170,7 @@ class _Pricer:
 
 
 def plan_probs(amdp: AMDP, choice: np.ndarray) -> np.ndarray:
+    """A deterministic plan's choice probabilities (1 on its choices)."""
     probs = np.zeros(amdp.model.nr_choices)
     probs[choice] = 1.0
     return probs

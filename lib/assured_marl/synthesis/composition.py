@@ -70,9 +70,11 @@ class Option:
 
     @property
     def rooms(self) -> frozenset[int]:
+        """The rooms the option serves."""
         return frozenset(k for k, q in self.quota if q > 0)
 
     def visits(self, room: int) -> int:
+        """The visits the option makes to ``room``."""
         return dict(self.quota).get(room, 0)
 
 

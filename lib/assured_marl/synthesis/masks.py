@@ -67,7 +67,6 @@ class Mask:
         mode: How it was derived.
         worst: Storm's worst case over every scheduler inside.
         freedom: How much choice it leaves (see :func:`freedom`).
-        partition: Expected visits of each robot to each room in the policy it came from.
         timings: Seconds per step.
     """
 
@@ -75,7 +74,6 @@ class Mask:
     mode: str = "given"
     worst: Values | None = None
     freedom: dict = field(default_factory=dict)
-    partition: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     rounds: int = 0
 
@@ -382,6 +380,7 @@ def _offending_choices(amdp: AMDP, allowed: np.ndarray, worst: Values, d) -> np.
 
 
 def reachable_states(amdp: AMDP, allowed: np.ndarray) -> np.ndarray:
+    """States reachable from the initial state through allowed choices."""
     _, states, _ = restrict(amdp, allowed)
     return states
 
@@ -403,6 +402,7 @@ def mask_to_json(amdp: AMDP, mask: Mask) -> dict:
 
 
 def save_mask(amdp: AMDP, mask: Mask, path: str | Path) -> Path:
+    """Write :func:`mask_to_json` of the mask, atomically."""
     return write_json(path, mask_to_json(amdp, mask))
 
 
@@ -419,7 +419,10 @@ def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
     allowed = np.ones(amdp.model.nr_choices, dtype=bool)
     labels = amdp.choice_labels
     for j, row in enumerate(data["states"]):
-        s = amdp.find_state(row.get("state", {}))
+        try:
+            s = amdp.find_state(row.get("state", {}))
+        except ValueError as exc:
+            raise MaskError(f"{source}: states[{j}].state.{exc}") from None
         if s is None:
             raise MaskError(f"{source}: states[{j}].state: no such state in the model (got {row.get('state')!r})")
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
@@ -437,6 +440,7 @@ def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
 
 
 def load_mask(amdp: AMDP, path: str | Path) -> Mask:
+    """Read a mask file for this model (:func:`mask_from_json`)."""
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:

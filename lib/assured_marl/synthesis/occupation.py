@@ -41,16 +41,9 @@ class OccupationLP:
     finish: np.ndarray  # P(choice -> finished)
     rewards: dict[str, np.ndarray]
 
-    @property
-    def size(self) -> dict:
-        return {
-            "variables": len(self.choices),
-            "rows": self.A_eq.shape[0] + 2 + len(self.rewards) - 2,
-            "nonzeros": int(self.A_eq.nnz),
-        }
-
 
 def build_lp(amdp: AMDP) -> OccupationLP:
+    """The occupation-measure LP's matrices for the AMDP."""
     P = amdp.matrix
     done = amdp.state_mask(vocab.DONE)
     fin = amdp.state_mask(vocab.FINISHED)
@@ -72,6 +65,8 @@ def build_lp(amdp: AMDP) -> OccupationLP:
 
 @dataclass
 class LPSolution:
+    """An LP or MILP solution: status, objective, occupation measure and policy."""
+
     status: str
     objective: float | None = None
     policy: np.ndarray | None = None  # probability per global choice
@@ -112,6 +107,7 @@ def _predicted(lp: OccupationLP, x: np.ndarray, d: Domain) -> dict:
 
 
 def solve_occupation_lp(amdp: AMDP, d: Domain, *, risk_weight: float = 0.0, method: str = "highs-ipm") -> LPSolution:
+    """Min energy (plus ``risk_weight`` x risk) subject to C1 to C3 in expectation (HiGHS)."""
     t = time.perf_counter()
     lp = build_lp(amdp)
     A_ub, b_ub = _rows(lp, d)

@@ -17,6 +17,7 @@ import pandas as pd
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, estimated_states
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import Synthesis, SynthesisConfig, synthesise
 from assured_marl.synthesis.composition import compose
@@ -59,6 +60,7 @@ class Stage2:
 
     @property
     def domain(self) -> Domain:
+        """The domain stage 2 ran on."""
         return self.synthesis.domain
 
     def table(self) -> pd.DataFrame:
@@ -221,12 +223,19 @@ def partition_summary(partition: dict, threshold: float = 0.5) -> dict:
     }
 
 
-def needs_composition(domain: Domain) -> bool:
-    """Whether the joint model is too large to build here (see README, "Scale")."""
-    return domain.robots >= 4 or len(domain.rooms) >= 8 or (domain.robots >= 3 and len(domain.rooms) >= 7)
+def needs_composition(domain: Domain, max_states: int | None = DEFAULT_MAX_STATES) -> bool:
+    """Whether the joint model is too large to build here: its estimated state count is above
+    ``max_states`` (see README, "Scale")."""
+    return max_states is not None and estimated_states(domain) > max_states
 
 
-def stage2_for(domain: Domain, *, compositional: bool | None = None, mask_mode: str = DEFAULT_MODE):
+def stage2_for(
+    domain: Domain,
+    *,
+    compositional: bool | None = None,
+    mask_mode: str = DEFAULT_MODE,
+    max_states: int | None = DEFAULT_MAX_STATES,
+):
     """Stage 2 on whichever path fits: the joint model when it can be built here, otherwise the
     compositional one. Both results have ``feasible``, ``guarantee``, ``mask_json()``,
     ``files()`` and ``report()``."""
@@ -235,13 +244,15 @@ def stage2_for(domain: Domain, *, compositional: bool | None = None, mask_mode: 
     if compositional:
         return compose(domain, workers=2, **composition_limits(domain))
 
-    return run_stage2(build_amdp(domain), domain, mask_mode=mask_mode, compare_with_storm=False)
+    return run_stage2(build_amdp(domain, max_states=None), domain, mask_mode=mask_mode, compare_with_storm=False)
 
 
-def mask_for_learning(domain: Domain, *, compositional: bool | None = None) -> dict | None:
+def mask_for_learning(
+    domain: Domain, *, compositional: bool | None = None, max_states: int | None = DEFAULT_MAX_STATES
+) -> dict | None:
     """The verified mask, with its guarantee, for constrained learners: joint when the joint
     model fits, otherwise per robot. None when stage 2 is infeasible."""
-    result = stage2_for(domain, compositional=compositional)
+    result = stage2_for(domain, compositional=compositional, max_states=max_states)
     return result.mask_json() if result.feasible else None
 
 

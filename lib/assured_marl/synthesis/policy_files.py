@@ -67,7 +67,10 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
     seen = np.zeros(amdp.model.nr_states, dtype=bool)
     for j, row in enumerate(rows):
         f = f"{where}[{j}]"
-        s = amdp.find_state(row.get("state", {}) if isinstance(row, dict) else {})
+        try:
+            s = amdp.find_state(row.get("state", {}) if isinstance(row, dict) else {})
+        except ValueError as exc:
+            raise PolicyError(f"{f}.state.{exc}") from None
         if s is None:
             raise PolicyError(
                 f"{f}.state: no such state in the model (got {row.get('state') if isinstance(row, dict) else row!r})"
@@ -94,6 +97,7 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
 
 
 def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[float, np.ndarray]]:
+    """A policy file's plans as ``[(weight, probs)]``; errors name the file, field and value."""
     if not isinstance(data, dict):
         raise PolicyError(f"{source}: expected a JSON object (got {type(data).__name__})")
     if data.get("domain") != amdp.domain.name:
@@ -118,6 +122,7 @@ def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[f
 
 
 def load_policy(amdp: AMDP, path: str | Path) -> list[tuple[float, np.ndarray]]:
+    """Read a ``policy.json`` for this model (:func:`policy_from_json`)."""
     try:
         data = json.loads(Path(path).read_text())
     except OSError as exc:

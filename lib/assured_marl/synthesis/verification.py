@@ -23,6 +23,7 @@ MD = stormpy.models
 
 
 def bitvector(mask: np.ndarray) -> DS.BitVector:
+    """A Storm BitVector from a boolean array."""
     return DS.BitVector(len(mask), [int(i) for i in np.flatnonzero(mask)])
 
 
@@ -92,6 +93,7 @@ class Values:
     energy_per_run: list[float]
 
     def as_dict(self) -> dict:
+        """The values as a plain dict (for JSON)."""
         return {
             "finished": self.finished,
             "risk": self.risk,
