@@ -10,7 +10,7 @@ export MPLBACKEND := Agg
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test figures lab bench clean
+.PHONY: help setup test test-slow figures lab bench mutants clean
 
 help: ## list the targets
 	@awk -F ':.*## ' '/^[a-z%\/._-]+:.*## / {printf "  %-8s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -32,12 +32,15 @@ test: $(STAMP) ## lint, check formatting, and run the test suite (notebooks incl
 
 figures: $(EXECUTED) ## run every notebook with the paper's parameters and write figures/
 
-build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(wildcard lib/assured_marl/*.py) $(wildcard data/*.yaml)
+build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(shell find lib/assured_marl -name '*.py') $(wildcard data/*.yaml)
 	@mkdir -p build/notebooks
 	$(BIN)/papermill --no-progress-bar --log-level WARNING --cwd notebooks -p figures_dir figures $< $(@D)/.$(*F).tmp.ipynb && mv $(@D)/.$(*F).tmp.ipynb $@
 
 lab: $(STAMP) ## open JupyterLab in notebooks/
 	$(BIN)/jupyter lab --notebook-dir=notebooks
+
+mutants: $(STAMP) ## mutation testing (mutmut) of the code the guarantees rest on; prints the score per module
+	$(BIN)/python tests/mutation/run_mutants.py
 
 bench: $(STAMP) ## benchmarks: stage 2 against Storm's multi, scaling, learning steps/s
 	$(BIN)/python benchmarks/run.py

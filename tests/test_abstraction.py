@@ -14,6 +14,8 @@ from .conftest import example, run_cli
 from .reference import reachable_states
 from .strategies import small_domains
 
+pytestmark = pytest.mark.guard  # `make mutants` runs these (the command-line ones never see a mutant)
+
 PMAX = 'Pmax=? [F "finished"]'
 EMIN = 'R{"energy"}min=? [F "done"]'
 RMIN = 'R{"risk"}min=? [F "done"]'

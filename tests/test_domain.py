@@ -9,6 +9,8 @@ from assured_marl.domain import DomainError, load_domain
 
 from .conftest import domain_from
 
+pytestmark = pytest.mark.guard  # in-process: `make mutants` runs these
+
 
 def test_room_3_has_exactly_the_papers_six_moves(paper_domain):
     stems = sorted(m.stem for m in paper_domain.moves_from(3))

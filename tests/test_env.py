@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from scipy.stats import norm
 
+pytestmark = pytest.mark.guard  # in-process: `make mutants` runs these
+
 
 def test_parallel_api_without_mask():
     parallel_api_test(make_env(PAPER_DOMAIN), num_cycles=400)

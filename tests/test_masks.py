@@ -13,6 +13,8 @@ from assured_marl.synthesis.verification import worst_case
 
 from .conftest import example
 
+pytestmark = pytest.mark.guard  # in-process: `make mutants` runs these
+
 
 @pytest.fixture(scope="module")
 def junction():

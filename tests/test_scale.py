@@ -168,7 +168,6 @@ def test_a_dask_cluster_without_workers_fails_instead_of_hanging(tmp_path, monke
         distributed.Client(cluster) as client,
     ):
         cluster.scale(0)  # every worker gone before the sweep starts
-        client.wait_for_workers(0)
         deadline = time.time() + 60
         while client.scheduler_info()["workers"] and time.time() < deadline:
             time.sleep(0.1)

@@ -17,6 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from .conftest import example, run_cli
 from .strategies import small_domains
 
+pytestmark = pytest.mark.guard  # `make mutants` runs these (the command-line ones never see a mutant)
+
 
 @pytest.fixture(scope="module")
 def hallways():

@@ -3,6 +3,8 @@ models solved by hand, and the one test of C1 to C3 at its tolerance."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp
@@ -12,6 +14,8 @@ from assured_marl.learning.experiments import ExperimentConfig
 from assured_marl.learning.q_learning import QConfig
 
 from .conftest import example
+
+pytestmark = pytest.mark.guard  # in-process: `make mutants` runs these
 
 
 def test_every_exported_name_is_in_the_prism_text(paper_domain):
@@ -63,3 +67,30 @@ def test_defaults_and_help_come_from_the_dataclasses():
     assert help_text(QConfig)["alpha"] == "Learning rate (paper: 0.3)."
     assert "SeedSequence" in help_text(ExperimentConfig)["root_seed"]
     assert given(QConfig, alpha=None, gamma=0.9) == QConfig(gamma=0.9)
+
+
+def test_the_tolerance_is_inclusive_on_both_sides():
+    b = 0.5
+    assert vocab.at_least(b - vocab.TOLERANCE, b) and not vocab.at_least(b - 2 * vocab.TOLERANCE, b)
+    assert vocab.at_most(b + vocab.TOLERANCE, b) and not vocab.at_most(b + 2 * vocab.TOLERANCE, b)
+
+
+def test_constraints_name_every_robot_once(paper_domain):
+    props = vocab.constraint_properties(3, 0.8, 12.5, 0.2)
+    assert set(props) == {"C1", "C2_1", "C2_2", "C2_3", "C3"}
+    assert props["C2_3"] == f'R{{"{vocab.energy_reward(3)}"}}<=12.5 [F "done"]'
+    query = vocab.multi_objective_query(paper_domain)  # C2 for both robots by default
+    for i in (1, 2):
+        assert vocab.properties(paper_domain)[f"C2_{i}"] in query
+    assert vocab.energy_reward(1) not in vocab.multi_objective_query(paper_domain, c2=False)
+
+
+def test_state_values_name_the_variable_and_quote_the_file():
+    assert vocab.room_of_visits_var(vocab.visits_var(11)) == 11
+    assert vocab.state_value("failed", True) == 1 and vocab.state_value("v3", 2) == 2
+    for bad, shown in [("3", '"3"'), (1.5, "1.5"), (None, "null"), ([1], "[1]")]:
+        with pytest.raises(ValueError, match=rf"^v3: expected an integer or true/false \(got {re.escape(shown)}\)$"):
+            vocab.state_value("v3", bad)
+    with pytest.raises(ValueError) as err:
+        vocab.state_value("v3", "x" * 500)
+    assert str(err.value).endswith("(got " + ('"' + "x" * 99) + ")")  # the value quoted to 100 characters

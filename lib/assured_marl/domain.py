@@ -174,6 +174,9 @@ class Domain:
     quota: tuple[tuple[int, int], ...] | None = None
     """Per-room visit targets overriding ``visits`` (pairs ``(room, visits)``); used by the
     compositional path, where each robot's sub-model gets its share of the visits."""
+    pass_through: bool = False
+    """With ``quota``: the robot may enter any room, counting only its own visits (up to its
+    share). Without it, the robot enters only rooms where it still has visits to make."""
 
     def visits_of(self, room: int) -> int:
         """Visits room ``room`` needs."""

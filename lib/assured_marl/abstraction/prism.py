@@ -22,7 +22,10 @@ Dynamics, and why:
   two independent causes of failure, so C1 (P finished) and C3 (expected risk) differ.
 * A robot's sub-model on the compositional path (``domain.quota`` set) is the exception: there a
   robot enters only the rooms it serves, and no more often than its share, so that no robot
-  spends another's visits; if it can no longer move, ``stuck`` fails its mission.
+  spends another's visits; if it can no longer move, ``stuck`` fails its mission. With
+  ``domain.pass_through`` it may enter any room instead, and its counters count its own
+  visits only (the simulator keeps the same per-robot count), so it can cross rooms it does not
+  serve and come back through its own.
 
 All probabilities are written as exact fractions, because Storm's exploration checks reject
 decimal literals that do not sum to 1 in floating point. Every identifier in the text is
@@ -101,7 +104,8 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
     for m in domain.moves:
         label = action_label(m, robot)
         V = domain.visits_of(m.dst)
-        if domain.quota is not None and V == 0:
+        restricted = domain.quota is not None and not domain.pass_through
+        if restricted and V == 0:
             continue  # a robot's sub-model (composition) touches only the rooms it owns
         upd = [
             f"({vocab.robot_var(robot)}'={m.dst})",
@@ -116,7 +120,7 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
         if m.src in rad:
             # leaving the hazard is always allowed, except into a room whose visits this robot
             # shares with another and has made its part of: that would spend the other's visits
-            shared = domain.quota is not None and V < domain.visits
+            shared = restricted and V < domain.visits
             for h in domain.hallways:
                 ex = [e for e in domain.exposures if (e.room, e.entry, e.exit) == (m.src, h, m.via)]
                 if not ex:
@@ -130,7 +134,7 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
             # a compositional sub-model keeps it out of rooms it has no visits left in
             guard = (
                 f"{vocab.robot_var(robot)}={m.src}"
-                if m.dst in rad or domain.quota is None
+                if m.dst in rad or not restricted
                 else f"{vocab.robot_var(robot)}={m.src} & {vocab.visits_var(m.dst)}<{V}"
             )
             out.append(Command(label, guard, update, fault, m, None))
@@ -243,9 +247,10 @@ def _rewards(domain: Domain, per_robot: dict[int, list[Command]]) -> list[str]:
 
 
 def can_get_stuck(domain: Domain) -> bool:
-    """Whether a robot can run out of moves: only in a compositional sub-model, whose robot
-    enters only the rooms it serves (in the joint model every move is always enabled)."""
-    return domain.quota is not None
+    """Whether a robot can run out of moves: only in a compositional sub-model whose robot
+    enters only the rooms it serves (in the joint model, and with pass-through, every move is
+    always enabled)."""
+    return domain.quota is not None and not domain.pass_through
 
 
 DEFAULT_MAX_STATES = 3_000_000

@@ -149,11 +149,11 @@ class Composition:
 # ------------------------------------------------------------------------------------ sub-models
 
 
-def sub_domain(domain: Domain, quota) -> Domain:
+def sub_domain(domain: Domain, quota, through: bool = False) -> Domain:
     """One robot with a share of the visits (``{room: visits}``, or a set of rooms it owns
-    whole): it must make them and may enter no other room."""
+    whole): it must make them and, unless ``through``, may enter no other room."""
     share = dict(quota) if not isinstance(quota, (set, frozenset)) else {k: domain.visits for k in quota}
-    return domain.with_(robots=1, quota=tuple((k, share.get(k, 0)) for k in domain.room_ids))
+    return domain.with_(robots=1, quota=tuple((k, share.get(k, 0)) for k in domain.room_ids), pass_through=through)
 
 
 def quota_variants(domain: Domain, rooms: frozenset[int], share: bool) -> list[tuple[tuple[int, int], ...]]:
@@ -194,10 +194,10 @@ def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int 
     return out
 
 
-def options_for(domain: Domain, quota) -> list[Option]:
+def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
     """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
 
-    amdp = build_amdp(sub_domain(domain, quota))
+    amdp = build_amdp(sub_domain(domain, quota, through))
     quota = tuple(sorted(dict(quota).items()))
     pricer = _Pricer(amdp)
     out, seen = [], set()
