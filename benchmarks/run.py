@@ -136,16 +136,24 @@ def _case(kind: str, name: str, robots: int | None = None) -> dict:
         return scaling.measure_team(d, robots or d.robots, with_mask=True)
     if kind == "symbolic":
         return scaling.measure_symbolic(d)
-    return scaling.measure_composition(d)
+    row = scaling.measure_composition(d)
+    rep = row.pop("report")
+    per_run = [r["energy_per_run"] for r in rep["robots"]]
+    return {
+        **row,
+        "energy_per_run_max": max(per_run, default=None),
+        "visits_per_robot": [sum(r["quota"].values()) for r in rep["robots"]],
+    }
 
 
 def bench_scaling(teams: list[int], symbolic: bool = True) -> list[dict]:
     """Monolithic rows for small teams, symbolic builds for all, compositional rows for all."""
     cases = [("monolithic", "nuclear_plant.yaml", n) for n in teams]
     big = ["nuclear_plant.yaml", "nuclear_plant_3robots.yaml", "nuclear_plant_4robots.yaml", "plant_10rooms.yaml"]
+    teams_at_work = ["plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml"]
     if symbolic:
         cases += [("symbolic", name, None) for name in big]
-    cases += [("compositional", name, None) for name in big]
+    cases += [("compositional", name, None) for name in big + teams_at_work]
     rows = []
     for kind, name, n in cases:
         rows.append({"domain": name, **_in_fresh_process(_case, kind, name, n)})
@@ -201,6 +209,61 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
     return rows
 
 
+def bench_team_learning(episodes: int = 200) -> list[dict]:
+    """Joint steps per second of 4 learners on the 12-room plant, with and without their
+    per-robot masks (compositional stage 2 run once here, its time not counted)."""
+    from assured_marl.domain import load_domain
+    from assured_marl.learning.env import make_env
+    from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
+    from assured_marl.synthesis.pipeline import mask_for_learning
+
+    path = DATA / "plant_12rooms_4robots.yaml"
+    d = load_domain(path)
+    masks = {"unconstrained": None, "constrained": mask_for_learning(d)}
+    rows = []
+    for label, mask in masks.items():
+        env = make_env(path, mask=mask)
+        learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(d.robots)]
+        steps = 0
+        t = time.perf_counter()
+        for ep in range(episodes):
+            steps += run_episode(env, learners, seed=ep)["steps"]
+        rows.append({"condition": label, "agents": d.robots, "learning_steps_per_s": steps / (time.perf_counter() - t)})
+    return rows
+
+
+def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
+    """The issue's goals for the two team plants, against the largest model Storm built here in
+    the same run (by states, sparse or dd): absolute seconds and GB, and the ratio of times."""
+    built = scaling[scaling.path.isin(["monolithic", "symbolic (dd)"]) & scaling.states.notna()]
+    largest = built.loc[built.states.idxmax()] if len(built) else None
+    goals = {"plant_12rooms_4robots.yaml": (60.0, 2.0, 4), "plant_24rooms_8robots.yaml": (300.0, None, 6)}
+    rows = []
+    for name, (seconds, gb, working) in goals.items():
+        r = scaling[(scaling.domain == name) & (scaling.path == "compositional")]
+        if r.empty:
+            continue
+        r = r.iloc[0]
+        rows.append(
+            {
+                "domain": name,
+                "stage2_s": r.stage2_s,
+                "goal_s": seconds,
+                "peak_gb": r.peak_gb,
+                "goal_gb": gb,
+                "working_robots": r.working_robots,
+                "goal_working": working,
+                "masks_pass_storm": r.mask_ok,
+                "largest_storm_build": None
+                if largest is None
+                else f"{largest.domain} ({largest.path}, {int(largest.states):,} states)",
+                "largest_build_s": None if largest is None else largest.build_seconds,
+                "ratio_to_largest_build": None if largest is None else r.stage2_s / largest.build_seconds,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 def bench_full_learning() -> list[dict]:
     """200 episodes x 20 seeds x 2 conditions on 2 processes, wall time."""
     import json
@@ -253,9 +316,11 @@ def main(argv=None) -> int:
         tables["scaling"] = pd.DataFrame(
             bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
         )
+        tables["scale_goals"] = scale_goals(tables["scaling"])
     if "stage3" in only:
         print("stage 3 ...", file=sys.stderr)
         tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
+        tables["team_learning"] = pd.DataFrame(bench_team_learning(50 if args.quick else 200))
     if "learning_run" in only and not args.quick:
         tables["learning_run"] = pd.DataFrame(bench_full_learning())
     for name, df in tables.items():

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import copy
+import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -33,11 +36,18 @@ def paper_stage2(paper_amdp):
     return run_stage2(paper_amdp, compare_with_storm=False)
 
 
+PAPER_MASK_ENV = "ASSURED_MARL_TEST_PAPER_MASK"
+"""``make mutants`` derives the paper's mask once with the unmutated code and names the file
+here, so that tests of the simulator take it as input instead of rerunning stage 2 per mutant."""
+
+
 @pytest.fixture(scope="session")
-def paper_mask_json(paper_amdp, paper_stage2):
+def paper_mask_json(request):
+    if os.environ.get(PAPER_MASK_ENV):
+        return json.loads(Path(os.environ[PAPER_MASK_ENV]).read_text())
     from assured_marl.synthesis.masks import mask_to_json
 
-    return mask_to_json(paper_amdp, paper_stage2.mask)
+    return mask_to_json(request.getfixturevalue("paper_amdp"), request.getfixturevalue("paper_stage2").mask)
 
 
 @pytest.fixture()

@@ -131,7 +131,7 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
     from assured_marl.synthesis.files import write_stage2
     from assured_marl.synthesis.pipeline import composition_limits
 
-    comp = compose(d, workers=2, **composition_limits(d))
+    comp = compose(d, workers=2, makespan_weight=args.makespan_weight, **composition_limits(d))
     if comp.feasible and args.check_monolithic:
         amdp = build_amdp(d, max_states=args.max_states)
         values, unmapped = verify_on_monolithic(amdp, comp)
@@ -145,7 +145,11 @@ def cmd_compose(args: argparse.Namespace, d) -> int:
         )
         return EXIT_INFEASIBLE
     v, w = comp.values, comp.worst
-    print(f"compositional: {comp.sets} room sets, {comp.options} plans priced by Storm; partition {comp.partition()}")
+    print(
+        f"compositional: {comp.sets} shares, {comp.options} plans priced by Storm; {len(comp.parts)} of {d.robots} robots "
+        f"at work, partition {comp.partition()}"
+    )
+    print(f"  expected battery: team {v['energy']:.6g}, busiest robot {v['energy_max']:.6g}")
     print(
         f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})"
     )
@@ -170,6 +174,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
 
     d = _domain(args)
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
+    _finite("--makespan-weight", args.makespan_weight, minimum=0.0, maximum=1.0)
     check_output_directory(args.output, force=args.force)  # before any work, not after it
     with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
         if args.compositional or needs_composition(d, args.max_states):
@@ -504,6 +509,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="build/synthesis")
     p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
     p.add_argument("--mask", choices=list(MASK_MODES), default=DEFAULT_MASK_MODE)
+    p.add_argument(
+        "--makespan-weight",
+        type=float,
+        default=0.0,
+        help="compositional path: weight in [0, 1] of the busiest robot's energy against the team's (default 0)",
+    )
     p.add_argument(
         "--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective"
     )

@@ -12,12 +12,15 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from assured_marl.domain import Domain
 from assured_marl.paths import FIGURES
 
 STYLE = Path(__file__).with_name("paper.mplstyle")
 COLOURS = {"unconstrained": "#d62728", "constrained": "#1f77b4"}
+PATH_COLOURS = {"monolithic": "#d62728", "symbolic (dd)": "#7f7f7f", "compositional": "#1f77b4"}
+"""Stage 2's paths in the scale figures: the joint model red, Storm's dd engine grey, composition blue."""
 
 
 def use_style() -> None:
@@ -284,3 +287,61 @@ def pareto_front(sweep: pd.DataFrame, storm_points: pd.DataFrame | None = None, 
     ax.legend(fontsize=7)
     ax.set_title("Pareto front: energy against risk")
     return ax
+
+
+def _plain_log(axis) -> None:
+    """Log ticks at 1, 10, 100 ... labelled as plain numbers (1,000, not 10^3)."""
+    axis.set_major_locator(LogLocator(base=10))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if v >= 1 else f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def figure_scaling(table: pd.DataFrame, axes=None):
+    """States and stage-2 seconds against the problem's size (robots x rooms), per path, on log
+    axes. ``table`` has ``path``, ``robots``, ``rooms``, ``states`` and ``stage2_s`` (NaN where a
+    path did not run); compositional states are the sum of the robots' sub-models."""
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(8.0, 3.4))
+    t = table.assign(size=table.robots * table.rooms)
+    for ax, column, label in [(axes[0], "states", "states"), (axes[1], "stage2_s", "stage 2 (s)")]:
+        for path, g in t.groupby("path", sort=False):
+            g = g[g[column].notna()].sort_values("size") if column in g else g.iloc[:0]
+            if len(g):
+                ax.plot(g["size"], g[column], marker="o", color=PATH_COLOURS.get(path), label=path)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        _plain_log(ax.xaxis)
+        _plain_log(ax.yaxis)
+        ax.set_xlabel("robots x rooms")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7, loc="upper left")
+    axes[0].set_title("Model size")
+    axes[1].set_title("Stage 2 time")
+    return axes
+
+
+def figure_work_split(reports: dict[str, dict], axes=None):
+    """Each robot's share of the patrol on the compositional path: visits it makes (bars) and its
+    battery on every run against C2's budget (dots). ``reports`` maps a title to a compositional
+    ``report.json`` with ``budget`` added."""
+    if axes is None:
+        _, axes = plt.subplots(1, len(reports), figsize=(4.0 * len(reports), 3.2), squeeze=False)
+        axes = axes[0]
+    for ax, (title, rep) in zip(axes, reports.items()):
+        robots = rep["robots"]
+        ids = [r["robot"] for r in robots]
+        visits = [sum(r["quota"].values()) for r in robots]
+        ax.bar(ids, visits, color=COLOURS["constrained"], alpha=0.6, label="visits made")
+        ax.set_xlabel("robot")
+        ax.set_ylabel("visits")
+        ax.set_xticks(range(1, rep["team"] + 1))
+        ax2 = ax.twinx()
+        ax2.plot(ids, [r["energy_per_run"] for r in robots], "o", color="black", label="battery, every run")
+        _bound(ax2, rep["budget"], "C2's budget")
+        ax2.set_ylim(0, rep["budget"] * 1.15)
+        ax2.set_ylabel("battery used")
+        ax.set_title(f"{title}: {rep['working_robots']} of {rep['team']} robots at work", fontsize=8)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=6.5, loc="lower left")
+    return axes

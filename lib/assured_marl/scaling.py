@@ -10,9 +10,6 @@ from __future__ import annotations
 import resource
 import time
 
-import matplotlib.pyplot as plt
-import pandas as pd
-
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp, parse_program
 from assured_marl.abstraction.prism import to_prism
@@ -73,7 +70,11 @@ def measure_symbolic(d: Domain) -> dict:
 
 
 def measure_composition(d: Domain, workers: int = 2) -> dict:
-    """The compositional path: options, assignment, plans and per-robot masks."""
+    """The compositional path: shares, assignment, plans and per-robot masks checked by Storm.
+
+    The row's ``report`` is the compositional ``report.json`` with the team size and C2's budget
+    added (what :func:`assured_marl.plots.figure_work_split` draws); drop it before writing CSV.
+    """
 
     t = time.perf_counter()
     comp = compose(d, workers=workers, **composition_limits(d))
@@ -87,34 +88,9 @@ def measure_composition(d: Domain, workers: int = 2) -> dict:
         "stage2_s": time.perf_counter() - t,
         "feasible": comp.feasible,
         "energy": comp.values.get("energy"),
+        "energy_max": comp.values.get("energy_max"),
         "working_robots": len(comp.parts),
         "mask_ok": all(comp.worst["meets"].values()) if comp.worst else None,
         "peak_gb": peak_rss_gb(),
+        "report": {**comp.report(), "team": d.robots, "budget": d.energy_budget},
     }
-
-
-def plot_scaling(table: pd.DataFrame, ax=None):
-    """States (solid) and stage-2 seconds (dashed) against team size, log scale, per path."""
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.6))
-    six = table[table.rooms == table.rooms.min()]
-    ax2 = ax.twinx()
-    colours = {"monolithic": "#d62728", "symbolic (dd)": "#7f7f7f", "compositional": "#1f77b4"}
-    for path, g in six.groupby("path", sort=False):
-        g = g.sort_values("robots")
-        if "states" in g and g.states.notna().any():
-            ax.semilogy(g.robots, g.states, marker="o", color=colours.get(path), label=f"states, {path}")
-        secs = g["stage2_s"] if "stage2_s" in g else None
-        if secs is not None and secs.notna().any():
-            ax2.semilogy(
-                g.robots, secs, marker="v", linestyle="--", color=colours.get(path), label=f"stage 2 (s), {path}"
-            )
-    ax.set_xlabel("robots")
-    ax.set_ylabel("states")
-    ax2.set_ylabel("seconds")
-    ax.set_xticks(sorted(six.robots.unique()))
-    h1, l1 = ax.get_legend_handles_labels()
-    h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=6.5)
-    ax.set_title(f"Scaling on the {int(six.rooms.min())}-room plant")
-    return ax

@@ -1,11 +1,12 @@
 """``make mutants``: mutation testing of the code the guarantees rest on, with mutmut.
 
-mutmut 3 imports the mutated package from ``mutants/src``, so for each module the package is
-staged under ``build/mutation/<module>/src/`` with the tests and the data they read, and mutmut
-runs there, one module at a time (each module's run and its score stand on their own). Only the
-tests marked ``guard`` run (in-process and fast: a test that runs the command line in a
-subprocess would import the unmutated package). The score per module is killed / (mutants -
-equivalent), where the equivalent mutants are listed with a reason in ``equivalent.txt``.
+mutmut 3 imports the mutated package from ``mutants/src``, so the package is staged under
+``build/mutation/src/`` with the tests and the data they read, and mutmut runs there over the
+functions listed in :data:`MODULES`. Only the tests marked ``guard`` run (in-process and fast: a
+test that runs the command line in a subprocess would import the unmutated package), and the
+paper's mask is derived once, unmutated, as their input. The score per module is killed /
+(mutants - equivalent), where the equivalent mutants are listed with a reason in
+``equivalent.txt``; a timeout or a crash counts as killed.
 
 Usage: ``python tests/mutation/run_mutants.py [--max-children N] [--module NAME ...]``
 """
@@ -13,7 +14,9 @@ Usage: ``python tests/mutation/run_mutants.py [--max-children N] [--module NAME 
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -27,14 +30,74 @@ STAGE = ROOT / "build" / "mutation"
 EQUIVALENT = Path(__file__).with_name("equivalent.txt")
 
 MODULES = {
-    "vocabulary.py": "the one test of C1 to C3 (meets), its tolerance, the PCTL builders",
-    "synthesis/verification.py": "worst case over a mask, the induced DTMC, battery on every run",
-    "synthesis/masks.py": "mask derivation, certificate and refinement",
-    "domain.py": "domain validation",
-    "abstraction/prism.py": "the PRISM export: guards, updates, rewards; the size estimate",
-    "learning/env.py": "the simulator's mask enforcement and its abstraction function",
+    "vocabulary.py": ("the one test of C1 to C3 (meets), its tolerance, the PCTL builders", ["*"]),
+    "synthesis/verification.py": ("worst case over a mask, the induced DTMC, battery on every run", ["*"]),
+    "synthesis/masks.py": (
+        "mask derivation, certificate and refinement, and reading a mask file",
+        [
+            "_nominal_successor",
+            "_plan_per_run",
+            "candidates",
+            "derive_mask",
+            "run_costs",
+            "visits_to_go",
+            "_certify",
+            "refine",
+            "restore_last_actions",
+            "_offending_choices",
+            "reachable_states",
+            "mask_from_json",
+        ],
+    ),
+    "domain.py": ("domain validation", ["*"]),
+    "abstraction/prism.py": (
+        "the PRISM export: guards, updates, rewards, and the size estimate",
+        [
+            "_frac",
+            "_num",
+            "_hall_index",
+            "_commands",
+            "finished_expression",
+            "to_prism",
+            "_rewards",
+            "can_get_stuck",
+            "estimated_states",
+            "check_model_size",
+        ],
+    ),
+    "learning/env.py": (
+        "the simulator's mask enforcement and its abstraction function (low-level state to AMDP state)",
+        [
+            "PatrolEnv.step",
+            "PatrolEnv._done",
+            "PatrolEnv._allowed",
+            "PatrolEnv._abstract_finished",
+            "PatrolEnv._commit",
+            "PatrolEnv.abstract_state",
+            "PatrolEnv.abstract_key",
+            "PatrolEnv.action_mask",
+        ],
+    ),
 }
-"""The modules mutated, relative to the package, with what in them the guarantees rest on."""
+"""The modules mutated, relative to the package: what in them the guarantees rest on, and the
+functions (``Class.method`` for methods; ``*`` for all) whose mutants are run."""
+
+
+def mutant_globs(module: str, functions: list[str]) -> list[str]:
+    """mutmut's names for the mutants of ``functions`` in ``module``: ``pkg.mod.x_f__mutmut_3``
+    for a function, ``pkg.mod.xǁClassǁmethod__mutmut_3`` for a method."""
+    prefix = "assured_marl." + module.removesuffix(".py").replace("/", ".")
+    out = []
+    for f in functions:
+        if f == "*":
+            out.append(f"{prefix}.*")
+        elif "." in f:
+            cls, meth = f.split(".")
+            out.append(f"{prefix}.x\u01c1{cls}\u01c1{meth}__mutmut_*")
+        else:
+            out.append(f"{prefix}.x_{f}__mutmut_*")
+    return out
+
 
 KILLED = {1, 3, 36, 37, -24, 24, 152, 255, -11, -9}  # failed tests, timeouts and crashes all kill
 NOT_RUN = {None, 2}
@@ -53,26 +116,21 @@ def equivalent_mutants() -> dict[str, str]:
     return out
 
 
-def stage_dir(module: str) -> Path:
-    """Where ``module`` is staged and mutated (``build/mutation/learning.env``)."""
-    return STAGE / module.removesuffix(".py").replace("/", ".")
-
-
-def stage(module: str) -> Path:
-    """A copy of the package under ``src/``, with the tests, the data and mutmut's config."""
-    where = stage_dir(module)
-    if where.exists():
-        shutil.rmtree(where)  # build/ is the project's own scratch space
-    (where / "src").mkdir(parents=True)
+def stage(modules: list[str]) -> Path:
+    """A copy of the package under ``src/``, with the tests, the data, mutmut's config and the
+    paper's mask derived once with the unmutated code."""
+    if STAGE.exists():
+        shutil.rmtree(STAGE)  # build/ is the project's own scratch space
+    (STAGE / "src").mkdir(parents=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "mutation")
-    shutil.copytree(ROOT / "lib" / "assured_marl", where / "src" / "assured_marl", ignore=ignore)
-    shutil.copytree(ROOT / "tests", where / "tests", ignore=ignore)
-    shutil.copytree(ROOT / "data", where / "data", ignore=ignore)
-    only = f'"src/assured_marl/{module}"'
-    (where / "pyproject.toml").write_text(
+    shutil.copytree(ROOT / "lib" / "assured_marl", STAGE / "src" / "assured_marl", ignore=ignore)
+    shutil.copytree(ROOT / "tests", STAGE / "tests", ignore=ignore)
+    shutil.copytree(ROOT / "data", STAGE / "data", ignore=ignore)
+    only = ", ".join(f'"src/assured_marl/{m}"' for m in modules)
+    (STAGE / "pyproject.toml").write_text(
         "[tool.pytest.ini_options]\n"
         'testpaths = ["tests"]\n'
-        'markers = ["guard: fast in-process tests of the code the guarantees rest on (make mutants runs these)"]\n'
+        'markers = ["guard: fast in-process tests of the code the guarantees rest on", "slow: long runs"]\n'
         "\n[tool.mutmut]\n"
         'source_paths = ["src"]\n'
         f"only_mutate = [{only}]\n"
@@ -80,13 +138,25 @@ def stage(module: str) -> Path:
         'pytest_add_cli_args_test_selection = ["-m", "guard", "-p", "no:cacheprovider", "tests"]\n'
         'pytest_add_cli_args = ["-x", "-q", "-p", "no:randomly"]\n'
     )
-    return where
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.domain import load_domain
+    from assured_marl.paths import PAPER_DOMAIN
+    from assured_marl.synthesis.masks import mask_to_json
+    from assured_marl.synthesis.pipeline import run_stage2
+
+    amdp = build_amdp(load_domain(PAPER_DOMAIN))
+    write_text(
+        STAGE / "paper_mask.json", json.dumps(mask_to_json(amdp, run_stage2(amdp, compare_with_storm=False).mask))
+    )
+    return STAGE
 
 
-def score(m: str, equivalent: dict[str, str], seconds: float) -> dict:
-    """One module's mutants, killed, equivalent, survived (with their names) and score."""
-    meta = stage_dir(m) / "mutants" / "src" / "assured_marl" / (m + ".meta")
+def score(m: str, globs: list[str], equivalent: dict[str, str]) -> dict:
+    """One module's mutants (of the functions in :data:`MODULES`), killed, equivalent, survived
+    (with their names) and score."""
+    meta = STAGE / "mutants" / "src" / "assured_marl" / (m + ".meta")
     codes = json.loads(meta.read_text())["exit_code_by_key"] if meta.exists() else {}
+    codes = {k: v for k, v in codes.items() if any(fnmatch.fnmatchcase(k, g) for g in globs)}
     eq = [k for k in codes if k in equivalent]
     killed = [k for k, v in codes.items() if v in KILLED and k not in equivalent]
     survived = sorted(k for k, v in codes.items() if v not in KILLED and k not in equivalent)
@@ -98,7 +168,6 @@ def score(m: str, equivalent: dict[str, str], seconds: float) -> dict:
         "killed": len(killed),
         "survived": survived,
         "score": len(killed) / counted if counted else float("nan"),
-        "seconds": round(seconds),
     }
 
 
@@ -110,28 +179,33 @@ def main() -> int:
     args = p.parse_args()
     modules = args.module or list(MODULES)
     equivalent = equivalent_mutants()
+    globs = {m: mutant_globs(m, MODULES[m][1]) for m in modules}
+    where = stage(modules)
+    t0 = time.perf_counter()
     mutmut = [sys.executable, "-m", "mutmut", "run", "--max-children", str(args.max_children)]
-    print(
-        f"{'module':28s} {'mutants':>8s} {'equiv.':>7s} {'killed':>7s} {'survived':>9s} {'score':>7s} {'seconds':>8s}"
+    env = {**os.environ, "ASSURED_MARL_TEST_PAPER_MASK": str(where / "paper_mask.json")}
+    run = subprocess.run(
+        mutmut + [g for m in modules for g in globs[m]],
+        cwd=where,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    rows = []
-    for m in modules:
-        t0 = time.perf_counter()
-        run = subprocess.run(mutmut, cwd=stage(m), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        if run.returncode not in (0, 1):
-            print(f"error: mutmut on {m} exited {run.returncode}: {run.stderr.strip()[-500:]}", file=sys.stderr)
-            return run.returncode
-        r = score(m, equivalent, time.perf_counter() - t0)
-        rows.append(r)
+    seconds = time.perf_counter() - t0
+    if run.returncode not in (0, 1):
+        print(f"error: mutmut exited {run.returncode}: {run.stderr.strip()[-800:]}", file=sys.stderr)
+        return run.returncode
+    rows = [score(m, globs[m], equivalent) for m in modules]
+    print(f"mutation testing took {seconds:.0f} s ({args.max_children} processes)")
+    print(f"{'module':28s} {'mutants':>8s} {'equiv.':>7s} {'killed':>7s} {'survived':>9s} {'score':>7s}")
+    for r in rows:
         n = len(r["survived"])
-        print(
-            f"{m:28s} {r['mutants']:8d} {r['equivalent']:7d} {r['killed']:7d} {n:9d} {r['score']:7.1%} {r['seconds']:8d}",
-            flush=True,
-        )
+        print(f"{r['module']:28s} {r['mutants']:8d} {r['equivalent']:7d} {r['killed']:7d} {n:9d} {r['score']:7.1%}")
         if args.show_survivors:
             for name in r["survived"]:
-                print(f"    survived: {name}", flush=True)
-    write_text(STAGE / "scores.json", json.dumps({"modules": rows}, indent=1))
+                print(f"    survived: {name}")
+    write_text(where / "scores.json", json.dumps({"seconds": seconds, "modules": rows}, indent=1))
     total = sum(r["mutants"] - r["equivalent"] for r in rows)
     killed = sum(r["killed"] for r in rows)
     print(

@@ -45,6 +45,7 @@ from assured_marl.synthesis.column_generation import _Pricer, plan_probs
 from assured_marl.synthesis.files import guarantee
 from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from_json, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json
+from assured_marl.synthesis.team_columns import generate as generate_shares
 from assured_marl.synthesis.verification import Values, verify_plan, worst_case
 
 WEIGHTS = (
@@ -67,6 +68,8 @@ class Option:
     energy: float
     energy_per_run: float
     weights: dict
+    through: bool = False
+    """Whether the robot may pass through rooms it does not serve (its sub-model's ``pass_through``)."""
 
     @property
     def rooms(self) -> frozenset[int]:
@@ -113,6 +116,7 @@ class Composition:
     options: int = 0
     sets: int = 0
     monolithic_check: dict | None = None
+    column_generation: dict | None = None
 
     @property
     def feasible(self) -> bool:
@@ -181,15 +185,18 @@ def reachable_through(domain: Domain, rooms: frozenset[int]) -> bool:
     return rooms <= seen
 
 
-def candidate_sets(domain: Domain, max_rooms: int | None = None, min_rooms: int = 1) -> list[frozenset[int]]:
-    """Room sets a robot could own: reachable through themselves, of a bounded size."""
+def candidate_sets(
+    domain: Domain, max_rooms: int | None = None, min_rooms: int = 1, through: bool = False
+) -> list[frozenset[int]]:
+    """Room sets a robot could own, of a bounded size: reachable through themselves, or any set
+    when the robot may pass ``through`` other rooms."""
     ids = domain.room_ids
     top = min(len(ids), max_rooms or len(ids))
     out = []
     for k in range(min_rooms, top + 1):
         for combo in combinations(ids, k):
             s = frozenset(combo)
-            if reachable_through(domain, s):
+            if through or reachable_through(domain, s):
                 out.append(s)
     return out
 
@@ -210,40 +217,59 @@ def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
         v = verify_plan(amdp, choice)
         if v.finished <= 0.0:
             continue
-        out.append(Option(quota, v.finished, v.risk, v.energy, v.energy_per_run[0], w))
+        out.append(Option(quota, v.finished, v.risk, v.energy, v.energy_per_run[0], w, through))
     return out
+
+
+def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
+    """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
+    if workers and workers > 1 and len(quotas) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            chunk = max(1, len(quotas) // (4 * workers))
+            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
+    return [options_for(domain, q, through) for q in quotas]
 
 
 # ------------------------------------------------------------------------------------ assignment
 
 
-def assign(domain: Domain, options: list[Option]) -> list[Option] | None:
-    """The MILP: one option per working robot, rooms covered exactly once, bounds composed."""
+def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
+    """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
+
+    The objective is ``(1 - w) x total expected energy + w x the largest robot's expected
+    energy`` with ``w = makespan_weight``: 0 (the default) minimises the team's battery, 1 the
+    busiest robot's, a proxy for the patrol's makespan. The largest energy is a variable ``M``
+    with ``M >= energy_o x z_o`` for every option ``o``.
+    """
+    if not 0.0 <= makespan_weight <= 1.0:
+        raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
     c = domain.constraints
     ok = [o for o in options if vocab.at_most(o.energy_per_run, domain.energy_budget)]
     if not ok:
         return None
     ids = domain.room_ids
     n = len(ok)
+    energy = np.array([o.energy for o in ok])
     cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
-    cons = [
-        LinearConstraint(cover, domain.visits, domain.visits),  # every visit made by exactly one robot
-        LinearConstraint(np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
-        LinearConstraint(np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
-        LinearConstraint(
-            np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf
-        ),  # P multiplies
+    rows = [
+        (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
+        (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
+        (np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
+        (np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf),  # P multiplies
     ]
+    # the last variable is M, the largest chosen energy: energy_o z_o - M <= 0
+    cons = [LinearConstraint(np.hstack([a, np.zeros((a.shape[0], 1))]), lo, hi) for a, lo, hi in rows]
+    cons.append(LinearConstraint(np.hstack([np.diag(energy), -np.ones((n, 1))]), -np.inf, 0.0))
     res = milp(
-        np.array([o.energy for o in ok]),
+        np.append((1.0 - makespan_weight) * energy, makespan_weight),
         constraints=cons,
-        integrality=np.ones(n),
-        bounds=Bounds(0, 1),
+        integrality=np.append(np.ones(n), 0),
+        bounds=Bounds(np.zeros(n + 1), np.append(np.ones(n), np.inf)),
         options={"time_limit": 60},
     )
     if res.x is None or res.status not in (0,):
         return None
-    return [o for o, z in zip(ok, res.x) if z > 0.5]
+    return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
 
 
 def compose(
@@ -254,30 +280,46 @@ def compose(
     share: bool = False,
     workers: int | None = None,
     with_masks: bool = True,
+    makespan_weight: float = 0.0,
+    columns: str = "enumerate",
+    through: bool = False,
 ) -> Composition:
     """Options, assignment, per-robot plans and masks, and the composed guarantees.
 
     With ``share``, a robot may also serve one room of its set in part, so that two robots can
-    share a room (and pass through it) as in the paper's partition.
+    share a room (and pass through it) as in the paper's partition. ``makespan_weight`` moves
+    the assignment's objective from the team's energy towards the busiest robot's (:func:`assign`).
+
+    ``columns="generate"`` finds the shares by column generation (:mod:`.team_columns`) instead
+    of enumerating room sets, and ``through`` lets a robot cross rooms it does not serve.
     """
     t0 = time.perf_counter()
-    sets = candidate_sets(domain, max_rooms, min_rooms)
-    quotas = [q for s in sets for q in quota_variants(domain, s, share)]
+    generated = {}
     t = time.perf_counter()
-    if workers and workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            found = list(
-                ex.map(options_for, [domain] * len(quotas), quotas, chunksize=max(1, len(quotas) // (4 * workers)))
-            )
+    if columns == "generate":
+        options, generated = generate_shares(
+            domain, lambda quotas: _price_all(domain, sorted(quotas), through, workers), makespan_weight=makespan_weight
+        )
+        sets = generated["shares_priced"]
+    elif columns == "enumerate":
+        sets = candidate_sets(domain, max_rooms, min_rooms, through)
+        quotas = [q for s in sets for q in quota_variants(domain, s, share)]
+        t = time.perf_counter()
+        options = [o for opts in _price_all(domain, quotas, through, workers) for o in opts]
+        sets = len(sets)
     else:
-        found = [options_for(domain, q) for q in quotas]
-    options = [o for opts in found for o in opts]
+        raise ValueError(f"columns: 'enumerate' or 'generate' (got {columns!r})")
     timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
     t = time.perf_counter()
-    chosen = assign(domain, options)
+    chosen = assign(domain, options, makespan_weight)
     timings["assignment"] = time.perf_counter() - t
     out = Composition(
-        domain, "infeasible" if chosen is None else "optimal", timings=timings, options=len(options), sets=len(sets)
+        domain,
+        "infeasible" if chosen is None else "optimal",
+        timings=timings,
+        options=len(options),
+        sets=sets,
+        column_generation=generated or None,
     )
     if chosen is None:
         timings["total"] = time.perf_counter() - t0
@@ -298,7 +340,7 @@ def compose(
 
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
     """Robot ``robot``'s sub-model for option ``o``, its plan and Storm's values of the plan."""
-    amdp = build_amdp(sub_domain(domain, o.quota))
+    amdp = build_amdp(sub_domain(domain, o.quota, o.through))
     plan = _Pricer(amdp).plan(o.weights)
     return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
 
@@ -313,6 +355,7 @@ def _composed(values: list[Values], robots: int) -> dict:
         "finished": float(np.prod([v.finished for v in values])),
         "risk": float(sum(v.risk for v in values)),
         "energy": float(sum(v.energy for v in values)),
+        "energy_max": float(max(expected, default=0.0)),  # the busiest robot: the makespan proxy
         "energy_per_robot": expected,
         "energy_per_run": per_run,
         "sequential": {
@@ -361,8 +404,14 @@ def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
     """Run the composed plans one robot after another on the joint AMDP and check with Storm.
 
     Returns Storm's values and the number of joint states where a robot's plan had no joint
-    counterpart (0 means the composed plan is exactly a joint plan).
+    counterpart (0 means the composed plan is exactly a joint plan). Plans that pass through
+    rooms they do not serve count their own visits only, which the joint model's shared counters
+    cannot replay, so they are refused.
     """
+    if any(p.option.through for p in comp.parts):
+        raise ValueError(
+            "verify_on_monolithic: pass-through plans count their own visits; the joint model cannot replay them"
+        )
     d = amdp.domain
     labels = amdp.choice_labels
     groups = amdp.row_groups
@@ -443,6 +492,7 @@ def composition_mask_json(comp: Composition) -> dict:
                 "robot": p.robot,
                 "rooms": sorted(p.option.rooms),
                 "quota": {str(k): q for k, q in p.option.quota},
+                "pass_through": p.option.through,
                 "states": mask_to_json(p.amdp, p.mask)["states"],
             }
         )
@@ -471,7 +521,10 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
             raise MaskError(
                 f"{source}: robots[{j}]: robot or rooms not in this domain (got robot {i}, rooms {sorted(quota)})"
             )
-        amdp = build_amdp(sub_domain(domain, quota))
+        through = robot.get("pass_through", False)
+        if not isinstance(through, bool):
+            raise MaskError(f"{source}: robots[{j}].pass_through: must be true or false (got {through!r:.100})")
+        amdp = build_amdp(sub_domain(domain, quota, through))
         worst = worst_case(amdp, mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed)
         finished *= worst.finished
         risk += worst.risk
@@ -498,19 +551,28 @@ def composition_policy_json(comp: Composition) -> dict:
 
 
 def composition_report(comp: Composition, monolithic: dict | None = None) -> dict:
-    """``report.json`` of the compositional path: status, partition, composed values and worst
-    case, each robot's quota, values, slack bounds, mask worst case, freedom and sub-model size,
-    the number of room sets and plans priced, the check on the joint model, and timings."""
+    """``report.json`` of the compositional path: status, the working robots, partition, composed
+    values (total energy and the busiest robot's) and worst case with the composed guarantee,
+    each robot's rooms and quota, values (P(finished), risk, expected energy and energy on every
+    run), slack bounds, mask worst case, freedom and sub-model size, the number of room sets and
+    plans priced, the check on the joint model, and timings."""
     return {
         "domain": comp.domain.name,
         "status": comp.status,
+        "working_robots": len(comp.parts),
+        "guarantee": comp.guarantee,
         "partition": comp.partition(),
         "values": comp.values,
         "worst_case": comp.worst,
         "robots": [
             {
                 "robot": p.robot,
+                "rooms": sorted(p.option.rooms),
                 "quota": {str(k): q for k, q in p.option.quota},
+                "finished": p.values.finished,
+                "risk": p.values.risk,
+                "energy": p.values.energy,
+                "energy_per_run": p.values.energy_per_run[0],
                 "values": p.values.as_dict(),
                 "bounds": p.bounds,
                 "mask_worst_case": p.mask.worst.as_dict() if p.mask else None,
@@ -521,6 +583,7 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         ],
         "sets": comp.sets,
         "options": comp.options,
+        "column_generation": comp.column_generation,
         "monolithic_check": monolithic,
         "timings": comp.timings,
     }

@@ -257,9 +257,10 @@ def mask_for_learning(
 
 
 def composition_limits(domain: Domain) -> dict:
-    """Room-set sizes worth pricing: a robot's share is near rooms / robots, and a single-robot
-    sub-model over more than 6 rooms outgrows the point of composing."""
-    n = len(domain.rooms)
-    if n <= 6:
-        return {"share": True}  # few enough sets to also price shared rooms
-    return {"max_rooms": 6, "min_rooms": max(1, -(-n // domain.robots) - 1)}
+    """How the compositional path finds the robots' shares: on up to 6 rooms every room set is
+    priced, with one room shared in part (the joint model can replay these plans, so the
+    composition is checked against it); on larger maps the shares come from column generation,
+    and a robot may pass through rooms it does not serve."""
+    if len(domain.rooms) <= 6:
+        return {"share": True}
+    return {"columns": "generate", "through": True}

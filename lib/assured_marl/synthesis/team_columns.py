@@ -1,0 +1,168 @@
+"""Column generation over the team assignment: shares of the visits found, not enumerated.
+
+Enumerating every room set a robot could own grows as ``2^rooms``. Here the assignment's LP
+relaxation (:func:`master`) is solved on the shares found so far, and its dual prices say what a
+visit to each room is worth. New shares are proposed next to the ones in use (a room's visits
+added, taken away or moved to a neighbouring room), Storm prices each on the robot's sub-model
+(:func:`assured_marl.synthesis.composition.options_for`), and a share enters when its reduced
+cost is negative. When no proposal improves, the MILP of
+:func:`~assured_marl.synthesis.composition.assign` picks the team from every share priced.
+
+The proposals are a neighbourhood, not an exact pricing problem (that would be one robot's MDP
+over every room's counter, as large as the problem composition avoids), so the result is the best
+assignment over the shares found; the report gives how many were priced.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from assured_marl import vocabulary as vocab
+from assured_marl.domain import Domain
+
+UNCOVERED = 1e3
+"""Cost of a visit that no share makes yet: keeps the first master LPs feasible."""
+
+Quota = tuple[tuple[int, int], ...]
+
+
+@dataclass
+class Master:
+    """The LP relaxation on the current shares: its value, the share weights and the duals."""
+
+    value: float
+    weights: np.ndarray
+    room_price: dict[int, float]
+    robot_price: float
+    risk_price: float
+    log_finished_price: float
+    uncovered: float
+
+
+def master(domain: Domain, options: list, makespan_weight: float = 0.0) -> Master:
+    """The assignment LP on ``options`` with a slack per room at :data:`UNCOVERED` per visit.
+
+    The makespan term is left out of the relaxation (its LP bound is weak); the MILP keeps it.
+    """
+    c = domain.constraints
+    ids = domain.room_ids
+    n, k = len(options), len(ids)
+    energy = np.array([o.energy for o in options])
+    cost = np.concatenate([energy, np.full(k, UNCOVERED)])
+    cover = np.hstack([np.array([[float(o.visits(r)) for o in options] for r in ids]), np.eye(k)])
+    a_ub = np.vstack(
+        [
+            np.concatenate([np.ones(n), np.zeros(k)]),  # at most one share per robot
+            np.concatenate([[o.risk for o in options], np.zeros(k)]),  # risks add up to C3
+            np.concatenate([[-math.log(o.finished) for o in options], np.zeros(k)]),  # P multiplies to C1
+        ]
+    )
+    b_ub = [domain.robots, c.c3_risk, -math.log(c.c1_finished)]
+    res = linprog(
+        cost,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=cover,
+        b_eq=[domain.visits_of(r) for r in ids],
+        bounds=[(0, 1)] * n + [(0, None)] * k,
+        method="highs",
+    )
+    if res.status != 0:
+        raise RuntimeError(f"team master LP: {res.message}")
+    y_eq, y_ub = res.eqlin.marginals, res.ineqlin.marginals
+    return Master(
+        value=float(res.fun),
+        weights=res.x[:n],
+        room_price=dict(zip(ids, map(float, y_eq))),
+        robot_price=float(y_ub[0]),
+        risk_price=float(y_ub[1]),
+        log_finished_price=float(y_ub[2]),
+        uncovered=float(res.x[n:].sum()),
+    )
+
+
+def reduced_cost(m: Master, option) -> float:
+    """``energy - A^T y``: negative when the share would lower the master's value."""
+    gain = sum(m.room_price[r] * q for r, q in option.quota)
+    gain += m.robot_price + m.risk_price * option.risk - m.log_finished_price * math.log(option.finished)
+    return option.energy - gain
+
+
+def neighbours(domain: Domain, quota: Quota) -> set[Quota]:
+    """Shares one step from ``quota``: one more or one fewer visit to a served room or a room
+    next to one, or a served room's visits moved to a room next to it."""
+    share = dict(quota)
+    near = {m.dst for r in share for m in domain.moves_from(r)} | set(share)
+    out: list[dict[int, int]] = []
+    for r in near:
+        for dq in (1, -1):
+            if 0 <= share.get(r, 0) + dq <= domain.visits:
+                out.append({**share, r: share.get(r, 0) + dq})
+    for r in share:
+        for m in domain.moves_from(r):
+            if m.dst not in share:
+                moved = {**share, m.dst: share[r]}
+                del moved[r]
+                out.append(moved)
+    return {tuple(sorted((r, q) for r, q in s.items() if q > 0)) for s in out if any(s.values())}
+
+
+def first_shares(domain: Domain) -> list[Quota]:
+    """One share per room: all of its visits."""
+    return [((r, domain.visits),) for r in domain.room_ids]
+
+
+def generate(
+    domain: Domain,
+    price: Callable[[Iterable[Quota]], list],
+    *,
+    max_rounds: int = 40,
+    per_round: int = 60,
+    makespan_weight: float = 0.0,
+) -> tuple[list, dict]:
+    """Shares and Storm's options for them, by column generation; returns the options and stats.
+
+    ``price`` maps a batch of shares to their options (a list per share; run in parallel by the
+    caller). Options that break C2 on some run never enter the master.
+    """
+    seen: set[Quota] = set()
+    pool: list = []
+
+    def add(quotas: Iterable[Quota]) -> int:
+        fresh = [q for q in quotas if q not in seen]
+        seen.update(fresh)
+        found = [o for opts in price(fresh) for o in opts if vocab.at_most(o.energy_per_run, domain.energy_budget)]
+        pool.extend(found)
+        return len(found)
+
+    add(first_shares(domain))
+    rounds, m = 0, None
+    while rounds < max_rounds:
+        rounds += 1
+        m = master(domain, pool, makespan_weight)
+        in_use = [o for o, w in zip(pool, m.weights) if w > 1e-9]
+        ranked = sorted(pool, key=lambda o: reduced_cost(m, o))[: max(4, len(in_use))]
+        proposals = {q for o in {id(o): o for o in in_use + ranked}.values() for q in neighbours(domain, o.quota)}
+        # the visits' worth at the duals, less their cheapest cost: the likeliest to improve first
+        cheapest = min(mv.energy for mv in domain.moves)
+        worth = {q: sum((m.room_price[r] - cheapest) * v for r, v in q) for q in proposals - seen}
+        proposals = sorted(worth, key=lambda q: (-worth[q], q))[:per_round]
+        if not proposals:
+            break
+        before = len(pool)
+        add(proposals)
+        if not any(reduced_cost(m, o) < -1e-7 for o in pool[before:]):
+            break
+    stats = {
+        "rounds": rounds,
+        "shares_priced": len(seen),
+        "options": len(pool),
+        "lp_value": m.value if m else None,
+        "lp_uncovered": m.uncovered if m else None,
+    }
+    return pool, stats

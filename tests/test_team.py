@@ -1,0 +1,60 @@
+"""Teams at scale: the lower bound on the team from C2, the makespan objective of the
+assignment, and sub-models that pass through rooms their robot does not serve, all by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.domain import parse_domain
+from assured_marl.generator import generate_plant, team_bound
+from assured_marl.synthesis.composition import Option, assign, sub_domain
+
+from .conftest import example
+
+pytestmark = pytest.mark.guard
+
+
+def test_pass_through_by_hand():
+    # the triangle: 0-1 costs 1, 1-2 costs 2, 0-2 costs 4, no faults (see the YAML's comment)
+    d = example("two_robots_three_rooms")
+    alone = build_amdp(sub_domain(d, {0: 1}))
+    assert alone.check(vocab.reach(vocab.FINISHED, "max")) == 0.0  # room 0 only: it can never re-enter it
+    through = build_amdp(sub_domain(d, {0: 1}, through=True))
+    assert through.check(vocab.reach(vocab.FINISHED, "max")) == 1.0
+    assert through.check(vocab.total(vocab.ENERGY, "min")) == pytest.approx(2.0)  # 0 -> 1 -> 0, passing 1
+    assert build_amdp(sub_domain(d, {2: 1})).check(vocab.total(vocab.ENERGY, "min")) == pytest.approx(4.0)
+    assert build_amdp(sub_domain(d, {2: 1}, through=True)).check(vocab.total(vocab.ENERGY, "min")) == pytest.approx(
+        3.0
+    )  # 0 -> 1 -> 2 beats the direct hallway once room 1 may be crossed
+
+
+def _option(quota: dict, energy: float) -> Option:
+    return Option(tuple(sorted(quota.items())), 1.0, 0.0, energy, energy, {})
+
+
+def test_makespan_weight_moves_the_assignment_by_hand():
+    # one robot doing all three rooms for 5, or two robots for 3 + 3: total 5 against 6, largest 5 against 3
+    d = example("two_robots_three_rooms")
+    one = _option({0: 1, 1: 1, 2: 1}, 5.0)
+    pair = [_option({0: 1, 1: 1}, 3.0), _option({2: 1}, 3.0)]
+    for w, want in [(0.0, [one]), (1.0, pair), (0.5, pair), (0.2, [one])]:  # at 0.5: 5 against 0.5 x 6 + 0.5 x 3
+        assert sorted(assign(d, [one, *pair], makespan_weight=w), key=lambda o: o.quota) == sorted(
+            want, key=lambda o: o.quota
+        ), w
+    with pytest.raises(ValueError, match=r"makespan_weight: must be in \[0, 1\] \(got 1.5\)"):
+        assign(d, [one], makespan_weight=1.5)
+
+
+def test_team_bound_by_hand():
+    # a 12-room ring of radius 12: neighbours are 2 x 12 x sin(15 deg) = 6.21 m apart, and the
+    # generator writes each hallway's energy, 0.25 per metre, rounded to 1.552
+    d = parse_domain(generate_plant(4, 12, battery=28.0), "gen.yaml")
+    b = team_bound(d)
+    assert 24 * math.sin(math.pi / 12) == pytest.approx(6.21, abs=0.005)
+    assert b["cheapest_entry"] == 1.552
+    assert b["budget"] == pytest.approx(0.65 * 28.0)
+    assert b["max_visits_per_robot"] == 11  # floor(18.2 / 1.552)
+    assert b["total_visits"] == 36 and b["robots_needed"] == 4  # ceil(36 / 11)
