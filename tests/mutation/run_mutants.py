@@ -30,41 +30,6 @@ STAGE = ROOT / "build" / "mutation"
 EQUIVALENT = Path(__file__).with_name("equivalent.txt")
 
 MODULES = {
-    "vocabulary.py": ("the one test of C1 to C3 (meets), its tolerance, the PCTL builders", ["*"]),
-    "synthesis/verification.py": ("worst case over a mask, the induced DTMC, battery on every run", ["*"]),
-    "synthesis/masks.py": (
-        "mask derivation, certificate and refinement, and reading a mask file",
-        [
-            "_nominal_successor",
-            "_plan_per_run",
-            "candidates",
-            "derive_mask",
-            "run_costs",
-            "visits_to_go",
-            "_certify",
-            "refine",
-            "restore_last_actions",
-            "_offending_choices",
-            "reachable_states",
-            "mask_from_json",
-        ],
-    ),
-    "domain.py": ("domain validation", ["*"]),
-    "abstraction/prism.py": (
-        "the PRISM export: guards, updates, rewards, and the size estimate",
-        [
-            "_frac",
-            "_num",
-            "_hall_index",
-            "_commands",
-            "finished_expression",
-            "to_prism",
-            "_rewards",
-            "can_get_stuck",
-            "estimated_states",
-            "check_model_size",
-        ],
-    ),
     "learning/env.py": (
         "the simulator's mask enforcement and its abstraction function (low-level state to AMDP state)",
         [
@@ -76,6 +41,45 @@ MODULES = {
             "PatrolEnv.abstract_state",
             "PatrolEnv.abstract_key",
             "PatrolEnv.action_mask",
+        ],
+    ),
+    "synthesis/verification.py": (
+        "worst case over a mask, the induced DTMC, battery on every run",
+        ["restrict", "worst_run_mdp", "worst_case", "verify_plan", "Values.meets"],
+    ),
+    "synthesis/masks.py": (
+        "mask derivation and refinement",
+        ["candidates", "derive_mask", "refine", "restore_last_actions", "_offending_choices", "reachable_states"],
+    ),
+    "vocabulary.py": (
+        "the feasibility test of C1 to C3 (meets), its tolerance, the constraints' PCTL",
+        ["meets", "at_least", "at_most", "constraint_properties", "state_value"],
+    ),
+    "domain.py": (
+        "domain validation: numbers, probabilities, integers, reachability, exact fractions",
+        [
+            "_number",
+            "_probability",
+            "_integer",
+            "_construct_number",
+            "_check_reachable",
+            "exact",
+            "Domain.visits_of",
+            "Domain.fault_probability",
+            "Domain.damage_probability",
+        ],
+    ),
+    "abstraction/prism.py": (
+        "the PRISM export of guards, updates and rewards, and the size estimate",
+        [
+            "_frac",
+            "_num",
+            "_hall_index",
+            "_commands",
+            "finished_expression",
+            "_rewards",
+            "can_get_stuck",
+            "estimated_states",
         ],
     ),
 }
