@@ -25,10 +25,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $@
 
-test: $(STAMP) ## lint, check formatting, and run the test suite (notebooks included, with quick=True)
+test: $(STAMP) ## lint, check formatting, and run the fast tests (everything but the tests marked slow)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not slow"
+
+test-slow: $(STAMP) ## the slow tests: every notebook with quick=True, the scale path, sweeps on Dask
+	$(BIN)/python -m pytest -m slow
 
 figures: $(EXECUTED) ## run every notebook with the paper's parameters and write figures/
 

@@ -18,6 +18,18 @@ from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 EXAMPLES = DATA / "examples"
 
 
+HEAVY_FIXTURES = {"paper_amdp", "paper_stage2"}
+"""Fixtures that build the paper's joint model (seconds each time a test session starts)."""
+
+
+def pytest_collection_modifyitems(items):
+    """Mark the tests that build the paper's joint model ``paper_model``: ``make mutants`` runs
+    a fresh session per mutant and leaves them out (``-m "guard and not paper_model"``)."""
+    for item in items:
+        if HEAVY_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.paper_model)
+
+
 @pytest.fixture(scope="session")
 def paper_domain():
     return load_domain(PAPER_DOMAIN)

@@ -10,6 +10,8 @@ import papermill as pm
 import pytest
 from assured_marl.paths import NOTEBOOKS, ROOT
 
+pytestmark = pytest.mark.slow  # every notebook end to end: `make test-slow`
+
 NAMES = ["01_abstraction", "02_synthesis", "03_assured_learning", "04_explorer", "05_scaling"]
 
 

@@ -3,6 +3,7 @@ on a local pool and on a Dask LocalCluster."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -11,12 +12,17 @@ import time
 import pandas as pd
 import pytest
 from assured_marl.domain import load_domain, parse_domain
-from assured_marl.generator import generate_plant
+from assured_marl.generator import generate_plant, team_bound
 from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep
-from assured_marl.synthesis.composition import compose, reachable_through, verify_on_monolithic
+from assured_marl.synthesis.composition import check_composition_mask, compose, reachable_through, verify_on_monolithic
+from assured_marl.synthesis.pipeline import composition_limits
 
-from .conftest import run_cli
+from .conftest import TINY_LEARN, run_cli
+
+pytestmark = (
+    pytest.mark.slow
+)  # the compositional path on the paper's and the 4-robot plant, and sweeps on pools and Dask: `make test-slow`
 
 
 @pytest.mark.parametrize("share", [False, True])
@@ -175,3 +181,73 @@ def test_a_dask_cluster_without_workers_fails_instead_of_hanging(tmp_path, monke
         with pytest.raises(sweep.SweepError, match="every Dask worker is gone and 12 cell"):
             run_sweep(cfg, executor=client.get_executor())
         assert time.time() - t0 < 60
+
+
+# -------------------------------------------------------------------------------- teams at work
+
+
+@pytest.fixture(scope="module")
+def plant_12():
+    d = load_domain(DATA / "plant_12rooms_4robots.yaml")
+    return d, compose(d, workers=2, **composition_limits(d))
+
+
+def test_the_12_room_plant_needs_and_uses_its_whole_team(plant_12):
+    d, comp = plant_12
+    assert team_bound(d)["robots_needed"] == d.robots == 4  # C2 alone rules out 3 robots
+    assert comp.feasible and len(comp.parts) == 4
+    visits = {k: sum(p.option.visits(k) for p in comp.parts) for k in d.room_ids}
+    assert visits == {k: 3 for k in d.room_ids}  # the shares add up to every room's visits
+    rep = comp.report()
+    assert rep["working_robots"] == 4 and rep["guarantee"]["meets"] == {"C1": True, "C2": True, "C3": True}
+    for r in rep["robots"]:
+        assert r["energy_per_run"] <= d.energy_budget + 1e-9 and 0 < r["finished"] <= 1
+    assert rep["values"]["energy_max"] == max(rep["values"]["energy_per_robot"])
+    # the composed worst case, rechecked by Storm from the mask file alone, robot by robot
+    values, meets = check_composition_mask(d, comp.mask_json())
+    assert all(meets.values())
+    assert values["finished"] == pytest.approx(comp.worst["finished"], abs=1e-9)
+    assert values["risk"] == pytest.approx(comp.worst["risk"], abs=1e-9)
+
+
+def test_four_learners_on_the_12_room_plant_keep_c2(plant_12, tmp_path):
+    d, comp = plant_12
+    (tmp_path / "mask.json").write_text(json.dumps(comp.mask_json()))
+    out = tmp_path / "l.csv"
+    r = run_cli(
+        "learn",
+        DATA / "plant_12rooms_4robots.yaml",
+        "--mask",
+        tmp_path / "mask.json",
+        "-o",
+        out,
+        *TINY_LEARN,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    df = pd.read_csv(out)
+    con = df[df.condition == "constrained"]
+    assert len(con) == 6 and con.c2_ok.all()  # (b), C3 in expectation, is measured in notebook 05
+    assert {f"battery_robot_{i}" for i in range(1, 5)} <= set(df.columns)
+
+
+def test_a_dask_sweep_over_the_team_plant_matches_the_local_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+
+    def config(name):
+        p = tmp_path / f"{name}.yaml"
+        p.write_text(
+            f"output: {tmp_path / name}\ndomains: [{DATA / 'plant_12rooms_4robots.yaml'}]\nseeds: [0, 1]\nepisodes: 4\ngreedy_rollouts: 1\n"
+        )
+        return p
+
+    local = config("local")
+    assert run_sweep(local, workers=2)["failed"] == 0
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        assert run_sweep(config("dask"), executor=client.get_executor())["failed"] == 0
+    a, b = collect(local), collect(tmp_path / "dask.yaml")
+    assert len(a) == 2 * 2 * 4 and a[a.condition == "constrained"].c2_ok.all()
+    pd.testing.assert_frame_equal(a, b)

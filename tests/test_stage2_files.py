@@ -13,6 +13,8 @@ from assured_marl.synthesis.files import Stage2FileError, read_mask, read_stage2
 
 from .conftest import run_cli
 
+pytestmark = pytest.mark.slow  # the 4-robot compositional round trip: `make test-slow`
+
 
 def test_joint_result_round_trips(paper_stage2, tmp_path):
     report = paper_stage2.write(tmp_path / "s")

@@ -2,9 +2,11 @@
 
 mutmut 3 imports the mutated package from ``mutants/src``, so the package is staged under
 ``build/mutation/src/`` with the tests and the data they read, and mutmut runs there over the
-functions listed in :data:`MODULES`. Only the tests marked ``guard`` run (in-process and fast: a
-test that runs the command line in a subprocess would import the unmutated package), and the
-paper's mask is derived once, unmutated, as their input. The score per module is killed /
+functions listed in :data:`MODULES`. Only the tests marked ``guard`` run (in-process: a test
+that runs the command line in a subprocess would import the unmutated package), except those
+that build the paper's joint model (``paper_model``: seconds per mutant, since every mutant
+starts a fresh session); the paper's mask is derived once, unmutated, as the simulator tests'
+input. The score per module is killed /
 (mutants - equivalent), where the equivalent mutants are listed with a reason in
 ``equivalent.txt``; a timeout or a crash counts as killed.
 
@@ -134,12 +136,12 @@ def stage(modules: list[str]) -> Path:
     (STAGE / "pyproject.toml").write_text(
         "[tool.pytest.ini_options]\n"
         'testpaths = ["tests"]\n'
-        'markers = ["guard: fast in-process tests of the code the guarantees rest on", "slow: long runs"]\n'
+        'markers = ["guard: in-process tests of the code the guarantees rest on", "slow: long runs", "paper_model: builds the paper model"]\n'
         "\n[tool.mutmut]\n"
         'source_paths = ["src"]\n'
         f"only_mutate = [{only}]\n"
         'also_copy = ["data"]\n'
-        'pytest_add_cli_args_test_selection = ["-m", "guard", "-p", "no:cacheprovider", "tests"]\n'
+        'pytest_add_cli_args_test_selection = ["-m", "guard and not paper_model", "-p", "no:cacheprovider", "tests"]\n'
         'pytest_add_cli_args = ["-x", "-q", "-p", "no:randomly"]\n'
     )
     from assured_marl.abstraction.model import build_amdp

@@ -113,8 +113,11 @@ def neighbours(domain: Domain, quota: Quota) -> set[Quota]:
 
 
 def first_shares(domain: Domain) -> list[Quota]:
-    """One share per room: all of its visits."""
-    return [((r, domain.visits),) for r in domain.room_ids]
+    """One share per room (all of its visits), and one per pair of neighbouring rooms (all of
+    both rooms' visits, made by going back and forth: every move is a visit)."""
+    singles = [((r, domain.visits),) for r in domain.room_ids]
+    pairs = {tuple(sorted({(m.src, domain.visits), (m.dst, domain.visits)})) for m in domain.moves if m.src != m.dst}
+    return singles + sorted(pairs)
 
 
 def generate(
@@ -123,12 +126,15 @@ def generate(
     *,
     max_rounds: int = 40,
     per_round: int = 60,
+    patience: int = 3,
     makespan_weight: float = 0.0,
 ) -> tuple[list, dict]:
     """Shares and Storm's options for them, by column generation; returns the options and stats.
 
     ``price`` maps a batch of shares to their options (a list per share; run in parallel by the
-    caller). Options that break C2 on some run never enter the master.
+    caller). Options that break C2 on some run never enter the master. Each round prices the
+    ``per_round`` likeliest new shares next to those in use; the search stops after ``patience``
+    rounds in a row with no improving share, or after ``max_rounds``.
     """
     seen: set[Quota] = set()
     pool: list = []
@@ -141,8 +147,8 @@ def generate(
         return len(found)
 
     add(first_shares(domain))
-    rounds, m = 0, None
-    while rounds < max_rounds:
+    rounds, idle, m = 0, 0, None
+    while rounds < max_rounds and idle < patience:
         rounds += 1
         m = master(domain, pool, makespan_weight)
         in_use = [o for o, w in zip(pool, m.weights) if w > 1e-9]
@@ -156,8 +162,8 @@ def generate(
             break
         before = len(pool)
         add(proposals)
-        if not any(reduced_cost(m, o) < -1e-7 for o in pool[before:]):
-            break
+        # no improving share among the likeliest: price the next ones before giving up
+        idle = 0 if any(reduced_cost(m, o) < -1e-7 for o in pool[before:]) else idle + 1
     stats = {
         "rounds": rounds,
         "shares_priced": len(seen),
