@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from assured_marl.abstraction.model import CheckError, build_amdp
-from assured_marl.abstraction.prism import to_prism
+from assured_marl.abstraction.prism import _frac, _num, estimated_states, to_prism
 from assured_marl.paths import DATA
+from assured_marl.synthesis.composition import sub_domain
 from assured_marl.vocabulary import multi_objective_query
 from hypothesis import HealthCheck, given, settings
 
@@ -195,3 +198,50 @@ def test_counters_never_decrease_and_finished_means_all_visited(d):
     for s, t in zip(src, m.col):
         assert all(vals[t][k] >= vals[s][k] for k in rooms)
     assert a.model.nr_states == len(reachable_states(d))
+
+
+def _lines(text: str, src: int, dst: int) -> list[str]:
+    return [line for line in text.splitlines() if f"// {src} -> {dst} " in line]
+
+
+def test_every_exposure_row_is_a_command_out_of_the_reactor(paper_domain):
+    text = to_prism(paper_domain)
+    out = [line for line in text.splitlines() if "// 4 -> " in line and line.lstrip().startswith("[")]
+    # Table 1 (and the file's choice rows): 9 (entry, exit) pairs, for each of the 2 robots
+    assert len(out) == 2 * len([e for e in paper_domain.exposures if e.room == 4]) == 18
+
+
+def test_a_sub_model_keeps_its_robot_out_of_rooms_whose_share_it_made(paper_domain):
+    # robot serves all of room 4 and one visit of room 3 (another robot makes the other two)
+    text = to_prism(sub_domain(paper_domain, {3: 1, 4: 3}))
+    for src in (0, 1, 5):
+        assert _lines(text, src, 3) and all(" & v3<1 ->" in line for line in _lines(text, src, 3))
+    assert all(" & v3<1 ->" in line for line in _lines(text, 4, 3))  # leaving the reactor, too
+    assert all(" v4<" not in line for line in _lines(text, 3, 4) + _lines(text, 5, 4))  # the reactor stays open
+    assert not _lines(text, 0, 2) and not _lines(text, 4, 5)  # rooms 2 and 5 are not its
+    whole = to_prism(sub_domain(paper_domain, {3: 3, 4: 3}))
+    assert all(" & v3<3 ->" in line for line in _lines(whole, 0, 3))
+    assert all(" v3<" not in line for line in _lines(whole, 4, 3))  # room 3 is all its own: no share to spend
+    through = to_prism(sub_domain(paper_domain, {3: 1, 4: 3}, through=True))
+    assert all(" v3<" not in line for line in _lines(through, 4, 3) + _lines(through, 0, 3))
+    assert _lines(through, 0, 2) and _lines(through, 4, 5)  # it may cross rooms it does not serve
+
+
+def test_the_size_estimate_by_hand(paper_domain):
+    # 5 ordinary rooms and the reactor entered by A, B or D: 8 positions; 6 counters of 0..3
+    assert estimated_states(paper_domain) == 8**2 * 4**6 + 1
+    assert estimated_states(paper_domain.with_(robots=3)) == 8**3 * 4**6 + 1
+    assert estimated_states(sub_domain(paper_domain, {3: 1, 4: 3})) == 8 * 2 * 4 + 1
+    assert estimated_states(example("one_robot_two_rooms")) == 2 * 2 * 2 + 1  # 2 rooms, counters 0..1
+
+
+def test_numbers_are_written_as_prism_reads_them():
+    assert [_num(x) for x in (2.0, 10.0, 0.25, 1.5e-10, 2.5e20, 1e-05)] == [
+        "2",
+        "10",
+        "0.25",
+        "1.5e-10",
+        "2.5e+20",
+        "1e-05",
+    ]
+    assert [_frac(Fraction(p, q)) for p, q in ((3, 1), (1, 2), (0, 1), (2499, 2500))] == ["3", "1/2", "0", "2499/2500"]

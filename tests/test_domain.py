@@ -6,6 +6,7 @@ import math
 
 import pytest
 from assured_marl.domain import DomainError, load_domain
+from assured_marl.paths import PAPER_DOMAIN
 
 from .conftest import domain_from
 
@@ -174,3 +175,37 @@ def test_unknown_keys_and_string_booleans_are_errors(paper_raw, edit, message):
     with pytest.raises(DomainError) as ei:
         domain_from(paper_raw)
     assert str(ei.value).startswith(message)
+
+
+def _paper_with(tmp_path, old: str, new: str):
+    text = PAPER_DOMAIN.read_text()
+    assert old in text
+    p = tmp_path / "d.yaml"
+    p.write_text(text.replace(old, new))
+    line = text[: text.index(old)].count("\n") + 1
+    return p, line
+
+
+@pytest.mark.parametrize("zero", ["0e5", "0E5", "0.0e-3"])
+def test_a_zero_in_scientific_notation_is_zero(tmp_path, zero):
+    p, _ = _paper_with(tmp_path, "navigation_per_metre: 0.00005", f"navigation_per_metre: {zero}")
+    assert load_domain(p).navigation_fault_per_metre == 0.0
+
+
+def test_underscores_in_numbers_are_read_as_yaml_does(tmp_path):
+    p, _ = _paper_with(tmp_path, "  battery: 60.0", "  battery: 6_0.0")
+    assert load_domain(p).battery == 60.0
+
+
+@pytest.mark.parametrize("tiny", ["1e-400", "1E-400", "0." + "0" * 400 + "1"])
+def test_a_number_that_rounds_to_zero_is_refused_in_one_line(tmp_path, tiny):
+    p, line = _paper_with(tmp_path, "navigation_per_metre: 0.00005", f"navigation_per_metre: {tiny}")
+    with pytest.raises(DomainError) as err:
+        load_domain(p)
+    assert str(err.value) == f"{p}: line {line}: number rounds to 0 (got {tiny[:100]!r})"
+
+
+def test_a_room_outside_a_quota_needs_no_visits(paper_domain):
+    share = paper_domain.with_(quota=((1, 2), (3, 3)))
+    assert [share.visits_of(k) for k in paper_domain.room_ids] == [0, 2, 0, 3, 0, 0]
+    assert share.total_visits == 5 and paper_domain.visits_of(4) == 3

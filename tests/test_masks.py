@@ -7,7 +7,16 @@ import json
 import numpy as np
 import pytest
 from assured_marl.abstraction.model import build_amdp
-from assured_marl.synthesis.masks import Mask, MaskError, freedom, load_mask, mask_to_json, refine
+from assured_marl.synthesis.masks import (
+    Mask,
+    MaskError,
+    candidates,
+    freedom,
+    load_mask,
+    mask_to_json,
+    refine,
+    restore_last_actions,
+)
 from assured_marl.synthesis.pipeline import plan_choices, run_stage2
 from assured_marl.synthesis.verification import worst_case
 
@@ -139,3 +148,42 @@ def test_files_carry_prism_types():
     row = mask_to_json(a, st.mask)["states"][0]["state"]
     assert row["failed"] is False  # PRISM's bool, not 0
     assert all(type(v) is int for k, v in row.items() if k != "failed")
+
+
+def _choice(amdp, robot: int, src: int, dst: int) -> int:
+    """The first choice of ``robot`` moving ``src -> dst`` (in whichever state comes first)."""
+    return next(
+        c
+        for c, a in enumerate(amdp.actions.get(lab) for lab in amdp.choice_labels)
+        if a is not None and (a.robot, a.move.src, a.move.dst) == (robot, src, dst)
+    )
+
+
+def test_candidates_of_each_mode_by_hand():
+    # the triangle with 2 robots: a "plan" that takes robot 1's 0 -> 1 and robot 2's 0 -> 1 and
+    # 1 -> 0, each in one state only
+    a = build_amdp(example("two_robots_three_rooms"))
+    plan = np.array([_choice(a, 1, 0, 1), _choice(a, 2, 0, 1), _choice(a, 2, 1, 0)])
+    assert np.flatnonzero(candidates(a, "support", [plan])).tolist() == sorted(plan)
+    assert candidates(a, "certified", [plan]).all()
+    # partition: in every state, each robot's moves into the rooms it visits, along routes in use
+    part = candidates(a, "partition", [plan])
+    acts = [a.actions.get(lab) for lab in a.choice_labels]
+    kinds = {None if x is None else (x.robot, x.move.src, x.move.dst) for x, ok in zip(acts, part) if ok}
+    assert kinds == {None, (1, 0, 1), (2, 0, 1), (2, 1, 0)}  # not robot 1's 1 -> 0 (room 0 is robot 2's)
+    same = [c for c, x in enumerate(acts) if x and (x.robot, x.move.src, x.move.dst) in kinds]
+    assert len(same) > 3 and part[same].all()
+    with pytest.raises(MaskError, match=r"mode: must be one of support, partition, certified \(got 'nope'\)"):
+        candidates(a, "nope", [plan])
+
+
+def test_restore_gives_back_the_first_removed_choice_by_hand(junction):
+    groups = junction.row_groups
+    s = next(s for s in range(len(groups) - 1) if groups[s + 1] - groups[s] == 2)  # in room 1: leave by A or D
+    allowed = np.ones(junction.model.nr_choices, dtype=bool)
+    removed = np.zeros_like(allowed)
+    allowed[groups[s] : groups[s + 1]] = False
+    removed[groups[s] : groups[s + 1]] = True
+    restore_last_actions(junction, allowed, removed)
+    assert allowed[groups[s]] and not allowed[groups[s] + 1]  # one back, the first, and only there
+    assert removed.sum() == 1 and allowed.sum() == junction.model.nr_choices - 1

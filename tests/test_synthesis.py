@@ -11,7 +11,7 @@ from assured_marl.synthesis.column_generation import synthesise
 from assured_marl.synthesis.occupation import solve_deterministic_milp, solve_occupation_lp
 from assured_marl.synthesis.pipeline import run_stage2
 from assured_marl.synthesis.policy_files import PolicyError, load_policy, policy_to_json, verify_components
-from assured_marl.synthesis.verification import verify_randomised
+from assured_marl.synthesis.verification import Values, verify_randomised
 from hypothesis import HealthCheck, given, settings
 
 from .conftest import example, run_cli
@@ -206,3 +206,13 @@ def test_pareto_front_by_hand(hallways):
     assert table.feasible.tolist() == [False, True, True, True]
     assert table.energy.iloc[1:].tolist() == pytest.approx([4.0, 3.0, 2.0], abs=1e-9)
     assert results[2].verified.risk == pytest.approx(0.15, abs=1e-9)
+
+
+def test_values_read_c2_in_expectation_and_on_every_run(paper_domain):
+    b = paper_domain.energy_budget
+    ok = Values(finished=0.9, risk=0.1, energy=2 * b - 2, energy_per_robot=[b - 1, b - 1], energy_per_run=[b, b])
+    assert ok.meets(paper_domain) == {"C1": True, "C2_1": True, "C2_2": True, "C3": True}
+    one_run_over = Values(0.9, 0.1, 2 * b - 2, [b - 1, b - 1], [b, b + 1])
+    assert one_run_over.meets(paper_domain)["C2_2"] is False and one_run_over.meets(paper_domain)["C2_1"]
+    over_on_average = Values(0.9, 0.1, 2 * b, [b + 1, b - 1], [b, b])  # made up: each reading is checked
+    assert over_on_average.meets(paper_domain)["C2_1"] is False and over_on_average.meets(paper_domain)["C2_2"]

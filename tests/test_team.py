@@ -22,6 +22,7 @@ def test_pass_through_by_hand():
     d = example("two_robots_three_rooms")
     alone = build_amdp(sub_domain(d, {0: 1}))
     assert alone.check(vocab.reach(vocab.FINISHED, "max")) == 0.0  # room 0 only: it can never re-enter it
+    assert alone.check(vocab.total(vocab.FAIL, "min")) == 1.0  # so it is stuck, and stuck is a failure
     through = build_amdp(sub_domain(d, {0: 1}, through=True))
     assert through.check(vocab.reach(vocab.FINISHED, "max")) == 1.0
     assert through.check(vocab.total(vocab.ENERGY, "min")) == pytest.approx(2.0)  # 0 -> 1 -> 0, passing 1

@@ -80,7 +80,9 @@ def _frac(p: Fraction) -> str:
 
 
 def _num(x: float) -> str:
-    return repr(float(x)).rstrip("0").rstrip(".") if "." in repr(float(x)) else repr(float(x))
+    """A float as PRISM reads it: Python's shortest round-trip form, without a trailing ``.0``
+    (``2``, ``0.25``, ``1.5e-10``; stripping every trailing zero would turn ``1.5e-10`` into ``1.5e-1``)."""
+    return repr(float(x)).removesuffix(".0")
 
 
 def _hall_index(domain: Domain, via: str) -> int:

@@ -233,6 +233,11 @@ def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None)
 # ------------------------------------------------------------------------------------ assignment
 
 
+def _log(p: float) -> float:
+    """``log p``, with ``log 0 = -inf`` (a bound C1 = 0 asks nothing)."""
+    return math.log(p) if p > 0 else -np.inf
+
+
 def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
     """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
 
@@ -255,7 +260,7 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
         (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
         (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
         (np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
-        (np.array([[math.log(o.finished) for o in ok]]), math.log(c.c1_finished), np.inf),  # P multiplies
+        (np.array([[math.log(o.finished) for o in ok]]), _log(c.c1_finished), np.inf),  # P multiplies
     ]
     # the last variable is M, the largest chosen energy: energy_o z_o - M <= 0
     cons = [LinearConstraint(np.hstack([a, np.zeros((a.shape[0], 1))]), lo, hi) for a, lo, hi in rows]

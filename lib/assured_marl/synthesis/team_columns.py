@@ -62,7 +62,7 @@ def master(domain: Domain, options: list, makespan_weight: float = 0.0) -> Maste
             np.concatenate([[-math.log(o.finished) for o in options], np.zeros(k)]),  # P multiplies to C1
         ]
     )
-    b_ub = [domain.robots, c.c3_risk, -math.log(c.c1_finished)]
+    b_ub = [domain.robots, c.c3_risk, -math.log(c.c1_finished) if c.c1_finished > 0 else UNCOVERED]
     res = linprog(
         cost,
         A_ub=a_ub,
