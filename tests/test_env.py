@@ -3,15 +3,19 @@ abstraction function against the AMDP."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from assured_marl.learning.analysis import clopper_pearson
-from assured_marl.learning.env import draw_move, make_env
+from assured_marl.learning.env import RewardConfig, draw_move, make_env
 from assured_marl.paths import PAPER_DOMAIN
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from scipy.stats import norm
+
+from .conftest import example
 
 pytestmark = pytest.mark.guard  # in-process: `make mutants` runs these
 
@@ -85,7 +89,6 @@ def test_abstract_states_are_states_of_the_amdp(paper_amdp, paper_mask_json):
 
 
 def test_an_empty_battery_stops_only_its_robot():
-    from .conftest import example
 
     # no noise: 20 s a move, battery use equal to the AMDP's. Robot 1 goes 0 -> 1 by B (2) and
     # back by A (1): 3 > 2.5, so it stops short of room 0 and is out; robot 2 goes by A both
@@ -134,3 +137,43 @@ def test_every_committed_move_is_one_the_mask_allows(paper_mask_json, paper_doma
                 if env.dest[i] != dest[i]:  # robot i committed a move this step
                     assert allowed[i] is not None and actions[a] in allowed[i]
                     assert env.moves[actions[a] - 1].dst == env.dest[i]
+
+
+def test_step_rewards_faults_and_the_time_limit_by_hand():
+    # q_two_routes (see its YAML): 0 -> 1 via A takes 20 s and is rewarded 1.25
+    d = example("q_two_routes")
+    env = make_env(d)
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step({"robot_1": 1})
+    assert r == {"robot_1": 1.25} and not term["robot_1"] and not trunc["robot_1"]
+    assert info["robot_1"]["time"] == 20.0 and info["robot_1"]["failure"] is None and env.decisions == 1
+    # a 10 m move with a fault rate of 0.1 per metre always fails: the penalty alone, and the episode ends
+    env = make_env(d.with_(navigation_fault_per_metre=0.1))
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step({"robot_1": 1})
+    assert r == {"robot_1": RewardConfig().failure_penalty} == {"robot_1": -10.0}
+    assert term["robot_1"] and not trunc["robot_1"] and info["robot_1"]["failure"] == "fault" and env.agents == []
+    with pytest.raises(RuntimeError, match=r"^step\(\) called on a finished episode; call reset\(\)$"):
+        env.step({"robot_1": 1})
+    # past the time limit the episode is truncated, not failed: the move's reward, no penalty
+    env = make_env(d.with_(simulator=dataclasses.replace(d.simulator, time_limit=5.0)))
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step({"robot_1": 1})
+    assert r == {"robot_1": 1.25} and trunc["robot_1"] and not term["robot_1"] and info["robot_1"]["failure"] == "time"
+
+
+def test_an_action_from_a_robot_that_is_not_deciding_is_flagged_and_ignored():
+    env = make_env(example("two_robots_three_rooms"))
+    obs, infos = env.reset(seed=0)
+    decider = next(a for a in env.possible_agents if infos[a]["deciding"])
+    other = next(a for a in env.possible_agents if a != decider)
+    allowed = int(np.flatnonzero(obs[decider]["action_mask"])[0])
+    _, _, _, _, infos = env.step({decider: allowed, other: 0})
+    assert not infos[decider]["illegal_action"]
+    before = env.abstract_state()
+    deciding = [a for a in env.possible_agents if infos[a]["deciding"]]
+    idle = next(a for a in env.possible_agents if a not in deciding)
+    _, _, _, _, infos = env.step({deciding[0]: 0, idle: 1})  # the decider waits; the other's move is not made
+    assert all(infos[a]["illegal_action"] for a in env.possible_agents)
+    room = f"r{env.possible_agents.index(idle) + 1}"
+    assert env.decisions == 2 and env.abstract_state()[room] == before[room]

@@ -143,6 +143,8 @@ def stage(modules: list[str]) -> Path:
         'also_copy = ["data"]\n'
         'pytest_add_cli_args_test_selection = ["-m", "guard and not paper_model", "-p", "no:cacheprovider", "tests"]\n'
         'pytest_add_cli_args = ["-x", "-q", "-p", "no:randomly"]\n'
+        # a mutant that loops for ever is a kill; 2x its tests' time (not mutmut's 15x) finds it sooner
+        "timeout_multiplier = 2.0\n"
     )
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.domain import load_domain
@@ -165,14 +167,16 @@ def score(m: str, globs: list[str], equivalent: dict[str, str]) -> dict:
     codes = {k: v for k, v in codes.items() if any(fnmatch.fnmatchcase(k, g) for g in globs)}
     eq = [k for k in codes if k in equivalent]
     killed = [k for k, v in codes.items() if v in KILLED and k not in equivalent]
-    survived = sorted(k for k, v in codes.items() if v not in KILLED and k not in equivalent)
-    counted = len(codes) - len(eq)
+    not_run = [k for k, v in codes.items() if v in NOT_RUN and k not in equivalent]
+    survived = sorted(k for k, v in codes.items() if v not in KILLED | NOT_RUN and k not in equivalent)
+    counted = len(killed) + len(survived)
     return {
         "module": m,
         "mutants": len(codes),
         "equivalent": len(eq),
         "killed": len(killed),
         "survived": survived,
+        "not_run": len(not_run),
         "score": len(killed) / counted if counted else float("nan"),
     }
 
@@ -182,6 +186,11 @@ def main() -> int:
     p.add_argument("--max-children", type=int, default=2)
     p.add_argument("--module", action="append", choices=sorted(MODULES), help="only these (default: all)")
     p.add_argument("--show-survivors", action="store_true")
+    p.add_argument(
+        "--mutants-from",
+        type=Path,
+        help="run only the mutants named in this file (one per line), e.g. last run's survivors",
+    )
     args = p.parse_args()
     modules = args.module or list(MODULES)
     equivalent = equivalent_mutants()
@@ -191,7 +200,8 @@ def main() -> int:
     mutmut = [sys.executable, "-m", "mutmut", "run", "--max-children", str(args.max_children)]
     env = {**os.environ, "ASSURED_MARL_TEST_PAPER_MASK": str(where / "paper_mask.json")}
     run = subprocess.run(
-        mutmut + [g for m in modules for g in globs[m]],
+        mutmut
+        + (args.mutants_from.read_text().split() if args.mutants_from else [g for m in modules for g in globs[m]]),
         cwd=where,
         env=env,
         stdout=subprocess.DEVNULL,
