@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import pytest
-from assured_marl.domain import DomainError, load_domain
+from assured_marl.domain import DomainError, exact, load_domain
 from assured_marl.paths import PAPER_DOMAIN
 
 from .conftest import domain_from
@@ -209,3 +210,39 @@ def test_a_room_outside_a_quota_needs_no_visits(paper_domain):
     share = paper_domain.with_(quota=((1, 2), (3, 3)))
     assert [share.visits_of(k) for k in paper_domain.room_ids] == [0, 2, 0, 3, 0, 0]
     assert share.total_visits == 5 and paper_domain.visits_of(4) == 3
+
+
+@pytest.mark.parametrize(
+    "section,key,value,message",
+    [
+        ("robots", "battery", "full", "t.yaml: robots.battery: expected a number (got 'full')"),
+        ("robots", "battery", True, "t.yaml: robots.battery: expected a number (got True)"),
+        ("faults", "damage_per_risk", -0.5, "t.yaml: faults.damage_per_risk: must be >= 0 (got -0.5)"),
+        ("robots", "count", 2.0, "t.yaml: robots.count: expected an integer (got 2.0)"),
+        ("robots", "count", False, "t.yaml: robots.count: expected an integer (got False)"),
+        (
+            "constraints",
+            "c1_finished",
+            1.5,
+            "t.yaml: constraints.c1_finished: must be a probability in [0, 1] (got 1.5)",
+        ),
+    ],
+)
+def test_bad_values_are_refused_with_the_exact_message(paper_raw, section, key, value, message):
+    paper_raw[section][key] = value
+    with pytest.raises(DomainError) as err:
+        domain_from(paper_raw)
+    assert str(err.value) == message
+
+
+def test_probabilities_of_exactly_0_and_1_are_accepted(paper_raw):
+    paper_raw["constraints"].update(c1_finished=1.0, c3_risk=0.0)
+    d = domain_from(paper_raw)
+    assert (d.constraints.c1_finished, d.constraints.c3_risk) == (1.0, 0.0)
+
+
+def test_fault_probabilities_are_exact_by_hand(paper_domain):
+    # 0.00005 per metre: the 8 m hallway F fails with probability 8 / 20000 = 1/2500, exactly
+    move = next(m for m in paper_domain.moves if m.stem == "0_3")
+    assert paper_domain.fault_probability(move) == Fraction(1, 2500)
+    assert exact(0.1) == Fraction(1, 10) and exact(1 / 3) == Fraction(1, 3) and exact(2.5) == Fraction(5, 2)

@@ -11,6 +11,7 @@ from assured_marl.synthesis.masks import (
     Mask,
     MaskError,
     candidates,
+    derive_mask,
     freedom,
     load_mask,
     mask_to_json,
@@ -187,3 +188,16 @@ def test_restore_gives_back_the_first_removed_choice_by_hand(junction):
     restore_last_actions(junction, allowed, removed)
     assert allowed[groups[s]] and not allowed[groups[s] + 1]  # one back, the first, and only there
     assert removed.sum() == 1 and allowed.sum() == junction.model.nr_choices - 1
+
+
+def test_a_derived_mask_keeps_its_plan_and_records_its_mode_freedom_and_timings():
+    a = build_amdp(example("two_hallways"))
+    st = run_stage2(a, compare_with_storm=False)
+    plan = plan_choices(st.synthesis.deterministic.probs)
+    tight = a.domain.with_constraints(c3=st.synthesis.deterministic.values.risk)  # no slack on C3 at all
+    for mode in ("support", "partition", "certified"):
+        mask = derive_mask(a, plan, mode, domain=tight)
+        assert mask.mode == mode and mask.allowed[plan].all()  # the plan itself is never refined away
+        assert mask.worst.risk <= tight.constraints.c3_risk + 1e-9 and all(mask.worst.meets(tight).values())
+        assert mask.freedom == freedom(a, mask.allowed)
+        assert {"certificate", "freedom"} <= set(mask.timings) and all(0 <= t < 60 for t in mask.timings.values())
