@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from assured_marl.abstraction.model import CheckError, build_amdp
 from assured_marl.abstraction.prism import _frac, _num, estimated_states, to_prism
+from assured_marl.domain import load_domain
 from assured_marl.paths import DATA
 from assured_marl.synthesis.composition import sub_domain
 from assured_marl.vocabulary import multi_objective_query
@@ -209,6 +210,14 @@ def test_every_exposure_row_is_a_command_out_of_the_reactor(paper_domain):
     out = [line for line in text.splitlines() if "// 4 -> " in line and line.lstrip().startswith("[")]
     # Table 1 (and the file's choice rows): 9 (entry, exit) pairs, for each of the 2 robots
     assert len(out) == 2 * len([e for e in paper_domain.exposures if e.room == 4]) == 18
+    # two reactors, each with hallways of its own: every row of each is written, none skipped
+    ten = load_domain(DATA / "plant_10rooms.yaml")
+    lines = to_prism(ten).splitlines()
+    for k in ten.radioactive:
+        rows = [e for e in ten.exposures if e.room == k]
+        assert (
+            len([x for x in lines if f"// {k} -> " in x and x.lstrip().startswith("[")]) == ten.robots * len(rows) > 0
+        )
 
 
 def test_a_sub_model_keeps_its_robot_out_of_rooms_whose_share_it_made(paper_domain):
