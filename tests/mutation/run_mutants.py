@@ -222,11 +222,11 @@ def main() -> int:
             for name in r["survived"]:
                 print(f"    survived: {name}")
     write_text(where / "scores.json", json.dumps({"seconds": seconds, "modules": rows}, indent=1))
-    total = sum(r["mutants"] - r["equivalent"] for r in rows)
     killed = sum(r["killed"] for r in rows)
-    print(
-        f"{'all':28s} {sum(r['mutants'] for r in rows):8d} {sum(r['equivalent'] for r in rows):7d} {killed:7d} {total - killed:9d} {killed / max(total, 1):7.1%}"
-    )
+    survived = sum(len(r["survived"]) for r in rows)
+    mutants, eq = sum(r["mutants"] for r in rows), sum(r["equivalent"] for r in rows)
+    score = killed / max(1, killed + survived)
+    print(f"{'all':28s} {mutants:8d} {eq:7d} {killed:7d} {survived:9d} {score:7.1%}")
     return 0
 
 
