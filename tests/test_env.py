@@ -177,3 +177,20 @@ def test_an_action_from_a_robot_that_is_not_deciding_is_flagged_and_ignored():
     assert all(infos[a]["illegal_action"] for a in env.possible_agents)
     room = f"r{env.possible_agents.index(idle) + 1}"
     assert env.decisions == 2 and env.abstract_state()[room] == before[room]
+
+
+def test_the_deciding_robot_is_offered_exactly_its_mask_row(paper_domain, paper_mask_json):
+    env = make_env(paper_domain, mask=paper_mask_json)
+    stems = {i + 1: m.stem for i, m in enumerate(env.moves)}
+    rows = {tuple(sorted(r["state"].items())): set(r["allowed"]) for r in paper_mask_json["states"]}
+    obs, infos = env.reset(seed=0)
+    for _ in range(5):  # the first decisions of an episode
+        a = next(a for a in env.possible_agents if infos[a]["deciding"])
+        i = env.possible_agents.index(a) + 1
+        state = tuple(sorted(infos[a]["abstract_state"].items()))
+        want = {lab for lab in rows[state] if lab.endswith(f"_{i}")}
+        offered = {f"visit{stems[k]}_{i}" for k in np.flatnonzero(obs[a]["action_mask"]) if k > 0}
+        assert offered == want and offered  # its own row: every label, no other robot's, never empty
+        obs, _, _, _, infos = env.step({a: int(np.flatnonzero(obs[a]["action_mask"])[-1])})
+        if not env.agents:
+            break
