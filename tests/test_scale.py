@@ -180,7 +180,9 @@ def test_a_dask_cluster_without_workers_fails_instead_of_hanging(tmp_path, monke
         t0 = time.time()
         with pytest.raises(sweep.SweepError, match="every Dask worker is gone and 12 cell"):
             run_sweep(cfg, executor=client.get_executor())
-        assert time.time() - t0 < 300  # fails instead of hanging: stage 2 on the submitter plus WORKERLESS_SECONDS, with room for a loaded machine
+        assert (
+            time.time() - t0 < 300
+        )  # fails instead of hanging: stage 2 on the submitter plus WORKERLESS_SECONDS, with room for a loaded machine
 
 
 # -------------------------------------------------------------------------------- teams at work
