@@ -194,3 +194,75 @@ def test_the_deciding_robot_is_offered_exactly_its_mask_row(paper_domain, paper_
         obs, _, _, _, infos = env.step({a: int(np.flatnonzero(obs[a]["action_mask"])[-1])})
         if not env.agents:
             break
+
+
+def _composition_mask(robots: list[tuple[dict[int, int], list[tuple[dict, list[str]]]]]) -> dict:
+    """A compositional mask by hand: per robot, its quota and its rows (sub-model state, labels)."""
+    return {
+        "domain": "two_robots_three_rooms",
+        "mode": "composition",
+        "robots": [
+            {
+                "robot": i,
+                "rooms": sorted(quota),
+                "quota": {str(r): q for r, q in quota.items()},
+                "states": [{"state": {"failed": False, **s}, "allowed": labels} for s, labels in rows],
+            }
+            for i, (quota, rows) in enumerate(robots, start=1)
+        ],
+    }
+
+
+# robot 1 serves room 1 (0 -> 1); robot 2 serves rooms 2 and 0 (0 -> 2 -> 0): each row is one move
+SPLIT = [
+    ({1: 1}, [({"r1": 0, "v1": 0}, ["visit0_1_1"])]),
+    ({0: 1, 2: 1}, [({"r1": 0, "v0": 0, "v2": 0}, ["visit0_2_1"]), ({"r1": 2, "v0": 0, "v2": 1}, ["visit2_0_1"])]),
+]
+# robot 1 serves every room (0 -> 1 -> 2 -> 0); robot 2 serves none and must never move
+ALONE = [
+    (
+        {0: 1, 1: 1, 2: 1},
+        [
+            ({"r1": 0, "v0": 0, "v1": 0, "v2": 0}, ["visit0_1_1"]),
+            ({"r1": 1, "v0": 0, "v1": 1, "v2": 0}, ["visit1_2_1"]),
+            ({"r1": 2, "v0": 0, "v1": 1, "v2": 1}, ["visit2_0_1"]),
+        ],
+    ),
+    ({}, []),
+]
+
+
+@pytest.mark.parametrize(
+    "robots, paths",
+    [
+        (SPLIT, {"robot_1": ["0_1"], "robot_2": ["0_2", "2_0"]}),
+        (ALONE, {"robot_1": ["0_1", "1_2", "2_0"], "robot_2": []}),
+    ],
+    ids=["split", "one robot alone"],
+)
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_a_compositional_mask_is_enforced_robot_by_robot(robots, paths, seed):
+    """Under a per-robot mask an agent sending any action moves each robot along its own mask's
+    rows only: one move per row, none once its own rooms are done, none at all for an idle robot;
+    and the deciding robot is offered exactly its row."""
+    env = make_env(example("two_robots_three_rooms"), mask=_composition_mask(robots))
+    stems = {i + 1: m.stem for i, m in enumerate(env.moves)}
+    rng = np.random.default_rng(seed)
+    obs, infos = env.reset(seed=seed)
+    made = {a: [] for a in env.possible_agents}
+    while env.agents:
+        for a in env.possible_agents:
+            offered = [stems[k] for k in np.flatnonzero(obs[a]["action_mask"]) if k > 0]
+            if infos[a]["deciding"]:
+                assert offered == [paths[a][len(made[a])]]  # its next row, and nothing else
+            else:
+                assert offered == []
+        actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}
+        committed = [sum(v.values()) for v in env.own_visits]
+        obs, _, _, _, infos = env.step(actions)
+        for i, a in enumerate(env.possible_agents):
+            if sum(env.own_visits[i].values()) != committed[i]:  # robot i committed a move this step
+                made[a].append(stems[actions[a]])
+    assert made == paths
+    assert env.success and env.failure is None
