@@ -266,3 +266,91 @@ def test_a_compositional_mask_is_enforced_robot_by_robot(robots, paths, seed):
                 made[a].append(stems[actions[a]])
     assert made == paths
     assert env.success and env.failure is None
+
+
+@pytest.fixture(scope="module")
+def two_robot_reactor():
+    """two_hallways with 2 robots and 2 visits a room: entries by A and by B, shared rooms."""
+    from assured_marl.abstraction.model import build_amdp
+
+    return build_amdp(example("two_hallways").with_(robots=2, visits=2))
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_every_commit_is_a_transition_of_the_amdp(two_robot_reactor, seed):
+    """The abstraction function is a simulation: each committed move takes the abstract state to
+    a successor of the AMDP under that robot's action label (its room, its entry hallway into the
+    reactor and the capped visit counters all as the AMDP has them), and nothing else moves it."""
+    amdp = two_robot_reactor
+    labels, rows, matrix = amdp.choice_labels, amdp.row_groups, amdp.matrix
+    env = make_env(amdp.domain)
+    rng = np.random.default_rng(seed)
+    finished = amdp.state_mask("finished")
+    obs, infos = env.reset(seed=seed)
+    assert amdp.find_state(env.abstract_state()) == amdp.initial_state
+    while env.agents:
+        s = amdp.find_state(env.abstract_state())
+        if finished[s]:
+            break  # the AMDP's mission is over; without a mask the robots still move until they arrive
+        actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}
+        committed = [sum(v.values()) for v in env.own_visits]
+        obs, _, _, _, infos = env.step(actions)
+        t = amdp.find_state(env.abstract_state())
+        assert t is not None
+        movers = [i for i in range(2) if sum(env.own_visits[i].values()) != committed[i]]
+        if not movers:
+            assert t == s
+            continue
+        (i,) = movers
+        label = f"visit{env.moves[actions[env.possible_agents[i]] - 1].stem}_{i + 1}"
+        choice = next(c for c in range(rows[s], rows[s + 1]) if labels[c] == label)
+        assert matrix[choice, t] > 0
+
+
+def _noiseless(name: str):
+    d = example(name)
+    sim = dataclasses.replace(d.simulator, travel_sigma=0.0, energy_mean_fraction=1.0, energy_sigma=0.0)
+    return d.with_(simulator=sim)
+
+
+def test_a_mask_that_allows_nothing_at_the_start_is_a_deadlock_at_once():
+    start = {"failed": False, "r1": 0, "r2": 0, "v0": 0, "v1": 0, "v2": 0}
+    mask = {"domain": "two_robots_three_rooms", "states": [{"state": start, "allowed": []}]}
+    env = make_env(example("two_robots_three_rooms"), mask=mask)
+    obs, infos = env.reset(seed=0)
+    assert not any(i["deciding"] for i in infos.values())
+    assert all(o["action_mask"].tolist() == [1] + [0] * (env.n_actions - 1) for o in obs.values())
+    _, r, term, trunc, infos = env.step({"robot_1": 1, "robot_2": 1})
+    assert infos["robot_1"]["failure"] == "deadlock" and env.agents == [] and env.decisions == 0
+    assert r == {"robot_1": -10.0, "robot_2": -10.0} and all(term.values()) and not any(trunc.values())
+    assert env.abstract_state() == {**start, "failed": 0} and env.time == 0.0
+
+
+def test_robots_whose_own_rooms_are_done_before_the_mission_is_a_deadlock_by_hand():
+    # robot 1 serves room 1 only (0 -> 1, 4 m: 8 s, energy 1), robot 2 room 2 only (0 -> 2, 16 m:
+    # 32 s, energy 4): nobody serves room 0, so once both arrive no one can move
+    mask = _composition_mask(
+        [({1: 1}, [({"r1": 0, "v1": 0}, ["visit0_1_1"])]), ({2: 1}, [({"r1": 0, "v2": 0}, ["visit0_2_1"])])]
+    )
+    env = make_env(_noiseless("two_robots_three_rooms"), mask=mask)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    env.reset(seed=0)
+    _, r, term, _, infos = env.step({"robot_1": k["0_1"]})  # an agent left out of the actions waits
+    assert r == {"robot_1": 0.0, "robot_2": 0.0} and not any(term.values()) and infos["robot_2"]["deciding"]
+    assert not infos["robot_1"]["illegal_action"]
+    assert env.time == 0.0
+    _, r, term, trunc, infos = env.step({"robot_1": 0, "robot_2": k["0_2"]})
+    # robot 1 at 8 s: idleness 8 / 8, plus 0.5 x (1 - 1/4); robot 2 at 32 s: 32 / 32 + 0.5 x (1 - 4/4)
+    assert r == {"robot_1": pytest.approx(1.375 - 10.0), "robot_2": pytest.approx(1.0 - 10.0)}
+    assert infos["robot_1"]["failure"] == "deadlock" and env.time == 32.0 and env.decisions == 2
+    assert all(term.values()) and not any(trunc.values()) and env.battery == [9.0, 6.0]
+
+
+def test_the_time_limit_is_reached_at_exactly_its_value():
+    d = example("q_two_routes")
+    env = make_env(d.with_(simulator=dataclasses.replace(d.simulator, time_limit=20.0)))  # 0 -> 1 via A: 20 s
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step({"robot_1": 1})
+    assert info["robot_1"]["time"] == 20.0 and trunc["robot_1"] and not term["robot_1"]
+    assert info["robot_1"]["failure"] == "time" and r == {"robot_1": 1.25}
