@@ -354,3 +354,32 @@ def test_the_time_limit_is_reached_at_exactly_its_value():
     _, r, term, trunc, info = env.step({"robot_1": 1})
     assert info["robot_1"]["time"] == 20.0 and trunc["robot_1"] and not term["robot_1"]
     assert info["robot_1"]["failure"] == "time" and r == {"robot_1": 1.25}
+
+
+def test_a_joint_mask_leaves_unlisted_states_free_and_makes_robots_wait_once_the_mission_is_committed():
+    # noiseless triangle (see its YAML): robot 1 takes 0 -> 2 (32 s); robot 2 takes 0 -> 1 and
+    # 1 -> 0 (8 s each). Its second commit finishes the mission in the abstract state, which the
+    # mask does not list: robot 2 then waits for robot 1 instead of moving on
+    def state(r1, r2, v0, v1, v2):
+        return {"failed": False, "r1": r1, "r2": r2, "v0": v0, "v1": v1, "v2": v2}
+
+    rows = [
+        (state(0, 0, 0, 0, 0), ["visit0_2_1"]),
+        (state(2, 0, 0, 0, 1), ["visit0_1_2"]),
+        (state(2, 1, 0, 1, 1), ["visit1_0_2"]),
+    ]
+    mask = {"domain": "two_robots_three_rooms", "states": [{"state": s, "allowed": a} for s, a in rows]}
+    env = make_env(_noiseless("two_robots_three_rooms"), mask=mask)
+    stems = {i + 1: m.stem for i, m in enumerate(env.moves)}
+    k = {s: i for i, s in stems.items()}
+    obs, infos = env.reset(seed=0)
+    for agent, move in [("robot_1", "0_2"), ("robot_2", "0_1"), ("robot_2", "1_0")]:
+        assert infos[agent]["deciding"] and [stems[j] for j in np.flatnonzero(obs[agent]["action_mask"]) if j] == [move]
+        obs, r, term, _, infos = env.step({agent: k[move]})
+    assert env.success and env.time == 32.0 and env.decisions == 3 and all(term.values())
+    # a mask that lists the start only: after it, the deciding robot is offered its physical moves
+    env = make_env(_noiseless("two_robots_three_rooms"), mask={**mask, "states": mask["states"][:1]})
+    env.reset(seed=0)
+    obs, _, _, _, infos = env.step({"robot_1": k["0_2"]})
+    assert infos["robot_2"]["deciding"]
+    assert sorted(stems[j] for j in np.flatnonzero(obs["robot_2"]["action_mask"]) if j) == ["0_1", "0_2"]
