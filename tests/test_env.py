@@ -383,3 +383,29 @@ def test_a_joint_mask_leaves_unlisted_states_free_and_makes_robots_wait_once_the
     obs, _, _, _, infos = env.step({"robot_1": k["0_2"]})
     assert infos["robot_2"]["deciding"]
     assert sorted(stems[j] for j in np.flatnonzero(obs["robot_2"]["action_mask"]) if j) == ["0_1", "0_2"]
+
+
+def test_a_joint_mask_of_a_domain_where_nothing_fails_is_read_without_its_failed_variable():
+    """Storm drops ``failed`` where no move can fail (the triangle has no faults and no reactor),
+    so stage 2's mask has no such variable; the simulator reads it and enforces it."""
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.synthesis.masks import mask_to_json
+    from assured_marl.synthesis.pipeline import run_stage2
+
+    amdp = build_amdp(example("two_robots_three_rooms"))
+    data = mask_to_json(amdp, run_stage2(amdp, compare_with_storm=False).mask)
+    assert all("failed" not in row["state"] for row in data["states"])
+    rows = {tuple(sorted({"failed": False, **r["state"]}.items())): set(r["allowed"]) for r in data["states"]}
+    env = make_env(amdp.domain, mask=data)
+    stems = {i + 1: m.stem for i, m in enumerate(env.moves)}
+    rng = np.random.default_rng(5)
+    for ep in range(5):
+        obs, infos = env.reset(seed=ep)
+        while env.agents:
+            a = next(a for a in env.possible_agents if infos[a]["deciding"])
+            i = env.possible_agents.index(a) + 1
+            state = tuple(sorted({**infos[a]["abstract_state"], "failed": False}.items()))
+            offered = {f"visit{stems[k]}_{i}" for k in np.flatnonzero(obs[a]["action_mask"]) if k}
+            assert offered == {lab for lab in rows[state] if lab.endswith(f"_{i}")} and offered
+            obs, _, _, _, infos = env.step({a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"])))})
+        assert env.success

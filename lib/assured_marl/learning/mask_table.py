@@ -44,7 +44,9 @@ class MaskTable:
             return
         for j, row in enumerate(data.get("states", [])):
             try:
-                key = tuple(vocab.state_value(v, row["state"][v]) for v in self.order)
+                # Storm drops a variable that never changes: ``failed``, where no move can fail
+                state = {vocab.FAILED: False, **row["state"]}
+                key = tuple(vocab.state_value(v, state[v]) for v in self.order)
             except KeyError as exc:
                 raise ValueError(f"{source}: states[{j}].state: missing variable {exc.args[0]!r}") from None
             except ValueError as exc:
