@@ -10,7 +10,7 @@ from assured_marl.abstraction.model import CheckError, build_amdp
 from assured_marl.abstraction.prism import _frac, _num, estimated_states, to_prism
 from assured_marl.domain import load_domain
 from assured_marl.paths import DATA
-from assured_marl.synthesis.composition import sub_domain
+from assured_marl.synthesis.composition import corridor, sub_domain
 from assured_marl.vocabulary import multi_objective_query
 from hypothesis import HealthCheck, given, settings
 
@@ -233,7 +233,25 @@ def test_a_sub_model_keeps_its_robot_out_of_rooms_whose_share_it_made(paper_doma
     assert all(" v3<" not in line for line in _lines(whole, 4, 3))  # room 3 is all its own: no share to spend
     through = to_prism(sub_domain(paper_domain, {3: 1, 4: 3}, through=True))
     assert all(" v3<" not in line for line in _lines(through, 4, 3) + _lines(through, 0, 3))
-    assert _lines(through, 0, 2) and _lines(through, 4, 5)  # it may cross rooms it does not serve
+    # it may cross the rooms of its corridor (room 5, next to 3 and 4, and room 1, next to 3), but
+    # not room 2: next to neither and on no cheapest path between 0, 3 and 4
+    assert _lines(through, 4, 5) and _lines(through, 0, 1) and not _lines(through, 0, 2)
+
+
+@pytest.mark.parametrize(
+    "served, rooms",
+    [
+        ({3, 4}, {0, 1, 3, 4, 5}),
+        # 0 -> 3 -> 4 -> 5 costs 2 + 1 + 1.75, round the reactor 0 -> 3 -> 5 costs 2 + 6: both in
+        ({5}, {0, 3, 4, 5}),
+        ({2}, {0, 1, 2}),  # 0 -> 2 directly; 0 and 1 are its neighbours
+        ({1}, {0, 1, 2, 3}),  # 0 -> 1 directly (3 against 2 + 2.75 by room 3); 0, 2, 3 its neighbours
+    ],
+)
+def test_the_corridor_of_a_share_by_hand(paper_domain, served, rooms):
+    assert corridor(paper_domain, frozenset(served)) == rooms
+    sub = sub_domain(paper_domain, {k: 1 for k in served}, through=True)
+    assert sub.through_rooms == tuple(sorted(rooms - served))
 
 
 def test_the_size_estimate_by_hand(paper_domain):

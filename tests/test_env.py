@@ -105,6 +105,8 @@ def test_an_empty_battery_stops_only_its_robot():
         rewards = {a: rewards[a] + r[a] for a in r}
         assert not (env.out[0] and infos["robot_1"]["deciding"])  # a robot that is out never decides
     assert env.success and env.failure is None
+    assert not any(i["deciding"] for i in infos.values())  # robot 2 is ready in room 0, but it is over
+    assert all(o["action_mask"].tolist() == [1] + [0] * (env.n_actions - 1) for o in obs.values())
     assert env.out == [True, False] and env.battery[0] == pytest.approx(-0.5)
     # robot 1: room 1 first (relative idleness 1, 0.5 x (1 - 2/2) = 0), then the penalty
     assert rewards["robot_1"] == pytest.approx(1.0 - 10.0)
@@ -145,7 +147,8 @@ def test_step_rewards_faults_and_the_time_limit_by_hand():
     env = make_env(d)
     env.reset(seed=0)
     _, r, term, trunc, info = env.step({"robot_1": 1})
-    assert r == {"robot_1": 1.25} and not term["robot_1"] and not trunc["robot_1"]
+    assert r == {"robot_1": 1.25} and term == {"robot_1": False} and trunc == {"robot_1": False}
+    assert all(type(x["robot_1"]) is bool for x in (term, trunc)) and info["robot_1"]["illegal_action"] is False
     assert info["robot_1"]["time"] == 20.0 and info["robot_1"]["failure"] is None and env.decisions == 1
     # a 10 m move with a fault rate of 0.1 per metre always fails: the penalty alone, and the episode ends
     env = make_env(d.with_(navigation_fault_per_metre=0.1))
@@ -169,14 +172,21 @@ def test_an_action_from_a_robot_that_is_not_deciding_is_flagged_and_ignored():
     other = next(a for a in env.possible_agents if a != decider)
     allowed = int(np.flatnonzero(obs[decider]["action_mask"])[0])
     _, _, _, _, infos = env.step({decider: allowed, other: 0})
-    assert not infos[decider]["illegal_action"]
+    assert infos[decider]["illegal_action"] is False
     before = env.abstract_state()
     deciding = [a for a in env.possible_agents if infos[a]["deciding"]]
     idle = next(a for a in env.possible_agents if a not in deciding)
-    _, _, _, _, infos = env.step({deciding[0]: 0, idle: 1})  # the decider waits; the other's move is not made
+    obs, _, _, _, infos = env.step({deciding[0]: 0, idle: 1})  # the decider waits; the other's move is not made
     assert all(infos[a]["illegal_action"] for a in env.possible_agents)
     room = f"r{env.possible_agents.index(idle) + 1}"
     assert env.decisions == 2 and env.abstract_state()[room] == before[room]
+    # the decider's move is made and the other's ignored, and that alone is flagged
+    decider = next(a for a in env.possible_agents if infos[a]["deciding"])
+    other = next(a for a in env.possible_agents if a != decider)
+    moves = sum(map(sum, (v.values() for v in env.own_visits)))
+    _, _, _, _, infos = env.step({decider: int(np.flatnonzero(obs[decider]["action_mask"])[-1]), other: 1})
+    assert sum(map(sum, (v.values() for v in env.own_visits))) == moves + 1 and env.decisions == 3
+    assert all(infos[a]["illegal_action"] is True for a in env.possible_agents)
 
 
 def test_the_deciding_robot_is_offered_exactly_its_mask_row(paper_domain, paper_mask_json):
@@ -345,6 +355,7 @@ def test_robots_whose_own_rooms_are_done_before_the_mission_is_a_deadlock_by_han
     assert r == {"robot_1": pytest.approx(1.375 - 10.0), "robot_2": pytest.approx(1.0 - 10.0)}
     assert infos["robot_1"]["failure"] == "deadlock" and env.time == 32.0 and env.decisions == 2
     assert all(term.values()) and not any(trunc.values()) and env.battery == [9.0, 6.0]
+    assert env.own_visits == [{0: 0, 1: 1, 2: 0}, {0: 0, 1: 0, 2: 1}]
 
 
 def test_the_time_limit_is_reached_at_exactly_its_value():
@@ -409,3 +420,34 @@ def test_a_joint_mask_of_a_domain_where_nothing_fails_is_read_without_its_failed
             assert offered == {lab for lab in rows[state] if lab.endswith(f"_{i}")} and offered
             obs, _, _, _, infos = env.step({a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"])))})
         assert env.success
+
+
+def test_a_robot_on_its_way_reports_its_last_room_and_no_entry_until_it_arrives():
+    # noiseless two_hallways with 2 robots: robot 1 enters the reactor by B (30 m: 60 s) while
+    # robot 2 decides; it reports room 0 and no entry hallway until it is inside, then B (2)
+    d = _noiseless("two_hallways").with_(robots=2)
+    env = make_env(d)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    obs, _ = env.reset(seed=0)
+    obs, _, _, _, infos = env.step({"robot_1": k["0_1B"]})
+    assert infos["robot_2"]["deciding"] and env.travelling == [True, False]
+    assert obs["robot_1"]["observation"][:2].tolist() == [0, 0] and env.abstract_state()["e1"] == 2
+    obs, _, _, _, infos = env.step({"robot_2": k["0_1A"]})  # 10 m: 20 s, so robot 2 arrives first
+    assert env.time == 20.0 and obs["robot_2"]["observation"][:2].tolist() == [1, 1]
+    assert obs["robot_1"]["observation"][:2].tolist() == [0, 0]
+
+
+def test_leaving_the_reactor_draws_table_1s_risk_and_damage():
+    """reactor_corridor (see its YAML): 0 -> 1 -> 0, the pass A->A has risk 0.1 and damages with
+    probability 0.1: over many episodes the simulator's risk and damage match them."""
+    env = make_env(example("reactor_corridor"))
+    n, damaged, risk = 3000, 0, []
+    for ep in range(n):
+        env.reset(seed=ep)
+        env.step({"robot_1": 1})
+        _, _, _, _, infos = env.step({"robot_1": 2})
+        damaged += infos["robot_1"]["failure"] == "damage"
+        risk.append(infos["robot_1"]["risk"])
+    lo, hi = clopper_pearson(damaged, n, 0.999)
+    assert lo <= 0.1 <= hi
+    assert abs(np.mean(risk) - 0.1) < 4 * np.std(risk, ddof=1) / np.sqrt(n)

@@ -177,6 +177,8 @@ class Domain:
     pass_through: bool = False
     """With ``quota``: the robot may enter any room, counting only its own visits (up to its
     share). Without it, the robot enters only rooms where it still has visits to make."""
+    through_rooms: tuple[int, ...] | None = None
+    """With ``pass_through``: the rooms it may enter besides those it serves (None: every room)."""
 
     def visits_of(self, room: int) -> int:
         """Visits room ``room`` needs."""

@@ -225,8 +225,7 @@ def main() -> int:
     killed = sum(r["killed"] for r in rows)
     survived = sum(len(r["survived"]) for r in rows)
     mutants, eq = sum(r["mutants"] for r in rows), sum(r["equivalent"] for r in rows)
-    score = killed / max(1, killed + survived)
-    print(f"{'all':28s} {mutants:8d} {eq:7d} {killed:7d} {survived:9d} {score:7.1%}")
+    print(f"{'all':28s} {mutants:8d} {eq:7d} {killed:7d} {survived:9d} {killed / max(1, killed + survived):7.1%}")
     return 0
 
 

@@ -25,7 +25,8 @@ Dynamics, and why:
   spends another's visits; if it can no longer move, ``stuck`` fails its mission. With
   ``domain.pass_through`` it may enter any room instead, and its counters count its own
   visits only (the simulator keeps the same per-robot count), so it can cross rooms it does not
-  serve and come back through its own.
+  serve and come back through its own; ``domain.through_rooms``, when set, limits the rooms it
+  crosses to that corridor.
 
 All probabilities are written as exact fractions, because Storm's exploration checks reject
 decimal literals that do not sum to 1 in floating point. Every identifier in the text is
@@ -109,6 +110,13 @@ def _commands(domain: Domain, robot: int) -> list[Command]:
         restricted = domain.quota is not None and not domain.pass_through
         if restricted and V == 0:
             continue  # a robot's sub-model (composition) touches only the rooms it owns
+        if (
+            V == 0
+            and domain.quota is not None
+            and domain.through_rooms is not None
+            and m.dst not in domain.through_rooms
+        ):
+            continue  # passing through, but only the rooms of its corridor
         upd = [
             f"({vocab.robot_var(robot)}'={m.dst})",
             f"({vocab.visits_var(m.dst)}'=min({vocab.visits_var(m.dst)}+1,{V}))",

@@ -207,9 +207,6 @@ class PatrolEnv(ParallelEnv):
             elif a != 0:
                 self.illegal = True  # ignored: only the deciding robot acts this step
         self.decisions += 1 if decider is not None else 0
-        if decider is None and not any(self.travelling):
-            self.failure = "deadlock"
-            self._changed()
         while not self._done() and self._decider() is None and self._events:
             self._arrive()
         if not self._done() and self._decider() is None and not self._events:

@@ -29,6 +29,7 @@ composed plans one robot after another on it and checks them with Storm: the num
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -155,9 +156,49 @@ class Composition:
 
 def sub_domain(domain: Domain, quota, through: bool = False) -> Domain:
     """One robot with a share of the visits (``{room: visits}``, or a set of rooms it owns
-    whole): it must make them and, unless ``through``, may enter no other room."""
+    whole): it must make them and, unless ``through``, may enter no other room; with
+    ``through`` it may cross the rooms of its :func:`corridor`."""
     share = dict(quota) if not isinstance(quota, (set, frozenset)) else {k: domain.visits for k in quota}
-    return domain.with_(robots=1, quota=tuple((k, share.get(k, 0)) for k in domain.room_ids), pass_through=through)
+    served = frozenset(k for k, q in share.items() if q > 0)
+    return domain.with_(
+        robots=1,
+        quota=tuple((k, share.get(k, 0)) for k in domain.room_ids),
+        pass_through=through,
+        through_rooms=tuple(sorted(corridor(domain, served) - served)) if through else None,
+    )
+
+
+def _cheapest_paths(domain: Domain, source: int, avoid: frozenset[int] = frozenset()) -> dict[int, list[int]]:
+    """Dijkstra by energy from ``source``: a cheapest path (its rooms) to every room reached,
+    entering no room of ``avoid`` on the way (a path may still end in one)."""
+    best, paths, todo = {source: 0.0}, {source: [source]}, [(0.0, source)]
+    while todo:
+        cost, r = heapq.heappop(todo)
+        if cost > best[r] or (r in avoid and r != source):
+            continue
+        for m in domain.moves_from(r):
+            c = cost + m.energy
+            if c < best.get(m.dst, math.inf) - 1e-12:
+                best[m.dst], paths[m.dst] = c, paths[r] + [m.dst]
+                heapq.heappush(todo, (c, m.dst))
+    return paths
+
+
+def corridor(domain: Domain, served: frozenset[int]) -> frozenset[int]:
+    """The rooms a robot serving ``served`` may cross: a cheapest path between the start and
+    every served room and between every two served rooms (also one around the radioactive
+    rooms, to trade energy for risk), and every neighbour of a served room (to leave it and come
+    back for its next visit). A heuristic: rooms off every such path would only lengthen a
+    plan, and leaving them out keeps the sub-model a fraction of the map."""
+    ends = sorted(served | {domain.start})
+    rad = frozenset(domain.radioactive)
+    out = set(ends) | {m.dst for r in served for m in domain.moves_from(r)}
+    for a in ends:
+        for avoid in (frozenset(), rad):
+            paths = _cheapest_paths(domain, a, avoid)
+            for b in ends:
+                out.update(paths.get(b, ()))
+    return frozenset(out)
 
 
 def quota_variants(domain: Domain, rooms: frozenset[int], share: bool) -> list[tuple[tuple[int, int], ...]]:
