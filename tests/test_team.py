@@ -59,3 +59,25 @@ def test_team_bound_by_hand():
     assert b["budget"] == pytest.approx(0.65 * 28.0)
     assert b["max_visits_per_robot"] == 11  # floor(18.2 / 1.552)
     assert b["total_visits"] == 36 and b["robots_needed"] == 4  # ceil(36 / 11)
+
+
+def test_column_generation_never_prices_a_share_that_does_not_fit():
+    """Only shares that ``fit`` reach Storm; the rest are counted. On the triangle (1 visit a
+    room), with shares of one room only, room 1 costs 1, room 0 costs 2 (0 -> 1 -> 0) and room 2
+    costs 3 (0 -> 1 -> 2, passing 1): two robots take the two cheapest and one visit stays
+    uncovered in the master."""
+    from assured_marl.synthesis.composition import options_for
+    from assured_marl.synthesis.team_columns import UNCOVERED, generate
+
+    d = example("two_robots_three_rooms")
+    asked = []
+
+    def price(quotas):
+        asked.extend(quotas)
+        return [options_for(d, q, True) for q in quotas]
+
+    pool, stats = generate(d, price, fits=lambda quota: len(quota) == 1)
+    assert asked and all(len(q) == 1 for q in asked)
+    assert stats["shares_too_large"] > 0 and stats["shares_priced"] == len(asked) == 3
+    # the two cheapest single rooms, room 1 (1) and room 0 (2), and room 2 left uncovered
+    assert stats["lp_value"] == pytest.approx(1 + 2 + UNCOVERED) and stats["lp_uncovered"] == pytest.approx(1.0)

@@ -41,6 +41,7 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
+from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import _Pricer, plan_probs
 from assured_marl.synthesis.files import guarantee
@@ -48,6 +49,11 @@ from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from
 from assured_marl.synthesis.policy_files import policy_to_json
 from assured_marl.synthesis.team_columns import generate as generate_shares
 from assured_marl.synthesis.verification import Values, verify_plan, worst_case
+
+SHARE_MAX_STATES = 200_000
+"""The largest sub-model (estimated states) column generation prices: a share as large as the
+whole plant (one robot making nearly every visit of a 10-room map: about 16 M estimated states)
+would cost what the composition exists to avoid, and Storm's build alone takes minutes there."""
 
 WEIGHTS = (
     {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
@@ -344,7 +350,10 @@ def compose(
     t = time.perf_counter()
     if columns == "generate":
         options, generated = generate_shares(
-            domain, lambda quotas: _price_all(domain, sorted(quotas), through, workers), makespan_weight=makespan_weight
+            domain,
+            lambda quotas: _price_all(domain, sorted(quotas), through, workers),
+            makespan_weight=makespan_weight,
+            fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
         )
         sets = generated["shares_priced"]
     elif columns == "enumerate":

@@ -128,21 +128,27 @@ def generate(
     per_round: int = 60,
     patience: int = 3,
     makespan_weight: float = 0.0,
+    fits: Callable[[Quota], bool] = lambda quota: True,
 ) -> tuple[list, dict]:
     """Shares and Storm's options for them, by column generation; returns the options and stats.
 
     ``price`` maps a batch of shares to their options (a list per share; run in parallel by the
     caller). Options that break C2 on some run never enter the master. Each round prices the
     ``per_round`` likeliest new shares next to those in use; the search stops after ``patience``
-    rounds in a row with no improving share, or after ``max_rounds``.
+    rounds in a row with no improving share, or after ``max_rounds``. A share that does not
+    ``fit`` (its sub-model would be too large) is never priced.
     """
     seen: set[Quota] = set()
     pool: list = []
+    too_large = 0
 
     def add(quotas: Iterable[Quota]) -> int:
+        nonlocal too_large
         fresh = [q for q in quotas if q not in seen]
         seen.update(fresh)
-        found = [o for opts in price(fresh) for o in opts if vocab.at_most(o.energy_per_run, domain.energy_budget)]
+        small = [q for q in fresh if fits(q)]
+        too_large += len(fresh) - len(small)
+        found = [o for opts in price(small) for o in opts if vocab.at_most(o.energy_per_run, domain.energy_budget)]
         pool.extend(found)
         return len(found)
 
@@ -166,7 +172,8 @@ def generate(
         idle = 0 if any(reduced_cost(m, o) < -1e-7 for o in pool[before:]) else idle + 1
     stats = {
         "rounds": rounds,
-        "shares_priced": len(seen),
+        "shares_priced": len(seen) - too_large,
+        "shares_too_large": too_large,
         "options": len(pool),
         "lp_value": m.value if m else None,
         "lp_uncovered": m.uncovered if m else None,
