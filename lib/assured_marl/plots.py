@@ -12,7 +12,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
 
 from assured_marl.domain import Domain
 from assured_marl.paths import FIGURES
@@ -299,22 +299,37 @@ def _plain_log(axis) -> None:
 def figure_scaling(table: pd.DataFrame, axes=None):
     """States and stage-2 seconds against the problem's size (robots x rooms), per path, on log
     axes. ``table`` has ``path``, ``robots``, ``rooms``, ``states`` and ``stage2_s`` (NaN where a
-    path did not run); compositional states are the sum of the robots' sub-models."""
+    path did not run); compositional states are the sum of the robots' sub-models.
+
+    Points are not joined: neighbouring sizes are different plants (3 x 6 and 2 x 10), not one
+    series. Each point is labelled ``robots x rooms``."""
     if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(8.0, 3.4))
+        _, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), layout="constrained")
     t = table.assign(size=table.robots * table.rooms)
     for ax, column, label in [(axes[0], "states", "states"), (axes[1], "stage2_s", "stage 2 (s)")]:
         for path, g in t.groupby("path", sort=False):
             g = g[g[column].notna()].sort_values("size") if column in g else g.iloc[:0]
             if len(g):
-                ax.plot(g["size"], g[column], marker="o", color=PATH_COLOURS.get(path), label=path)
+                ax.plot(g["size"], g[column], "o", color=PATH_COLOURS.get(path), label=path)
+                for _, r in g.iterrows():
+                    ax.annotate(
+                        f"{int(r.robots)}x{int(r.rooms)}",
+                        (r["size"], r[column]),
+                        xytext=(4, 2),
+                        textcoords="offset points",
+                        fontsize=6,
+                        color=PATH_COLOURS.get(path),
+                    )
         ax.set_xscale("log")
         ax.set_yscale("log")
-        _plain_log(ax.xaxis)
         _plain_log(ax.yaxis)
+        ax.xaxis.set_major_locator(FixedLocator([10, 20, 50, 100, 200]))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlim(9, 300)
         ax.set_xlabel("robots x rooms")
         ax.set_ylabel(label)
-    axes[0].legend(fontsize=7, loc="upper left")
+    axes[0].legend(fontsize=7, loc="lower right")
     axes[0].set_title("Model size")
     axes[1].set_title("Stage 2 time")
     return axes
@@ -325,7 +340,7 @@ def figure_work_split(reports: dict[str, dict], axes=None):
     battery on every run against C2's budget (dots). ``reports`` maps a title to a compositional
     ``report.json`` with ``budget`` added."""
     if axes is None:
-        _, axes = plt.subplots(1, len(reports), figsize=(4.0 * len(reports), 3.2), squeeze=False)
+        _, axes = plt.subplots(1, len(reports), figsize=(4.4 * len(reports), 3.4), squeeze=False, layout="constrained")
         axes = axes[0]
     for ax, (title, rep) in zip(axes, reports.items()):
         robots = rep["robots"]
@@ -335,13 +350,15 @@ def figure_work_split(reports: dict[str, dict], axes=None):
         ax.set_xlabel("robot")
         ax.set_ylabel("visits")
         ax.set_xticks(range(1, rep["team"] + 1))
+        ax.set_xlim(0.4, rep["team"] + 0.6)  # an idle robot keeps its (empty) place
+        ax.set_ylim(0, max(visits, default=1) * 1.45)  # headroom for the legend
         ax2 = ax.twinx()
         ax2.plot(ids, [r["energy_per_run"] for r in robots], "o", color="black", label="battery, every run")
         _bound(ax2, rep["budget"], "C2's budget")
-        ax2.set_ylim(0, rep["budget"] * 1.15)
+        ax2.set_ylim(0, rep["budget"] * 1.45)
         ax2.set_ylabel("battery used")
         ax.set_title(f"{title}: {rep['working_robots']} of {rep['team']} robots at work", fontsize=8)
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=6.5, loc="lower left")
+        ax.legend(h1 + h2, l1 + l2, fontsize=6.5, loc="upper center", ncol=3)
     return axes
