@@ -216,6 +216,19 @@ def test_a_room_outside_a_quota_needs_no_visits(paper_domain):
     "section,key,value,message",
     [
         ("robots", "battery", "full", "t.yaml: robots.battery: expected a number (got 'full')"),
+        ("constraints", "c3_risk", "low", "t.yaml: constraints.c3_risk: expected a number (got 'low')"),
+        (
+            "faults",
+            "navigation_per_metre",
+            3e-16,
+            "t.yaml: faults.navigation_per_metre: is positive but below 1e-15, which the model cannot write exactly (got 3e-16)",
+        ),
+        (
+            "faults",
+            "damage_per_risk",
+            4e-16,
+            "t.yaml: faults.damage_per_risk: is positive but below 1e-15, which the model cannot write exactly (got 4e-16)",
+        ),
         ("robots", "battery", True, "t.yaml: robots.battery: expected a number (got True)"),
         ("faults", "damage_per_risk", -0.5, "t.yaml: faults.damage_per_risk: must be >= 0 (got -0.5)"),
         ("robots", "count", 2.0, "t.yaml: robots.count: expected an integer (got 2.0)"),
@@ -246,3 +259,5 @@ def test_fault_probabilities_are_exact_by_hand(paper_domain):
     move = next(m for m in paper_domain.moves if m.stem == "0_3")
     assert paper_domain.fault_probability(move) == Fraction(1, 2500)
     assert exact(0.1) == Fraction(1, 10) and exact(1 / 3) == Fraction(1, 3) and exact(2.5) == Fraction(5, 2)
+    # every decimal of up to 15 places stays what was written
+    assert exact(3e-10) == Fraction(3, 10**10) and exact(0.123456789012345) == Fraction(123456789012345, 10**15)

@@ -298,6 +298,7 @@ def test_every_commit_is_a_transition_of_the_amdp(two_robot_reactor, seed):
     rng = np.random.default_rng(seed)
     finished = amdp.state_mask("finished")
     obs, infos = env.reset(seed=seed)
+    counted = [{k: 0 for k in amdp.domain.room_ids} for _ in range(2)]
     assert amdp.find_state(env.abstract_state()) == amdp.initial_state
     while env.agents:
         s = amdp.find_state(env.abstract_state())
@@ -313,7 +314,10 @@ def test_every_commit_is_a_transition_of_the_amdp(two_robot_reactor, seed):
             assert t == s
             continue
         (i,) = movers
-        label = f"visit{env.moves[actions[env.possible_agents[i]] - 1].stem}_{i + 1}"
+        move = env.moves[actions[env.possible_agents[i]] - 1]
+        counted[i][move.dst] += 1
+        assert env.own_visits == counted  # each robot's own commits, room by room
+        label = f"visit{move.stem}_{i + 1}"
         choice = next(c for c in range(rows[s], rows[s + 1]) if labels[c] == label)
         assert matrix[choice, t] > 0
 

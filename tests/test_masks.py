@@ -201,3 +201,121 @@ def test_a_derived_mask_keeps_its_plan_and_records_its_mode_freedom_and_timings(
         assert mask.worst.risk <= tight.constraints.c3_risk + 1e-9 and all(mask.worst.meets(tight).values())
         assert mask.freedom == freedom(a, mask.allowed)
         assert {"certificate", "freedom"} <= set(mask.timings) and all(0 <= t < 60 for t in mask.timings.values())
+
+
+@pytest.mark.parametrize("case", ["second removed", "none removed here", "last state"])
+def test_restore_gives_back_only_the_state_it_must_by_hand(junction, case):
+    groups = junction.row_groups
+    n = len(groups) - 1
+    two = [s for s in range(n) if groups[s + 1] - groups[s] == 2]  # room 1: leave by A or D
+    allowed = np.ones(junction.model.nr_choices, dtype=bool)
+    removed = np.zeros_like(allowed)
+    if case == "second removed":  # its first choice was never allowed, its second was removed
+        s = two[0]
+        allowed[groups[s] : groups[s + 1]] = False
+        removed[groups[s] + 1] = True
+        want = groups[s] + 1
+    elif case == "none removed here":  # nothing of its own to give back; the next state keeps one
+        s = next(t - 1 for t in two if t > 0)
+        allowed[groups[s] : groups[s + 1]] = False
+        removed[groups[s + 1]] = True
+        allowed[groups[s + 1]] = False
+        want = None
+    else:  # the model's last state, after a state that keeps its choices
+        s = n - 1
+        allowed[groups[s] : groups[s + 1]] = False
+        removed[groups[s] : groups[s + 1]] = True
+        want = groups[s]
+    before = allowed.copy()
+    restore_last_actions(junction, allowed, removed)
+    changed = np.flatnonzero(allowed != before).tolist()
+    assert changed == ([] if want is None else [want])
+    if want is not None:
+        assert not removed[want] and removed.dtype == bool
+
+
+@pytest.fixture(scope="module")
+def two_hallways_roomy():
+    """two_hallways with battery for any route (C2 never binds): entering the reactor by A and
+    leaving by A risks 0.2 and finishes with probability 0.8; by B and B, 0 and 1."""
+    return build_amdp(example("two_hallways").with_(battery=20.0))
+
+
+def _labels_at(amdp, chosen: np.ndarray) -> set[tuple[str, int]]:
+    """``(label, entry hallway)`` of each chosen choice."""
+    state = amdp.choice_state
+    return {(amdp.choice_labels[c], amdp.valuation(int(state[c]))["e1"]) for c in np.flatnonzero(chosen)}
+
+
+def test_the_offending_choices_are_the_adversarys_at_states_with_a_choice_by_hand(two_hallways_roomy):
+    from assured_marl.synthesis.masks import _offending_choices
+
+    a = two_hallways_roomy
+    everything = np.ones(a.model.nr_choices, dtype=bool)
+    worst = worst_case(a, everything)
+    assert worst.finished == pytest.approx(0.8) and worst.risk == pytest.approx(0.2)
+    # C1 at 0.85 fails (Pmin 0.8) and nothing else does: the adversary minimising P(finished)
+    # enters by A and leaves by A, and from B leaves by A (0.9 against 1); done states are left out
+    d = a.domain.with_constraints(c1=0.85, c3=0.25)
+    bad = _offending_choices(a, everything, worst, d)
+    assert _labels_at(a, bad) == {("visit0_1A_1", 0), ("visit1_0A_1", 1), ("visit1_0A_1", 2)}
+    # C3 at 0.15 fails instead: the adversary maximising risk makes the same choices
+    assert _labels_at(a, _offending_choices(a, everything, worst, a.domain.with_constraints(c1=0.8, c3=0.15))) == {
+        ("visit0_1A_1", 0),
+        ("visit1_0A_1", 1),
+        ("visit1_0A_1", 2),
+    }
+    # nothing fails: nothing offends
+    assert not _offending_choices(a, everything, worst, a.domain.with_constraints(c1=0.8, c3=0.25)).any()
+    # entering by B is not allowed: state 0 has one choice left, and the adversary's one choice
+    # with a choice is to leave by A (the sub-model is Storm's, renumbered: its scheduler maps back)
+    by_a = everything & ~np.array([lab == "visit0_1B_1" for lab in a.choice_labels])
+    bad = _offending_choices(a, by_a, worst_case(a, by_a), d)
+    assert _labels_at(a, bad) == {("visit1_0A_1", 1)}
+
+
+def test_refinement_keeps_the_plan_even_its_first_choice_by_hand(two_hallways_roomy):
+    # C3 at 0.15 fails with everything allowed (in by A, out by A: 0.2). The plan goes in by A
+    # (choice 0 of the model) and out by B. Storm's adversary enters by A and leaves by A (and,
+    # entered by B, leaves by A: 0.1 against 0): both ways out by A are removed, entering by A is
+    # the plan's and stays, and the worst case is then 0.1
+    a = two_hallways_roomy
+    d = a.domain.with_constraints(c3=0.15)
+    labels = a.choice_labels
+    plan = np.full(a.model.nr_states, -1)
+    plan[0] = 0
+    assert labels[0] == "visit0_1A_1"
+    for c in range(a.model.nr_choices):
+        if labels[c] == "visit1_0B_1":
+            plan[a.choice_state[c]] = c
+    mask = refine(a, Mask(np.ones(a.model.nr_choices, dtype=bool), "all"), d, keep=plan)
+    assert mask.allowed[0] and mask.allowed[1]  # both ways in remain
+    assert _labels_at(a, ~mask.allowed) == {("visit1_0A_1", 1), ("visit1_0A_1", 2)}
+    assert mask.worst.risk == pytest.approx(0.1) and all(mask.worst.meets(d).values())
+
+
+def test_a_mask_derived_for_looser_bounds_is_checked_against_those_bounds(two_hallways_roomy):
+    """derive_mask's ``domain`` is the one its refinement checks: certified for C3 = 0.25, the
+    mask keeps the way in and out by A (risk 0.2), which the file's own C3 = 0.15 would refuse."""
+    a = two_hallways_roomy
+    st = run_stage2(a, compare_with_storm=False)
+    plan = plan_choices(st.synthesis.deterministic.probs)
+    loose = a.domain.with_constraints(c1=0.75, c3=0.25)
+    mask = derive_mask(a, plan, "certified", domain=loose)
+    assert mask.worst.risk == pytest.approx(0.2) and all(mask.worst.meets(loose).values())
+    assert not mask.worst.meets(a.domain)["C3"] and mask.rounds == 0
+
+
+def test_partition_candidates_of_a_plan_with_an_idle_robot_by_hand():
+    # two robots, one reactor with hallways A and B; the plan has robot 1 go in by A and out by
+    # B, and robot 2 stay put: robot 1 may take exactly those two routes, and robot 2 nothing
+    # but the way out of the reactor along the route in use (any robot may always leave it)
+    a = build_amdp(example("two_hallways").with_(robots=2))
+    labels = a.choice_labels
+    plan = np.flatnonzero([lab in ("visit0_1A_1", "visit1_0B_1") for lab in labels])
+    part = candidates(a, "partition", [plan])
+    moves = {
+        (x.robot, x.move.src, x.move.dst, x.move.via) for x, ok in zip(map(a.actions.get, labels), part) if x and ok
+    }
+    assert moves == {(1, 0, 1, "A"), (1, 1, 0, "B"), (2, 1, 0, "B")}
+    assert part[[c for c, lab in enumerate(labels) if lab == ""]].all()  # done states keep their loop

@@ -265,9 +265,14 @@ class Domain:
         return replace(self, **changes)
 
 
+EXACT_DENOMINATOR = 10**15
+"""The largest denominator :func:`exact` keeps: every decimal of up to 15 places exactly, and a
+float that is a simple fraction up to rounding (``1/3``) as that fraction."""
+
+
 def exact(x: float) -> Fraction:
     """The decimal a user wrote, as an exact fraction (``0.07`` -> ``7/100``)."""
-    return Fraction(repr(float(x))).limit_denominator(10**9)
+    return Fraction(repr(float(x))).limit_denominator(EXACT_DENOMINATOR)
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -544,6 +549,9 @@ def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
     faults = _get(src, raw, "faults", "")
     nav = _probability(src, "faults.navigation_per_metre", _get(src, faults, "navigation_per_metre", "faults"))
     dmg = _number(src, "faults.damage_per_risk", _get(src, faults, "damage_per_risk", "faults"), nonneg=True)
+    for fld, v in (("faults.navigation_per_metre", nav), ("faults.damage_per_risk", dmg)):
+        if v > 0 and exact(v) == 0:
+            _fail(src, fld, "is positive but below 1e-15, which the model cannot write exactly", v)
 
     c = _get(src, raw, "constraints", "")
     constraints = Constraints(
