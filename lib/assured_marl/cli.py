@@ -439,9 +439,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
     _at_least("--rooms", args.rooms, 3)
     _at_least("--radioactive", args.radioactive, 0)
     _finite("--battery", args.battery, above=0.0)
+    bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
+    for k, v in bounds.items():
+        _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
     try:
         write_plant(
-            args.output, args.robots, args.rooms, radioactive=args.radioactive, battery=args.battery, force=args.force
+            args.output,
+            args.robots,
+            args.rooms,
+            radioactive=args.radioactive,
+            battery=args.battery,
+            force=args.force,
+            **bounds,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -587,6 +596,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rooms", type=int, required=True)
     p.add_argument("--radioactive", type=int, default=1)
     p.add_argument("--battery", type=float, default=None)
+    p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default 0.8, the paper's)")
+    p.add_argument("--c2", type=float, help="battery fraction that must remain (default 0.35)")
+    p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default 0.2)")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--force", action="store_true", help="replace an existing domain file")
     p.set_defaults(func=cmd_generate)

@@ -13,6 +13,7 @@ import re
 from collections import deque
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -212,9 +213,12 @@ class Domain:
         names = {rt.via for rt in self.routes if rt.a in self.radioactive or rt.b in self.radioactive}
         return sorted(names)
 
-    @property
-    def moves(self) -> list[Move]:
-        """Both directions of every route, with unambiguous label stems."""
+    @cached_property
+    def moves(self) -> tuple[Move, ...]:
+        """Both directions of every route, with unambiguous label stems.
+
+        Cached: the compositional path asks for them thousands of times per share it prices,
+        and a domain is immutable (a changed copy, from :meth:`with_`, computes its own)."""
         pairs: dict[tuple[int, int], int] = {}
         for rt in self.routes:
             key = (min(rt.a, rt.b), max(rt.a, rt.b))
@@ -225,11 +229,15 @@ class Domain:
             for s, d in ((rt.a, rt.b), (rt.b, rt.a)):
                 stem = f"{s}_{d}{rt.via if shared else ''}"
                 out.append(Move(s, d, rt.via, rt.length, rt.energy, stem))
-        return sorted(out, key=lambda m: (m.src, m.dst, m.via))
+        return tuple(sorted(out, key=lambda m: (m.src, m.dst, m.via)))
 
-    def moves_from(self, rid: int) -> list[Move]:
+    @cached_property
+    def _moves_by_source(self) -> dict[int, tuple[Move, ...]]:
+        return {r: tuple(m for m in self.moves if m.src == r) for r in self.room_ids}
+
+    def moves_from(self, rid: int) -> tuple[Move, ...]:
         """Moves that start in room ``rid``."""
-        return [m for m in self.moves if m.src == rid]
+        return self._moves_by_source.get(rid, ())
 
     def exposure(self, room: int, entry: str, exit: str) -> Exposure:
         """Table 1's row for a pass through ``room`` entered by ``entry`` and left by ``exit``."""

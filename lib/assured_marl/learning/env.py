@@ -124,7 +124,7 @@ class PatrolEnv(ParallelEnv):
         self.reward_config = reward or RewardConfig()
         self.possible_agents = [f"robot_{i}" for i in range(1, domain.robots + 1)]
         self.agents: list[str] = []
-        self.moves: list[Move] = domain.moves
+        self.moves: tuple[Move, ...] = domain.moves
         self.n_actions = 1 + len(self.moves)
         self._from = {r: tuple(k + 1 for k, m in enumerate(self.moves) if m.src == r) for r in domain.room_ids}
         self._rooms = domain.room_ids
