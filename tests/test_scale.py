@@ -212,6 +212,20 @@ def test_the_12_room_plant_needs_and_uses_its_whole_team(plant_12):
     assert values["risk"] == pytest.approx(comp.worst["risk"], abs=1e-9)
 
 
+def test_c3_binds_on_the_12_room_plant_and_c1_binds_when_it_is_the_tighter(plant_12):
+    """Dropping C3 from the MILP over the same shares gives a cheaper team, so C3 shapes the
+    answer. On this map a cheaper team is always riskier and less reliable at once (damage
+    grows with risk, faults with metres, which energy already counts), so C1 does not bind with
+    C3 = 0.15, and binds instead when it is the tighter bound (0.88, with the paper's C3)."""
+    d, comp = plant_12
+    b = comp.report()["binding"]
+    assert b["C3"]["binds"] and b["C3"]["objective_without"] < b["objective"] == pytest.approx(comp.values["energy"])
+    assert b["C1"]["binds"] is False
+    tighter_c1 = compose(d.with_constraints(c1=0.88, c3=0.2), workers=2, **composition_limits(d))
+    assert tighter_c1.binding["C1"]["binds"] and not tighter_c1.binding["C3"]["binds"]
+    assert tighter_c1.values["finished"] >= 0.88
+
+
 def test_four_learners_on_the_12_room_plant_keep_c2(plant_12, tmp_path):
     d, comp = plant_12
     (tmp_path / "mask.json").write_text(json.dumps(comp.mask_json()))

@@ -49,6 +49,61 @@ def test_makespan_weight_moves_the_assignment_by_hand():
         assign(d, [one], makespan_weight=1.5)
 
 
+def test_polishing_finds_the_share_next_to_the_chosen_team():
+    """On the triangle (1 visit a room, 2 robots, 6.5 of battery on a run) every one- or
+    two-room share costs 3 and the whole triangle 1. The first shares are the singles and
+    neighbouring pairs, so the team they give is a pair and a single (6). Polishing prices the
+    shares next to the chosen ones, which include the whole triangle (a pair with its third room
+    added): the team becomes that one robot (1), and the next round has nothing new to price."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d = example("two_robots_three_rooms")
+
+    def price(quotas):
+        return [[_option(dict(q), 1.0 if len(q) == 3 else 3.0)] for q in quotas]
+
+    def team(pool):
+        return assign(d, pool)
+
+    pool, stats = generate(d, price, max_rounds=0)
+    assert sum(o.energy for o in team(pool)) == 6.0 and stats["polish_rounds"] == 0
+    pool, stats = generate(d, price, max_rounds=0, choose=team)
+    assert [o.quota for o in team(pool)] == [((0, 1), (1, 1), (2, 1))] and stats["polish_rounds"] == 1
+
+
+def test_binding_bounds_by_hand():
+    """C1 = 0.9 and C3 = 0.2 on the triangle. One robot for every room costs 5 but finishes
+    with 0.85 only; a safer one-robot plan finishes with 0.95 for 5.5 but risks 0.25; two
+    robots cost 3 + 3 with P 0.95 x 1 and risk 0.15. So the pair is chosen (6), dropping C1
+    gives 5 and dropping C3 gives 5.5: both bind. A plan of 4.9 that meets both binds neither."""
+    from assured_marl.synthesis.composition import binding_bounds
+
+    d = example("two_robots_three_rooms")
+    every = ((0, 1), (1, 1), (2, 1))
+    cheap = Option(every, 0.85, 0.0, 5.0, 5.0, {})
+    risky = Option(every, 0.95, 0.25, 5.5, 5.5, {})
+    pair = [Option(((0, 1), (1, 1)), 0.95, 0.15, 3.0, 3.0, {}), Option(((2, 1),), 1.0, 0.0, 3.0, 3.0, {})]
+    options = [cheap, risky, *pair]
+    chosen = assign(d, options)
+    assert sorted(o.quota for o in chosen) == sorted(o.quota for o in pair)
+    b = binding_bounds(d, options, chosen)
+    assert b["objective"] == 6.0
+    assert b["C1"] == {"objective_without": 5.0, "binds": True}
+    assert b["C3"] == {"objective_without": 5.5, "binds": True}
+    best = Option(every, 1.0, 0.0, 4.9, 4.9, {})
+    b = binding_bounds(d, [*options, best], [best])
+    assert b["C1"] == b["C3"] == {"objective_without": 4.9, "binds": False}
+
+
+def test_a_composition_with_c1_zero_asks_nothing_of_its_masks():
+    from assured_marl.synthesis.composition import compose
+
+    comp = compose(example("two_robots_three_rooms").with_constraints(c1=0.0))
+    assert comp.feasible and comp.worst["meets"]["C1"]
+    assert [p.bounds["c1_finished"] for p in comp.parts] == [0.0] * len(comp.parts)
+    assert comp.binding["C1"]["binds"] is False  # nothing to drop
+
+
 def test_team_bound_by_hand():
     # a 12-room ring of radius 12: neighbours are 2 x 12 x sin(15 deg) = 6.21 m apart, and the
     # generator writes each hallway's energy, 0.25 per metre, rounded to 1.552

@@ -33,7 +33,7 @@ import heapq
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 
 import numpy as np
@@ -112,6 +112,7 @@ class Composition:
         values: The composed values (P product, risk and energy sums, battery per robot).
         worst: The composed worst case of the per-robot masks.
         timings: Seconds per step; ``options`` counts the sub-models built.
+        binding: Whether C1 and C3 shape the assignment (:func:`binding_bounds`).
     """
 
     domain: Domain
@@ -124,6 +125,7 @@ class Composition:
     sets: int = 0
     monolithic_check: dict | None = None
     column_generation: dict | None = None
+    binding: dict | None = None
 
     @property
     def feasible(self) -> bool:
@@ -324,6 +326,30 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
 
 
+def _objective(chosen: list[Option], makespan_weight: float) -> float:
+    """The assignment's objective: ``(1 - w) x total energy + w x the largest robot's``."""
+    energy = [o.energy for o in chosen]
+    return (1.0 - makespan_weight) * sum(energy) + makespan_weight * max(energy, default=0.0)
+
+
+def binding_bounds(domain: Domain, options: list[Option], chosen: list[Option], makespan_weight: float = 0.0) -> dict:
+    """Whether C1 and C3 shape the assignment: the MILP again over the same options, once
+    without C1 and once without C3. A bound binds when dropping it lowers the objective. The
+    options are kept fixed, so the comparison is exact for them (a new search could price other
+    shares and land elsewhere)."""
+    value = _objective(chosen, makespan_weight)
+    c = domain.constraints
+    out: dict = {"objective": value}
+    for key, bounds in (("C1", replace(c, c1_finished=0.0)), ("C3", replace(c, c3_risk=math.inf))):
+        alt = assign(domain.with_(constraints=bounds), options, makespan_weight)
+        without = None if alt is None else _objective(alt, makespan_weight)
+        out[key] = {
+            "objective_without": without,
+            "binds": None if without is None else bool(without < value - vocab.TOLERANCE * max(1.0, value)),
+        }
+    return out
+
+
 def compose(
     domain: Domain,
     *,
@@ -354,6 +380,7 @@ def compose(
             lambda quotas: _price_all(domain, sorted(quotas), through, workers),
             makespan_weight=makespan_weight,
             fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
+            choose=lambda pool: assign(domain, pool, makespan_weight),
         )
         sets = generated["shares_priced"]
     elif columns == "enumerate":
@@ -368,6 +395,9 @@ def compose(
     t = time.perf_counter()
     chosen = assign(domain, options, makespan_weight)
     timings["assignment"] = time.perf_counter() - t
+    t = time.perf_counter()
+    binding = None if chosen is None else binding_bounds(domain, options, chosen, makespan_weight)
+    timings["binding"] = time.perf_counter() - t
     out = Composition(
         domain,
         "infeasible" if chosen is None else "optimal",
@@ -375,6 +405,7 @@ def compose(
         options=len(options),
         sets=sets,
         column_generation=generated or None,
+        binding=binding,
     )
     if chosen is None:
         timings["total"] = time.perf_counter() - t0
@@ -428,7 +459,7 @@ def _masks(domain: Domain, comp: Composition) -> None:
     parts = comp.parts
     k = len(parts)
     risk_slack = c.c3_risk - sum(p.values.risk for p in parts)
-    log_slack = math.log(c.c1_finished) - sum(math.log(p.values.finished) for p in parts)
+    log_slack = _log(c.c1_finished) - sum(math.log(p.values.finished) for p in parts)  # C1 = 0: no slack to share
     for p in parts:
         c1 = p.values.finished * math.exp(log_slack / k)
         c3 = p.values.risk + risk_slack / k
@@ -610,7 +641,8 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
     values (total energy and the busiest robot's) and worst case with the composed guarantee,
     each robot's rooms and quota, values (P(finished), risk, expected energy and energy on every
     run), slack bounds, mask worst case, freedom and sub-model size, the number of room sets and
-    plans priced, the check on the joint model, and timings."""
+    plans priced, whether C1 and C3 bind (:func:`binding_bounds`), the check on the joint model,
+    and timings."""
     return {
         "domain": comp.domain.name,
         "status": comp.status,
@@ -639,6 +671,7 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         "sets": comp.sets,
         "options": comp.options,
         "column_generation": comp.column_generation,
+        "binding": comp.binding,
         "monolithic_check": monolithic,
         "timings": comp.timings,
     }

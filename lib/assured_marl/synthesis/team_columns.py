@@ -124,11 +124,13 @@ def generate(
     domain: Domain,
     price: Callable[[Iterable[Quota]], list],
     *,
-    max_rounds: int = 40,
+    max_rounds: int = 30,
     per_round: int = 60,
     patience: int = 3,
     makespan_weight: float = 0.0,
     fits: Callable[[Quota], bool] = lambda quota: True,
+    choose: Callable[[list], list | None] | None = None,
+    max_polish: int = 10,
 ) -> tuple[list, dict]:
     """Shares and Storm's options for them, by column generation; returns the options and stats.
 
@@ -137,6 +139,12 @@ def generate(
     ``per_round`` likeliest new shares next to those in use; the search stops after ``patience``
     rounds in a row with no improving share, or after ``max_rounds``. A share that does not
     ``fit`` (its sub-model would be too large) is never priced.
+
+    With ``choose`` (the assignment MILP: options to the chosen ones, or None), the search then
+    polishes the team it picks: every share one step from a chosen one is priced and the MILP
+    solved again, until the team's energy stops falling or after ``max_polish`` rounds. The LP's
+    duals lead to shares that mix well fractionally; the whole team needs shares that fit
+    together exactly, and those are next to the ones it already has.
     """
     seen: set[Quota] = set()
     pool: list = []
@@ -170,8 +178,22 @@ def generate(
         add(proposals)
         # no improving share among the likeliest: price the next ones before giving up
         idle = 0 if any(reduced_cost(m, o) < -1e-7 for o in pool[before:]) else idle + 1
+    polish_rounds = 0
+    if choose is not None:
+        chosen = choose(pool)
+        while chosen is not None and polish_rounds < max_polish:
+            before = sum(o.energy for o in chosen)
+            near = {q for o in chosen for q in neighbours(domain, o.quota)} - seen
+            if not near:
+                break
+            polish_rounds += 1
+            add(sorted(near))
+            chosen = choose(pool)
+            if chosen is None or sum(o.energy for o in chosen) >= before - 1e-9 * max(1.0, before):
+                break
     stats = {
         "rounds": rounds,
+        "polish_rounds": polish_rounds,
         "shares_priced": len(seen) - too_large,
         "shares_too_large": too_large,
         "options": len(pool),
