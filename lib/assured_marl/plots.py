@@ -139,8 +139,10 @@ def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None):
     axes[1].set_ylabel("greedy policy: summed reward")
     for ax in axes:
         ax.set_xlabel("episode")
-    axes[0].legend(loc="lower right", fontsize=7)
-    axes[0].figure.suptitle("Learning: the greedy joint policy after each episode", y=1.02)
+    # above the panels: inside, any corner can hold a curve (the unconstrained one rises into the lower right)
+    fig = axes[0].figure
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", bbox_to_anchor=(0.5, 0.98), ncol=3)
+    fig.suptitle("Learning: the greedy joint policy after each episode", y=1.1)
     return axes
 
 
