@@ -6,7 +6,9 @@ visit to each room is worth. New shares are proposed next to the ones in use (a 
 added, taken away or moved to a neighbouring room), Storm prices each on the robot's sub-model
 (:func:`assured_marl.synthesis.composition.options_for`), and a share enters when its reduced
 cost is negative. When no proposal improves, the MILP of
-:func:`~assured_marl.synthesis.composition.assign` picks the team from every share priced.
+:func:`~assured_marl.synthesis.composition.assign` picks the team from every share priced, and
+the team is polished: the shares one step from its own are priced and the MILP solved again,
+while the team's energy falls.
 
 The proposals are a neighbourhood, not an exact pricing problem (that would be one robot's MDP
 over every room's counter, as large as the problem composition avoids), so the result is the best
