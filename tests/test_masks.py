@@ -274,6 +274,82 @@ def test_the_offending_choices_are_the_adversarys_at_states_with_a_choice_by_han
     assert _labels_at(a, bad) == {("visit1_0A_1", 1)}
 
 
+THREE_HALLWAYS = """
+name: three_hallways
+rooms:
+  - {id: 0, name: dock, x: 0.0, y: 0.0}
+  - id: 1
+    name: reactor
+    x: 10.0
+    y: 0.0
+    radioactive: true
+    exposure:
+      - {entry: A, exit: A, time: 30, risk: 0.3}
+      - {entry: A, exit: B, time: 20, risk: 0.2}
+      - {entry: A, exit: C, time: 10, risk: 0.1}
+      - {entry: B, exit: A, time: 40, risk: 0.4}
+      - {entry: B, exit: B, time: 10, risk: 0.1}
+      - {entry: B, exit: C, time: 10, risk: 0.1}
+      - {entry: C, exit: A, time: 25, risk: 0.25}
+      - {entry: C, exit: B, time: 5, risk: 0.05}
+      - {entry: C, exit: C, time: 1, risk: 0.0}
+routes:
+  - {from: 0, to: 1, via: A, length: 10.0, energy: 1.0}
+  - {from: 0, to: 1, via: B, length: 20.0, energy: 2.0}
+  - {from: 0, to: 1, via: C, length: 30.0, energy: 3.0}
+robots: {count: 1, start: 0, battery: 20.0}
+mission: {visits: 1}
+faults: {navigation_per_metre: 0.0, damage_per_risk: 1.0}
+constraints: {c1_finished: 0.9, c2_battery: 0.35, c3_risk: 1.0}
+"""
+
+
+def test_the_offending_choices_come_from_the_restricted_model_by_hand():
+    """Three ways into a reactor (damage = risk). Over the whole model the adversary minimising
+    P(finished) enters by B (then leaves by A: 0.6). With B's way in removed, the dock keeps A
+    and C, and the adversary of *that* model enters by A (out by A: 0.7, against 0.75 by C then
+    A). Its choices are the offending ones: in by A, and out by A from either side; the whole
+    model's scheduler would name the dock's second choice, which is now C."""
+    import yaml
+    from assured_marl.domain import parse_domain
+    from assured_marl.synthesis.masks import _offending_choices
+
+    a = build_amdp(parse_domain(yaml.safe_load(THREE_HALLWAYS), "three_hallways.yaml"))
+    no_b = np.array([lab != "visit0_1B_1" for lab in a.choice_labels])
+    worst = worst_case(a, no_b)
+    assert worst.finished == pytest.approx(0.7) and not worst.meets(a.domain)["C1"]
+    assert _labels_at(a, _offending_choices(a, no_b, worst, a.domain)) == {
+        ("visit0_1A_1", 0),
+        ("visit1_0A_1", 1),
+        ("visit1_0A_1", 3),
+    }
+
+
+def test_by_default_the_first_move_may_spend_all_the_slack_by_hand(two_hallways_roomy):
+    """The plan enters by B and leaves by B (risk 0); C3 = 0.15 is all slack. By default
+    (``spread`` 0) the first move may spend it all: entering by A is allowed, after which only
+    leaving by B keeps the risk within C3 (0.1; A and A: 0.2). Entered by B, either way out is
+    within C3 (0.1 or 0). Spreading the slack over the mission (``spread`` 1) gives the first
+    move no slack, so it keeps to the plan's."""
+    a = two_hallways_roomy
+    d = a.domain.with_constraints(c1=0.75, c3=0.15)
+    plan = plan_choices(run_stage2(a, d, compare_with_storm=False).synthesis.deterministic.probs)
+    assert _labels_at(a, np.isin(np.arange(a.model.nr_choices), plan[plan >= 0])) >= {
+        ("visit0_1B_1", 0),
+        ("visit1_0B_1", 2),
+    }
+    mask = derive_mask(a, plan, "certified", domain=d)
+    assert {x for x in _labels_at(a, mask.allowed) if x[0]} == {
+        ("visit0_1A_1", 0),
+        ("visit0_1B_1", 0),
+        ("visit1_0B_1", 1),
+        ("visit1_0A_1", 2),
+        ("visit1_0B_1", 2),
+    }
+    spread = derive_mask(a, plan, "certified", domain=d, spread=1.0)
+    assert not spread.allowed[0] and spread.allowed[1]  # in by A (choice 0) is no longer allowed
+
+
 def test_refinement_keeps_the_plan_even_its_first_choice_by_hand(two_hallways_roomy):
     # C3 at 0.15 fails with everything allowed (in by A, out by A: 0.2). The plan goes in by A
     # (choice 0 of the model) and out by B. Storm's adversary enters by A and leaves by A (and,
