@@ -45,6 +45,10 @@ def test_makespan_weight_moves_the_assignment_by_hand():
         assert sorted(assign(d, [one, *pair], makespan_weight=w), key=lambda o: o.quota) == sorted(
             want, key=lambda o: o.quota
         ), w
+    from assured_marl.synthesis.team_columns import team_objective
+
+    assert team_objective([one], 0.5) == 5.0 and team_objective(pair, 0.5) == 4.5  # polishing compares these
+    assert team_objective(pair, 0.0) == 6.0 and team_objective(pair, 1.0) == 3.0
     with pytest.raises(ValueError, match=r"makespan_weight: must be in \[0, 1\] \(got 1.5\)"):
         assign(d, [one], makespan_weight=1.5)
 

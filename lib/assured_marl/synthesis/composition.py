@@ -48,6 +48,7 @@ from assured_marl.synthesis.files import guarantee
 from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from_json, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json
 from assured_marl.synthesis.team_columns import generate as generate_shares
+from assured_marl.synthesis.team_columns import team_objective
 from assured_marl.synthesis.verification import Values, verify_plan, worst_case
 
 SHARE_MAX_STATES = 200_000
@@ -326,23 +327,17 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
 
 
-def _objective(chosen: list[Option], makespan_weight: float) -> float:
-    """The assignment's objective: ``(1 - w) x total energy + w x the largest robot's``."""
-    energy = [o.energy for o in chosen]
-    return (1.0 - makespan_weight) * sum(energy) + makespan_weight * max(energy, default=0.0)
-
-
 def binding_bounds(domain: Domain, options: list[Option], chosen: list[Option], makespan_weight: float = 0.0) -> dict:
     """Whether C1 and C3 shape the assignment: the MILP again over the same options, once
     without C1 and once without C3. A bound binds when dropping it lowers the objective. The
     options are kept fixed, so the comparison is exact for them (a new search could price other
     shares and land elsewhere)."""
-    value = _objective(chosen, makespan_weight)
+    value = team_objective(chosen, makespan_weight)
     c = domain.constraints
     out: dict = {"objective": value}
     for key, bounds in (("C1", replace(c, c1_finished=0.0)), ("C3", replace(c, c3_risk=math.inf))):
         alt = assign(domain.with_(constraints=bounds), options, makespan_weight)
-        without = None if alt is None else _objective(alt, makespan_weight)
+        without = None if alt is None else team_objective(alt, makespan_weight)
         out[key] = {
             "objective_without": without,
             "binds": None if without is None else bool(without < value - vocab.TOLERANCE * max(1.0, value)),

@@ -88,6 +88,12 @@ def master(domain: Domain, options: list, makespan_weight: float = 0.0) -> Maste
     )
 
 
+def team_objective(chosen: list, makespan_weight: float = 0.0) -> float:
+    """The assignment's objective for a team: ``(1 - w) x total energy + w x the largest robot's``."""
+    energy = [o.energy for o in chosen]
+    return (1.0 - makespan_weight) * sum(energy) + makespan_weight * max(energy, default=0.0)
+
+
 def reduced_cost(m: Master, option) -> float:
     """``energy - A^T y``: negative when the share would lower the master's value."""
     gain = sum(m.room_price[r] * q for r, q in option.quota)
@@ -144,7 +150,7 @@ def generate(
 
     With ``choose`` (the assignment MILP: options to the chosen ones, or None), the search then
     polishes the team it picks: every share one step from a chosen one is priced and the MILP
-    solved again, until the team's energy stops falling or after ``max_polish`` rounds. The LP's
+    solved again, until the team's objective (:func:`team_objective`) stops falling or after ``max_polish`` rounds. The LP's
     duals lead to shares that mix well fractionally; the whole team needs shares that fit
     together exactly, and those are next to the ones it already has.
     """
@@ -184,14 +190,14 @@ def generate(
     if choose is not None:
         chosen = choose(pool)
         while chosen is not None and polish_rounds < max_polish:
-            before = sum(o.energy for o in chosen)
+            before = team_objective(chosen, makespan_weight)
             near = {q for o in chosen for q in neighbours(domain, o.quota)} - seen
             if not near:
                 break
             polish_rounds += 1
             add(sorted(near))
             chosen = choose(pool)
-            if chosen is None or sum(o.energy for o in chosen) >= before - 1e-9 * max(1.0, before):
+            if chosen is None or team_objective(chosen, makespan_weight) >= before - 1e-9 * max(1.0, before):
                 break
     stats = {
         "rounds": rounds,
