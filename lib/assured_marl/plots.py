@@ -312,7 +312,9 @@ def figure_scaling(table: pd.DataFrame, axes=None):
         for path, g in t.groupby("path", sort=False):
             g = g[g[column].notna()].sort_values("size") if column in g else g.iloc[:0]
             if len(g):
-                ax.plot(g["size"], g[column], "o", color=PATH_COLOURS.get(path), label=path)
+                # the dd engine's points are hollow: on 3 x 6 it builds the joint model the sparse one solves
+                hollow = {"markerfacecolor": "none", "markersize": 9} if path == "symbolic (dd)" else {}
+                ax.plot(g["size"], g[column], "o", color=PATH_COLOURS.get(path), label=path, **hollow)
                 for _, r in g.iterrows():
                     ax.annotate(
                         f"{int(r.robots)}x{int(r.rooms)}",
@@ -333,7 +335,7 @@ def figure_scaling(table: pd.DataFrame, axes=None):
         ax.set_ylabel(label)
     axes[0].legend(fontsize=7, loc="lower right")
     axes[0].set_title("Model size")
-    axes[1].set_title("Stage 2 time")
+    axes[1].set_title("Stage 2 time, masks checked by Storm")
     return axes
 
 
