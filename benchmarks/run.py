@@ -44,7 +44,7 @@ def bench_stage2(repeats: int = 3) -> list[dict]:
     """Ours (build + stage 2) against Storm (parse + build + multi) on data/nuclear_plant.prism."""
     import stormpy
     from assured_marl.abstraction.model import build_amdp, storm_environment
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
     from assured_marl.synthesis.pipeline import run_stage2
     from assured_marl.vocabulary import multi_objective_query
 
@@ -92,7 +92,7 @@ def bench_stage2(repeats: int = 3) -> list[dict]:
 STORM_ONLY = """
 import sys, stormpy
 from assured_marl.vocabulary import multi_objective_query
-from assured_marl.domain import load_domain
+from assured_marl.domain_loader import load_domain
 from assured_marl.abstraction.model import storm_environment
 prog = stormpy.parse_prism_program(sys.argv[1])
 model = stormpy.build_model(prog, options=stormpy.BuilderOptions(build_full=True))
@@ -129,7 +129,7 @@ def bench_stage2_processes(repeats: int = 3) -> list[dict]:
 
 def _case(kind: str, name: str, robots: int | None = None) -> dict:
     from assured_marl import scaling
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
 
     d = load_domain(DATA / name)
     if kind == "monolithic":
@@ -212,7 +212,7 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
 def bench_team_learning(episodes: int = 200) -> list[dict]:
     """Joint steps per second of 4 learners on the 12-room plant, with and without their
     per-robot masks (compositional stage 2 run once here, its time not counted)."""
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
     from assured_marl.learning.env import make_env
     from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
     from assured_marl.synthesis.pipeline import mask_for_learning
@@ -299,7 +299,7 @@ def main(argv=None) -> int:
 
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.atomic import write_json, write_text
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
     from assured_marl.synthesis.masks import mask_to_json
     from assured_marl.synthesis.pipeline import run_stage2
 

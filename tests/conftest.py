@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 from assured_marl.abstraction.model import build_amdp
-from assured_marl.domain import load_domain, parse_domain
+from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
 EXAMPLES = DATA / "examples"

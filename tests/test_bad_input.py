@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from assured_marl.domain import load_domain
+from assured_marl.domain_loader import load_domain
 from assured_marl.paths import DATA, ROOT
 
 from .conftest import run_cli as _cli
@@ -328,7 +328,7 @@ def test_non_utf8_domain_file_is_one_line(tmp_path):
 
 
 def test_scientific_notation_is_a_number(tmp_path):
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
 
     f = tmp_path / "d.yaml"
     f.write_text(_PAPER_TEXT.replace("navigation_per_metre: 0.00005", "navigation_per_metre: 5e-5"))

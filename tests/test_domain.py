@@ -6,7 +6,8 @@ import math
 from fractions import Fraction
 
 import pytest
-from assured_marl.domain import DomainError, exact, load_domain
+from assured_marl.domain import DomainError, exact
+from assured_marl.domain_loader import load_domain
 from assured_marl.paths import PAPER_DOMAIN
 
 from .conftest import domain_from

@@ -311,7 +311,7 @@ def test_the_offending_choices_come_from_the_restricted_model_by_hand():
     A). Its choices are the offending ones: in by A, and out by A from either side; the whole
     model's scheduler would name the dock's second choice, which is now C."""
     import yaml
-    from assured_marl.domain import parse_domain
+    from assured_marl.domain_loader import parse_domain
     from assured_marl.synthesis.masks import _offending_choices
 
     a = build_amdp(parse_domain(yaml.safe_load(THREE_HALLWAYS), "three_hallways.yaml"))

@@ -11,7 +11,7 @@ import time
 
 import pandas as pd
 import pytest
-from assured_marl.domain import load_domain, parse_domain
+from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.generator import generate_plant, team_bound
 from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep

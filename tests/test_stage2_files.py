@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from assured_marl.domain import load_domain
+from assured_marl.domain_loader import load_domain
 from assured_marl.paths import DATA
 from assured_marl.synthesis.composition import check_composition_mask, compose
 from assured_marl.synthesis.files import Stage2FileError, read_mask, read_stage2, write_stage2

@@ -8,7 +8,7 @@ import math
 import pytest
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp
-from assured_marl.domain import parse_domain
+from assured_marl.domain_loader import parse_domain
 from assured_marl.generator import generate_plant, team_bound
 from assured_marl.synthesis.composition import Option, assign, sub_domain
 

@@ -16,7 +16,8 @@ neither Storm nor PettingZoo, and the simulator runs without Storm.
 
 from importlib import import_module
 
-from assured_marl.domain import Domain, DomainError, load_domain
+from assured_marl.domain import Domain, DomainError
+from assured_marl.domain_loader import load_domain
 
 _LAZY = {
     "AMDP": ".abstraction.model",

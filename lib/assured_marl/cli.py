@@ -14,7 +14,8 @@ from pathlib import Path
 
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.config_help import add_arguments
-from assured_marl.domain import DomainError, load_domain
+from assured_marl.domain import DomainError
+from assured_marl.domain_loader import load_domain
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES

@@ -15,7 +15,8 @@ from pathlib import Path
 import yaml
 
 from assured_marl.atomic import write_text
-from assured_marl.domain import Domain, DomainError, parse_domain
+from assured_marl.domain import Domain, DomainError
+from assured_marl.domain_loader import parse_domain
 
 ENERGY_PER_METRE = 0.25
 

@@ -35,7 +35,8 @@ import pandas as pd
 import yaml
 
 from assured_marl.atomic import write_json, write_text
-from assured_marl.domain import Domain, load_domain
+from assured_marl.domain import Domain
+from assured_marl.domain_loader import load_domain
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored

@@ -58,18 +58,19 @@ MODULES = {
         ["meets", "at_least", "at_most", "constraint_properties", "state_value"],
     ),
     "domain.py": (
-        "domain validation: numbers, probabilities, integers, reachability, exact fractions",
+        "domain validation: numbers, probabilities, exact fractions",
         [
             "_number",
             "_probability",
-            "_integer",
-            "_construct_number",
-            "_check_reachable",
             "exact",
             "Domain.visits_of",
             "Domain.fault_probability",
             "Domain.damage_probability",
         ],
+    ),
+    "domain_loader.py": (
+        "domain file validation: integers, numbers in YAML, reachability",
+        ["_integer", "_construct_number", "_check_reachable"],
     ),
     "abstraction/prism.py": (
         "the PRISM export of guards, updates and rewards, and the size estimate",
@@ -147,7 +148,7 @@ def stage(modules: list[str]) -> Path:
         "timeout_multiplier = 2.0\n"
     )
     from assured_marl.abstraction.model import build_amdp
-    from assured_marl.domain import load_domain
+    from assured_marl.domain_loader import load_domain
     from assured_marl.paths import PAPER_DOMAIN
     from assured_marl.synthesis.masks import mask_to_json
     from assured_marl.synthesis.pipeline import run_stage2

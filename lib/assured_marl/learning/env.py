@@ -57,7 +57,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from assured_marl import vocabulary as vocab
-from assured_marl.domain import Domain, Move, load_domain
+from assured_marl.domain import Domain, Move
+from assured_marl.domain_loader import load_domain
 from assured_marl.learning.mask_table import MaskTable
 
 

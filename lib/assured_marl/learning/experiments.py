@@ -18,7 +18,8 @@ import numpy as np
 import pandas as pd
 
 from assured_marl.atomic import write_json, write_text
-from assured_marl.domain import Domain, load_domain
+from assured_marl.domain import Domain
+from assured_marl.domain_loader import load_domain
 from assured_marl.learning.env import PatrolEnv, RewardConfig
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QConfig, QLearner, greedy_rollouts, run_episode
