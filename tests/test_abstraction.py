@@ -10,7 +10,7 @@ from assured_marl.abstraction.model import CheckError, build_amdp
 from assured_marl.abstraction.prism import _frac, _num, estimated_states, to_prism
 from assured_marl.domain_loader import load_domain
 from assured_marl.paths import DATA
-from assured_marl.synthesis.composition import corridor, sub_domain
+from assured_marl.synthesis.sub_domains import corridor, sub_domain
 from assured_marl.vocabulary import multi_objective_query
 from hypothesis import HealthCheck, given, settings
 

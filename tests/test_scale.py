@@ -15,8 +15,10 @@ from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.generator import generate_plant, team_bound
 from assured_marl.paths import DATA, ROOT
 from assured_marl.sweep import collect, load_config, run_sweep
-from assured_marl.synthesis.composition import check_composition_mask, compose, reachable_through, verify_on_monolithic
+from assured_marl.synthesis.composition import compose
 from assured_marl.synthesis.pipeline import composition_limits
+from assured_marl.synthesis.robot_masks import check_composition_mask, verify_on_monolithic
+from assured_marl.synthesis.sub_domains import reachable_through
 
 from .conftest import TINY_LEARN, run_cli
 

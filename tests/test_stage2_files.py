@@ -8,8 +8,9 @@ import json
 import pytest
 from assured_marl.domain_loader import load_domain
 from assured_marl.paths import DATA
-from assured_marl.synthesis.composition import check_composition_mask, compose
+from assured_marl.synthesis.composition import compose
 from assured_marl.synthesis.files import Stage2FileError, read_mask, read_stage2, write_stage2
+from assured_marl.synthesis.robot_masks import check_composition_mask
 
 from .conftest import run_cli
 

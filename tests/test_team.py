@@ -10,7 +10,8 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp
 from assured_marl.domain_loader import parse_domain
 from assured_marl.generator import generate_plant, team_bound
-from assured_marl.synthesis.composition import Option, assign, sub_domain
+from assured_marl.synthesis.assignment import Option, assign
+from assured_marl.synthesis.sub_domains import sub_domain
 
 from .conftest import example
 
@@ -80,7 +81,7 @@ def test_binding_bounds_by_hand():
     with 0.85 only; a safer one-robot plan finishes with 0.95 for 5.5 but risks 0.25; two
     robots cost 3 + 3 with P 0.95 x 1 and risk 0.15. So the pair is chosen (6), dropping C1
     gives 5 and dropping C3 gives 5.5: both bind. A plan of 4.9 that meets both binds neither."""
-    from assured_marl.synthesis.composition import binding_bounds
+    from assured_marl.synthesis.assignment import binding_bounds
 
     d = example("two_robots_three_rooms")
     every = ((0, 1), (1, 1), (2, 1))
@@ -125,7 +126,7 @@ def test_column_generation_never_prices_a_share_that_does_not_fit():
     room), with shares of one room only, room 1 costs 1, room 0 costs 2 (0 -> 1 -> 0) and room 2
     costs 3 (0 -> 1 -> 2, passing 1): two robots take the two cheapest and one visit stays
     uncovered in the master."""
-    from assured_marl.synthesis.composition import options_for
+    from assured_marl.synthesis.assignment import options_for
     from assured_marl.synthesis.team_columns import UNCOVERED, generate
 
     d = example("two_robots_three_rooms")

@@ -128,9 +128,10 @@ def _print_infeasible(syn) -> None:
 def cmd_compose(args: argparse.Namespace, d) -> int:
     """``assured-marl synthesise`` on the compositional path (one sub-model per robot)."""
     from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.composition import compose, verify_on_monolithic
+    from assured_marl.synthesis.composition import compose
     from assured_marl.synthesis.files import write_stage2
     from assured_marl.synthesis.pipeline import composition_limits
+    from assured_marl.synthesis.robot_masks import verify_on_monolithic
 
     comp = compose(d, workers=2, makespan_weight=args.makespan_weight, **composition_limits(d))
     if comp.feasible and args.check_monolithic:
@@ -235,7 +236,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise UsageError(
                 "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
             )
-        from assured_marl.synthesis.composition import check_composition_mask
+        from assured_marl.synthesis.robot_masks import check_composition_mask
 
         values, meets = check_composition_mask(d, mask, args.mask)
         checks.append((f"worst case of compositional mask {args.mask} (each robot on its sub-model)", values, meets))
@@ -415,7 +416,7 @@ def _checked_mask(d, path: str, max_states: int | None) -> dict:
 
     data = _read_mask(path)
     if data.get("mode") == "composition":
-        from assured_marl.synthesis.composition import check_composition_mask
+        from assured_marl.synthesis.robot_masks import check_composition_mask
 
         worst, meets = check_composition_mask(d, data, path)
     else:

@@ -29,64 +29,23 @@ composed plans one robot after another on it and checks them with Storm: the num
 
 from __future__ import annotations
 
-import heapq
-import math
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
-from itertools import combinations
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import Bounds, LinearConstraint, milp
 
-from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
+from assured_marl.synthesis.assignment import SHARE_MAX_STATES, Option, _price_all, assign, binding_bounds
 from assured_marl.synthesis.column_generation import _Pricer, plan_probs
 from assured_marl.synthesis.files import guarantee
-from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from_json, mask_to_json
+from assured_marl.synthesis.masks import Mask, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json
+from assured_marl.synthesis.robot_masks import derive_robot_masks
+from assured_marl.synthesis.sub_domains import candidate_sets, quota_variants, sub_domain
 from assured_marl.synthesis.team_columns import generate as generate_shares
-from assured_marl.synthesis.team_columns import team_objective
-from assured_marl.synthesis.verification import Values, verify_plan, worst_case
-
-SHARE_MAX_STATES = 200_000
-"""The largest sub-model (estimated states) column generation prices: a share as large as the
-whole plant (one robot making nearly every visit of a 10-room map: about 16 M estimated states)
-would cost what the composition exists to avoid, and Storm's build alone takes minutes there."""
-
-WEIGHTS = (
-    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
-    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0, vocab.RISK: 30.0},
-    {vocab.ENERGY: 1.0, vocab.FAIL: 300.0, vocab.RISK: 100.0},
-    {vocab.ENERGY: 1.0, vocab.FAIL: 1000.0, vocab.RISK: 300.0},
-)
-"""Pricing weights of the options for each room set: cheapest, then safer and more reliable."""
-
-
-@dataclass
-class Option:
-    """One robot's plan for one share of the visits, with Storm's values of it on the robot's
-    sub-model. ``quota`` maps each room the robot serves to how many of its visits it makes."""
-
-    quota: tuple[tuple[int, int], ...]
-    finished: float
-    risk: float
-    energy: float
-    energy_per_run: float
-    weights: dict
-    through: bool = False
-    """Whether the robot may pass through rooms it does not serve (its sub-model's ``pass_through``)."""
-
-    @property
-    def rooms(self) -> frozenset[int]:
-        """The rooms the option serves."""
-        return frozenset(k for k, q in self.quota if q > 0)
-
-    def visits(self, room: int) -> int:
-        """The visits the option makes to ``room``."""
-        return dict(self.quota).get(room, 0)
+from assured_marl.synthesis.verification import Values, verify_plan
 
 
 @dataclass
@@ -160,191 +119,6 @@ class Composition:
         return {f"robot_{p.robot}": dict(p.option.quota) for p in self.parts}
 
 
-# ------------------------------------------------------------------------------------ sub-models
-
-
-def sub_domain(domain: Domain, quota, through: bool = False) -> Domain:
-    """One robot with a share of the visits (``{room: visits}``, or a set of rooms it owns
-    whole): it must make them and, unless ``through``, may enter no other room; with
-    ``through`` it may cross the rooms of its :func:`corridor`."""
-    share = dict(quota) if not isinstance(quota, (set, frozenset)) else {k: domain.visits for k in quota}
-    served = frozenset(k for k, q in share.items() if q > 0)
-    return domain.with_(
-        robots=1,
-        quota=tuple((k, share.get(k, 0)) for k in domain.room_ids),
-        pass_through=through,
-        through_rooms=tuple(sorted(corridor(domain, served) - served)) if through else None,
-    )
-
-
-def _cheapest_paths(domain: Domain, source: int, avoid: frozenset[int] = frozenset()) -> dict[int, list[int]]:
-    """Dijkstra by energy from ``source``: a cheapest path (its rooms) to every room reached,
-    entering no room of ``avoid`` on the way (a path may still end in one)."""
-    best, paths, todo = {source: 0.0}, {source: [source]}, [(0.0, source)]
-    while todo:
-        cost, r = heapq.heappop(todo)
-        if cost > best[r] or (r in avoid and r != source):
-            continue
-        for m in domain.moves_from(r):
-            c = cost + m.energy
-            if c < best.get(m.dst, math.inf) - 1e-12:
-                best[m.dst], paths[m.dst] = c, paths[r] + [m.dst]
-                heapq.heappush(todo, (c, m.dst))
-    return paths
-
-
-def corridor(domain: Domain, served: frozenset[int]) -> frozenset[int]:
-    """The rooms a robot serving ``served`` may cross: a cheapest path between the start and
-    every served room and between every two served rooms (also one around the radioactive
-    rooms, to trade energy for risk), and every neighbour of a served room (to leave it and come
-    back for its next visit). A heuristic: rooms off every such path would only lengthen a
-    plan, and leaving them out keeps the sub-model a fraction of the map."""
-    ends = sorted(served | {domain.start})
-    rad = frozenset(domain.radioactive)
-    out = set(ends) | {m.dst for r in served for m in domain.moves_from(r)}
-    for a in ends:
-        for avoid in (frozenset(), rad):
-            paths = _cheapest_paths(domain, a, avoid)
-            for b in ends:
-                out.update(paths.get(b, ()))
-    return frozenset(out)
-
-
-def quota_variants(domain: Domain, rooms: frozenset[int], share: bool) -> list[tuple[tuple[int, int], ...]]:
-    """The shares of a room set: every room whole, and, with ``share``, one room of the set
-    served only in part (1 .. visits-1 of its visits), the rest left to another robot."""
-    base = {k: domain.visits for k in rooms}
-    out = [tuple(sorted(base.items()))]
-    if share:
-        for k in sorted(rooms):
-            for q in range(1, domain.visits):
-                out.append(tuple(sorted({**base, k: q}.items())))
-    return out
-
-
-def reachable_through(domain: Domain, rooms: frozenset[int]) -> bool:
-    """Whether a robot starting in the start room can reach every room of ``rooms`` entering
-    only rooms of ``rooms``."""
-    seen, todo = {domain.start}, [domain.start]
-    while todo:
-        r = todo.pop()
-        for m in domain.moves_from(r):
-            if m.dst in rooms and m.dst not in seen:
-                seen.add(m.dst)
-                todo.append(m.dst)
-    return rooms <= seen
-
-
-def candidate_sets(
-    domain: Domain, max_rooms: int | None = None, min_rooms: int = 1, through: bool = False
-) -> list[frozenset[int]]:
-    """Room sets a robot could own, of a bounded size: reachable through themselves, or any set
-    when the robot may pass ``through`` other rooms."""
-    ids = domain.room_ids
-    top = min(len(ids), max_rooms or len(ids))
-    out = []
-    for k in range(min_rooms, top + 1):
-        for combo in combinations(ids, k):
-            s = frozenset(combo)
-            if through or reachable_through(domain, s):
-                out.append(s)
-    return out
-
-
-def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
-    """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
-
-    amdp = build_amdp(sub_domain(domain, quota, through))
-    quota = tuple(sorted(dict(quota).items()))
-    pricer = _Pricer(amdp)
-    out, seen = [], set()
-    for w in WEIGHTS:
-        choice = pricer.plan(w)
-        key = choice.tobytes()
-        if key in seen:
-            continue
-        seen.add(key)
-        v = verify_plan(amdp, choice)
-        if v.finished <= 0.0:
-            continue
-        out.append(Option(quota, v.finished, v.risk, v.energy, v.energy_per_run[0], w, through))
-    return out
-
-
-def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
-    """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
-    if workers and workers > 1 and len(quotas) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            chunk = max(1, len(quotas) // (4 * workers))
-            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
-    return [options_for(domain, q, through) for q in quotas]
-
-
-# ------------------------------------------------------------------------------------ assignment
-
-
-def _log(p: float) -> float:
-    """``log p``, with ``log 0 = -inf`` (a bound C1 = 0 asks nothing)."""
-    return math.log(p) if p > 0 else -np.inf
-
-
-def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
-    """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
-
-    The objective is ``(1 - w) x total expected energy + w x the largest robot's expected
-    energy`` with ``w = makespan_weight``: 0 (the default) minimises the team's battery, 1 the
-    busiest robot's, a proxy for the patrol's makespan. The largest energy is a variable ``M``
-    with ``M >= energy_o x z_o`` for every option ``o``.
-    """
-    if not 0.0 <= makespan_weight <= 1.0:
-        raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
-    c = domain.constraints
-    ok = [o for o in options if vocab.at_most(o.energy_per_run, domain.energy_budget)]
-    if not ok:
-        return None
-    ids = domain.room_ids
-    n = len(ok)
-    energy = np.array([o.energy for o in ok])
-    cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
-    rows = [
-        (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
-        (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
-        (np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
-        (np.array([[math.log(o.finished) for o in ok]]), _log(c.c1_finished), np.inf),  # P multiplies
-    ]
-    # the last variable is M, the largest chosen energy: energy_o z_o - M <= 0
-    cons = [LinearConstraint(np.hstack([a, np.zeros((a.shape[0], 1))]), lo, hi) for a, lo, hi in rows]
-    cons.append(LinearConstraint(np.hstack([np.diag(energy), -np.ones((n, 1))]), -np.inf, 0.0))
-    res = milp(
-        np.append((1.0 - makespan_weight) * energy, makespan_weight),
-        constraints=cons,
-        integrality=np.append(np.ones(n), 0),
-        bounds=Bounds(np.zeros(n + 1), np.append(np.ones(n), np.inf)),
-        options={"time_limit": 60},
-    )
-    if res.x is None or res.status not in (0,):
-        return None
-    return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
-
-
-def binding_bounds(domain: Domain, options: list[Option], chosen: list[Option], makespan_weight: float = 0.0) -> dict:
-    """Whether C1 and C3 shape the assignment: the MILP again over the same options, once
-    without C1 and once without C3. A bound binds when dropping it lowers the objective. The
-    options are kept fixed, so the comparison is exact for them (a new search could price other
-    shares and land elsewhere)."""
-    value = team_objective(chosen, makespan_weight)
-    c = domain.constraints
-    out: dict = {"objective": value}
-    for key, bounds in (("C1", replace(c, c1_finished=0.0)), ("C3", replace(c, c3_risk=math.inf))):
-        alt = assign(domain.with_(constraints=bounds), options, makespan_weight)
-        without = None if alt is None else team_objective(alt, makespan_weight)
-        out[key] = {
-            "objective_without": without,
-            "binds": None if without is None else bool(without < value - vocab.TOLERANCE * max(1.0, value)),
-        }
-    return out
-
-
 def compose(
     domain: Domain,
     *,
@@ -413,7 +187,7 @@ def compose(
     out.values = _composed([p.values for p in out.parts], domain.robots)
     if with_masks:
         t = time.perf_counter()
-        _masks(domain, out)
+        derive_robot_masks(domain, out)
         timings["masks"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     return out
@@ -448,115 +222,6 @@ def _composed(values: list[Values], robots: int) -> dict:
     }
 
 
-def _masks(domain: Domain, comp: Composition) -> None:
-    """Per-robot masks with C1's and C3's slack shared equally between the working robots."""
-    c = domain.constraints
-    parts = comp.parts
-    k = len(parts)
-    risk_slack = c.c3_risk - sum(p.values.risk for p in parts)
-    log_slack = _log(c.c1_finished) - sum(math.log(p.values.finished) for p in parts)  # C1 = 0: no slack to share
-    for p in parts:
-        c1 = p.values.finished * math.exp(log_slack / k)
-        c3 = p.values.risk + risk_slack / k
-        p.bounds = {"c1_finished": c1, "c3_risk": c3}
-        d = p.amdp.domain.with_constraints(c1=min(1.0, c1), c3=max(0.0, c3))
-        p.mask = derive_mask(p.amdp, p.plan, "certified", domain=d)
-    worst = [p.mask.worst for p in parts]
-    finished, risk = float(np.prod([w.finished for w in worst])), float(sum(w.risk for w in worst))
-    per_run = [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k)
-    meets = vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
-    comp.worst = {
-        "finished": finished,
-        "risk": risk,
-        "energy_per_run": per_run,
-        "meets": {
-            "C1": meets["C1"],
-            "C3": meets["C3"],
-            "C2": all(v for key, v in meets.items() if key.startswith("C2")),
-        },
-        "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
-    }
-
-
-# ------------------------------------------------------------------------------------ monolithic check
-
-
-def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
-    """Run the composed plans one robot after another on the joint AMDP and check with Storm.
-
-    Returns Storm's values and the number of joint states where a robot's plan had no joint
-    counterpart (0 means the composed plan is exactly a joint plan). Plans that pass through
-    rooms they do not serve count their own visits only, which the joint model's shared counters
-    cannot replay, so they are refused.
-    """
-    if any(p.option.through for p in comp.parts):
-        raise ValueError(
-            "verify_on_monolithic: pass-through plans count their own visits; the joint model cannot replay them"
-        )
-    d = amdp.domain
-    labels = amdp.choice_labels
-    groups = amdp.row_groups
-    P = amdp.matrix
-    done = amdp.state_mask(vocab.DONE)
-    sub_choice = []
-    for part in comp.parts:
-        sa = part.amdp
-        # Storm leaves constant variables (rooms the robot does not own) out of its valuations
-        table = {
-            tuple(sorted(sa.valuation(int(s)).items())): sa.choice_labels[int(part.plan[s])]
-            for s in range(sa.model.nr_states)
-        }
-        sub_choice.append((set(sa.valuation(0)), table))
-    choice = np.full(amdp.model.nr_states, -1, dtype=np.int64)
-    unmapped = 0
-    todo, seen = [amdp.initial_state], {amdp.initial_state}
-    while todo:
-        s = todo.pop()
-        lo, hi = groups[s], groups[s + 1]
-        choice[s] = lo
-        if not done[s]:
-            val = amdp.valuation(int(s))
-            c = _joint_choice(d, comp, sub_choice, val, labels, lo, hi)
-            if c is None:
-                unmapped += 1
-            else:
-                choice[s] = c
-        row = P.getrow(choice[s])
-        for t in row.indices:
-            if t not in seen:
-                seen.add(int(t))
-                todo.append(int(t))
-    for s in np.flatnonzero(choice < 0):
-        choice[s] = groups[s]
-    return verify_plan(amdp, choice), unmapped
-
-
-def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, lo: int, hi: int):
-    rad = set(d.radioactive)
-    before = {k: 0 for k in d.room_ids}  # visits made by the robots that went first (all done)
-    for j, part in enumerate(comp.parts, start=1):
-        q = dict(part.option.quota)
-        own = {k: min(q.get(k, 0), max(0, val[vocab.visits_var(k)] - before[k])) for k in d.room_ids}
-        finished = all(own[k] >= q.get(k, 0) for k in d.room_ids) and val[vocab.robot_var(j)] not in rad
-        if finished:
-            for k in d.room_ids:
-                before[k] += q.get(k, 0)
-            continue
-        sub_val = {vocab.FAILED: 0, "r1": val[vocab.robot_var(j)], **{vocab.visits_var(k): own[k] for k in d.room_ids}}
-        if d.radioactive:
-            sub_val[vocab.entry_var(1)] = val[vocab.entry_var(j)]
-        keys, table = sub_choice[j - 1]
-        label = table.get(tuple(sorted((k, v) for k, v in sub_val.items() if k in keys)))
-        if label is None or not label.endswith("_1"):
-            return None
-        want = label[: -len("_1")] + f"_{j}"
-        for c in range(lo, hi):
-            if labels[c] == want:
-                return c
-        return None
-    return None
-
-
 # ------------------------------------------------------------------------------------ files
 
 
@@ -580,38 +245,6 @@ def composition_mask_json(comp: Composition) -> dict:
     for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
         robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
     return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
-
-
-def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -> tuple[dict, dict[str, bool]]:
-    """Storm's worst case of a compositional ``mask.json``, without the joint model.
-
-    Each robot's mask is checked on its own sub-model (built from its quota), and the worst cases
-    compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
-    own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
-    """
-    finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
-    for j, robot in enumerate(data.get("robots", [])):
-        if not robot.get("states"):
-            continue  # an idle robot: it owns no rooms
-        try:
-            i = int(robot["robot"])
-            quota = {int(k): int(q) for k, q in robot["quota"].items()}
-        except (KeyError, TypeError, ValueError, AttributeError):
-            raise MaskError(f"{source}: robots[{j}]: needs 'robot' and 'quota' ({{room: visits}})") from None
-        if not 1 <= i <= domain.robots or not set(quota) <= set(domain.room_ids):
-            raise MaskError(
-                f"{source}: robots[{j}]: robot or rooms not in this domain (got robot {i}, rooms {sorted(quota)})"
-            )
-        through = robot.get("pass_through", False)
-        if not isinstance(through, bool):
-            raise MaskError(f"{source}: robots[{j}].pass_through: must be true or false (got {through!r:.100})")
-        amdp = build_amdp(sub_domain(domain, quota, through))
-        worst = worst_case(amdp, mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed)
-        finished *= worst.finished
-        risk += worst.risk
-        per_run[i - 1] = worst.energy_per_run[0]
-    values = {"finished": finished, "risk": risk, "energy_per_run": per_run}
-    return values, vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
 
 
 def composition_policy_json(comp: Composition) -> dict:

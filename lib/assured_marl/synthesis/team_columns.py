@@ -4,9 +4,9 @@ Enumerating every room set a robot could own grows as ``2^rooms``. Here the assi
 relaxation (:func:`master`) is solved on the shares found so far, and its dual prices say what a
 visit to each room is worth. New shares are proposed next to the ones in use (a room's visits
 added, taken away or moved to a neighbouring room), Storm prices each on the robot's sub-model
-(:func:`assured_marl.synthesis.composition.options_for`), and a share enters when its reduced
+(:func:`assured_marl.synthesis.assignment.options_for`), and a share enters when its reduced
 cost is negative. When no proposal improves, the MILP of
-:func:`~assured_marl.synthesis.composition.assign` picks the team from every share priced, and
+:func:`~assured_marl.synthesis.assignment.assign` picks the team from every share priced, and
 the team is polished: the shares one step from its own are priced and the MILP solved again,
 while the team's energy falls.
 

@@ -1,0 +1,152 @@
+"""The options of every share and the assignment MILP that picks one per robot.
+
+Each share of the visits is priced on its robot's sub-model (:func:`options_for`: a few
+deterministic plans that Storm checks), and a small MILP on HiGHS (:func:`assign`) picks one
+option per robot so that the visits are covered exactly once and the composed bounds hold;
+:func:`binding_bounds` says whether C1 and C3 shape that choice.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import Bounds, LinearConstraint, milp
+
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.domain import Domain
+from assured_marl.synthesis.column_generation import _Pricer
+from assured_marl.synthesis.sub_domains import sub_domain
+from assured_marl.synthesis.team_columns import team_objective
+from assured_marl.synthesis.verification import verify_plan
+
+SHARE_MAX_STATES = 200_000
+"""The largest sub-model (estimated states) column generation prices: a share as large as the
+whole plant (one robot making nearly every visit of a 10-room map: about 16 M estimated states)
+would cost what the composition exists to avoid, and Storm's build alone takes minutes there."""
+
+WEIGHTS = (
+    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 100.0, vocab.RISK: 30.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 300.0, vocab.RISK: 100.0},
+    {vocab.ENERGY: 1.0, vocab.FAIL: 1000.0, vocab.RISK: 300.0},
+)
+"""Pricing weights of the options for each room set: cheapest, then safer and more reliable."""
+
+
+@dataclass
+class Option:
+    """One robot's plan for one share of the visits, with Storm's values of it on the robot's
+    sub-model. ``quota`` maps each room the robot serves to how many of its visits it makes."""
+
+    quota: tuple[tuple[int, int], ...]
+    finished: float
+    risk: float
+    energy: float
+    energy_per_run: float
+    weights: dict
+    through: bool = False
+    """Whether the robot may pass through rooms it does not serve (its sub-model's ``pass_through``)."""
+
+    @property
+    def rooms(self) -> frozenset[int]:
+        """The rooms the option serves."""
+        return frozenset(k for k, q in self.quota if q > 0)
+
+    def visits(self, room: int) -> int:
+        """The visits the option makes to ``room``."""
+        return dict(self.quota).get(room, 0)
+
+
+def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
+    """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
+
+    amdp = build_amdp(sub_domain(domain, quota, through))
+    quota = tuple(sorted(dict(quota).items()))
+    pricer = _Pricer(amdp)
+    out, seen = [], set()
+    for w in WEIGHTS:
+        choice = pricer.plan(w)
+        key = choice.tobytes()
+        if key in seen:
+            continue
+        seen.add(key)
+        v = verify_plan(amdp, choice)
+        if v.finished <= 0.0:
+            continue
+        out.append(Option(quota, v.finished, v.risk, v.energy, v.energy_per_run[0], w, through))
+    return out
+
+
+def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
+    """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
+    if workers and workers > 1 and len(quotas) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            chunk = max(1, len(quotas) // (4 * workers))
+            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
+    return [options_for(domain, q, through) for q in quotas]
+
+
+def _log(p: float) -> float:
+    """``log p``, with ``log 0 = -inf`` (a bound C1 = 0 asks nothing)."""
+    return math.log(p) if p > 0 else -np.inf
+
+
+def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
+    """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
+
+    The objective is ``(1 - w) x total expected energy + w x the largest robot's expected
+    energy`` with ``w = makespan_weight``: 0 (the default) minimises the team's battery, 1 the
+    busiest robot's, a proxy for the patrol's makespan. The largest energy is a variable ``M``
+    with ``M >= energy_o x z_o`` for every option ``o``.
+    """
+    if not 0.0 <= makespan_weight <= 1.0:
+        raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
+    c = domain.constraints
+    ok = [o for o in options if vocab.at_most(o.energy_per_run, domain.energy_budget)]
+    if not ok:
+        return None
+    ids = domain.room_ids
+    n = len(ok)
+    energy = np.array([o.energy for o in ok])
+    cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
+    rows = [
+        (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
+        (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
+        (np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
+        (np.array([[math.log(o.finished) for o in ok]]), _log(c.c1_finished), np.inf),  # P multiplies
+    ]
+    # the last variable is M, the largest chosen energy: energy_o z_o - M <= 0
+    cons = [LinearConstraint(np.hstack([a, np.zeros((a.shape[0], 1))]), lo, hi) for a, lo, hi in rows]
+    cons.append(LinearConstraint(np.hstack([np.diag(energy), -np.ones((n, 1))]), -np.inf, 0.0))
+    res = milp(
+        np.append((1.0 - makespan_weight) * energy, makespan_weight),
+        constraints=cons,
+        integrality=np.append(np.ones(n), 0),
+        bounds=Bounds(np.zeros(n + 1), np.append(np.ones(n), np.inf)),
+        options={"time_limit": 60},
+    )
+    if res.x is None or res.status not in (0,):
+        return None
+    return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
+
+
+def binding_bounds(domain: Domain, options: list[Option], chosen: list[Option], makespan_weight: float = 0.0) -> dict:
+    """Whether C1 and C3 shape the assignment: the MILP again over the same options, once
+    without C1 and once without C3. A bound binds when dropping it lowers the objective. The
+    options are kept fixed, so the comparison is exact for them (a new search could price other
+    shares and land elsewhere)."""
+    value = team_objective(chosen, makespan_weight)
+    c = domain.constraints
+    out: dict = {"objective": value}
+    for key, bounds in (("C1", replace(c, c1_finished=0.0)), ("C3", replace(c, c3_risk=math.inf))):
+        alt = assign(domain.with_(constraints=bounds), options, makespan_weight)
+        without = None if alt is None else team_objective(alt, makespan_weight)
+        out[key] = {
+            "objective_without": without,
+            "binds": None if without is None else bool(without < value - vocab.TOLERANCE * max(1.0, value)),
+        }
+    return out
