@@ -195,7 +195,7 @@ def test_sound_and_exact_rechecks_agree(hallways, kind):
 
 
 def test_pareto_front_by_hand(hallways):
-    from assured_marl.synthesis.column_generation import pareto_sweep, storm_pareto
+    from assured_marl.synthesis.pareto import pareto_sweep, storm_pareto
 
     # Storm's front (no C1): the plans B/B (6, 0) and A/A (2, 0.2); A/B lies on the segment
     front = storm_pareto(hallways)

@@ -20,8 +20,8 @@ from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
-from assured_marl.synthesis.column_generation import pareto_sweep
 from assured_marl.synthesis.masks import mask_to_json
+from assured_marl.synthesis.pareto import pareto_sweep
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 
 _Q = QConfig()  # the sliders start at the paper's values

@@ -16,7 +16,7 @@ Two methods, chosen by measurement (see README, "Stage 2"):
   and randomised-memoryless, but slow at the paper's size; kept as the cross-check.
 
 The objective is expected energy plus ``risk_weight`` x expected risk (default 0: risk is a
-constraint, and the Pareto front in :func:`pareto_front` shows the trade-off explicitly).
+constraint, and the Pareto front in :func:`assured_marl.synthesis.pareto.pareto_sweep` shows the trade-off explicitly).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from scipy.optimize import linprog
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
+from assured_marl.synthesis.infeasibility import diagnose_infeasibility
 from assured_marl.synthesis.occupation import solve_occupation_lp
 from assured_marl.synthesis.verification import Values, verify_plan, verify_randomised
 from assured_marl.vocabulary import multi_objective_query
@@ -482,101 +483,3 @@ def _synthesise_lp(amdp: AMDP, d: Domain, cfg: SynthesisConfig) -> Synthesis:
         relaxation=sol.objective,
         timings=timings,
     )
-
-
-# --------------------------------------------------------------------------------- infeasibility
-
-
-def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
-    """Which bounds cannot be met together, and the best value each can reach alone (Storm)."""
-    c, b = d.constraints, d.energy_budget
-    n = d.robots
-    best = {
-        "C1": {
-            "bound": c.c1_finished,
-            "best": amdp.check(vocab.reach(vocab.FINISHED, "max")),
-            "query": vocab.reach(vocab.FINISHED, "max"),
-        },
-        "C3": {
-            "bound": c.c3_risk,
-            "best": amdp.check(vocab.total(vocab.RISK, "min")),
-            "query": vocab.total(vocab.RISK, "min"),
-        },
-    }
-    for i in range(1, n + 1):
-        q = vocab.total(vocab.energy_reward(i), "min")
-        best[f"C2_{i}"] = {"bound": b, "best": amdp.check(q), "query": q}
-    # best each can reach while C1 holds (alone, the minima above are met by failing at once)
-    if best["C1"]["best"] >= c.c1_finished:
-        q = vocab.multi(vocab.total(vocab.RISK, "min"), vocab.at_least_reach(c.c1_finished))
-        best["C3"]["best_given_C1"] = amdp.check(q)
-        for i in range(1, n + 1):
-            q = vocab.multi(vocab.total(vocab.energy_reward(i), "min"), vocab.at_least_reach(c.c1_finished))
-            best[f"C2_{i}"]["best_given_C1"] = amdp.check(q)
-    failing = [k for k, v in best.items() if not _reachable(k, v)]
-    if not failing:
-        # each bound can be met alone (given C1): the conflict is between them
-        failing = [k for k in best if k != "C1" and not _feasible_without(amdp, d, k)]
-        failing = failing or ["C1", "C2", "C3"]
-        kind = "together"
-    else:
-        kind = "alone"
-    return {"failing": failing, "kind": kind, "best": best}
-
-
-def _reachable(key: str, v: dict) -> bool:
-    best = v.get("best_given_C1", v["best"])
-    return vocab.at_least(best, v["bound"]) if key == "C1" else vocab.at_most(best, v["bound"])
-
-
-def _feasible_without(amdp: AMDP, d: Domain, key: str) -> bool:
-    """Storm's achievability query with every bound but ``key`` (``key`` alone removed)."""
-    c, b = d.constraints, d.energy_budget
-    parts = [vocab.at_least_reach(c.c1_finished)] if key != "C1" else []
-    if key != "C3":
-        parts.append(vocab.at_most_total(vocab.RISK, c.c3_risk))
-    parts += [vocab.at_most_total(vocab.energy_reward(i), b) for i in range(1, d.robots + 1) if key != f"C2_{i}"]
-    return bool(amdp.check(vocab.multi(*parts))) if len(parts) > 1 else True
-
-
-# --------------------------------------------------------------------------------- Pareto front
-
-
-def pareto_sweep(amdp: AMDP, c3_values, domain: Domain | None = None, config: SynthesisConfig | None = None):
-    """Synthesise for each risk bound under the other bounds: a policy per point of the front.
-
-    Returns ``(table, syntheses)``: one row per bound (``c3, feasible, energy, risk, finished,
-    relaxation``) and the :class:`Synthesis` of each, so a user can pick a point and take its
-    policy.
-    """
-    import pandas as pd
-
-    d = domain or amdp.domain
-    rows, results = [], []
-    for c3 in c3_values:
-        s = synthesise(amdp, config, domain=d.with_constraints(c3=float(c3)))
-        results.append(s)
-        v = s.verified
-        rows.append(
-            {
-                "c3": float(c3),
-                "feasible": s.feasible,
-                "energy": v.energy if v else np.nan,
-                "risk": v.risk if v else np.nan,
-                "finished": v.finished if v else np.nan,
-                "relaxation": s.relaxation if s.relaxation is not None else np.nan,
-                "seconds": s.timings.get("synthesis"),
-            }
-        )
-    return pd.DataFrame(rows), results
-
-
-def storm_pareto(amdp: AMDP):
-    """Storm's Pareto points of (energy, risk), both minimised, accumulated until done. Storm
-    refuses a Pareto query mixed with constraints, so this front ignores C1 and C2."""
-    import pandas as pd
-
-    prop = stormpy.parse_properties(vocab.multi(vocab.total(vocab.ENERGY, "min"), vocab.total(vocab.RISK, "min")))[0]
-    res = stormpy.model_checking(amdp.model, prop, environment=amdp.env)
-    pts = [[float(v) for v in p] for p in res.get_under_approximation().vertices]
-    return pd.DataFrame(pts, columns=["energy", "risk"]).drop_duplicates().sort_values("risk").reset_index(drop=True)
