@@ -16,8 +16,7 @@ from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
-from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig
-from assured_marl.learning.q_learning import QConfig
+from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, QConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
@@ -277,14 +276,7 @@ def _read_mask(path: str) -> dict:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     """``assured-marl learn``: stage 3, constrained and unconstrained learners, into a CSV."""
-    from assured_marl.learning.experiments import (
-        ExperimentConfig,
-        config_dict,
-        quiet_by_default,
-        run_experiment,
-        save_results,
-    )
-    from assured_marl.learning.q_learning import QConfig
+    from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment, save_results
 
     d = _domain(args)
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
@@ -381,8 +373,6 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
     """Every argument of ``learn``, checked before any output is opened."""
-    from assured_marl.learning.experiments import CONDITIONS
-
     _at_least("--episodes", args.episodes, 1)
     _at_least("--seeds", args.seeds, 1)
     _at_least("--seed", args.seed, 0)

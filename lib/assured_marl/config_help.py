@@ -18,6 +18,13 @@ def defaults(cls) -> dict[str, Any]:
     return {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)}
 
 
+def field_default(cls, name: str) -> Any:
+    """One field's default, without making an instance (so a default factory of another field,
+    which may import a heavy module, is not called)."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
+
+
 def help_text(cls) -> dict[str, str]:
     """Each field's line(s) under ``Attributes:`` in the class docstring, joined into one."""
     doc = (cls.__doc__ or "").split("Attributes:", 1)
@@ -35,12 +42,11 @@ def help_text(cls) -> dict[str, str]:
 
 def add_arguments(parser, cls, flags: dict[str, str], types: dict[str, type] | None = None) -> None:
     """``parser.add_argument(flag, default=<field default>, help=<field help>)`` per field."""
-    values, helps = defaults(cls), help_text(cls)
+    helps = help_text(cls)
     for name, flag in flags.items():
-        kind = (types or {}).get(name, type(values[name]))
-        parser.add_argument(
-            flag, type=kind, default=values[name], help=f"{helps.get(name, '')} (default {values[name]})"
-        )
+        value = field_default(cls, name)
+        kind = (types or {}).get(name, type(value))
+        parser.add_argument(flag, type=kind, default=value, help=f"{helps.get(name, '')} (default {value})")
 
 
 def given(cls, **values):

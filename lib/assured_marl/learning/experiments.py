@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -20,35 +20,10 @@ import pandas as pd
 from assured_marl.atomic import write_json, write_text
 from assured_marl.domain import Domain
 from assured_marl.domain_loader import load_domain
-from assured_marl.learning.env import PatrolEnv, RewardConfig
+from assured_marl.learning.configs import CONDITIONS, ExperimentConfig
+from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
-from assured_marl.learning.q_learning import QConfig, QLearner, greedy_rollouts, run_episode
-
-CONDITIONS = ("unconstrained", "constrained")
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """What to run.
-
-    Attributes:
-        conditions: ``unconstrained`` and/or ``constrained`` (inside the stage-2 mask).
-        seeds: Independent runs per condition.
-        root_seed: Root of the ``SeedSequence`` every draw comes from.
-        q: Q-learning hyperparameters (episodes included).
-        reward: The learners' reward.
-        evaluation_episodes: Greedy episodes per condition after learning, spread over the seeds.
-        greedy_rollouts: Greedy rollouts of the joint policy after every learning episode (with
-            seeds of their own), which give ``greedy_finished`` and ``greedy_return``.
-    """
-
-    conditions: tuple[str, ...] = CONDITIONS
-    seeds: int = 20
-    root_seed: int = 2021
-    q: QConfig = field(default_factory=QConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    evaluation_episodes: int = 1000
-    greedy_rollouts: int = 10
+from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
 
 
 def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):

@@ -12,30 +12,10 @@ action outside the mask. Ties between equal Q-values are broken at random.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from assured_marl import vocabulary as vocab
-
-
-@dataclass(frozen=True)
-class QConfig:
-    """Q-learning hyperparameters; the defaults are the paper's.
-
-    Attributes:
-        alpha: Learning rate (paper: 0.3).
-        gamma: Discount per decision (paper: 0.7).
-        epsilon: Probability of a uniformly random allowed action (paper: 0.5).
-        epsilon_decay: Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon).
-        episodes: Learning episodes per run (paper: 200).
-    """
-
-    alpha: float = 0.3
-    gamma: float = 0.7
-    epsilon: float = 0.5
-    epsilon_decay: float = 1.0
-    episodes: int = 200
+from assured_marl.learning.configs import QConfig
 
 
 class QLearner:
