@@ -7,13 +7,14 @@ import json
 import numpy as np
 import pytest
 from assured_marl.abstraction.model import build_amdp
+from assured_marl.synthesis.files import read_mask
 from assured_marl.synthesis.masks import (
     Mask,
     MaskError,
     candidates,
     derive_mask,
     freedom,
-    load_mask,
+    mask_from_json,
     mask_to_json,
     refine,
     restore_last_actions,
@@ -76,14 +77,14 @@ def test_mask_file_round_trip_and_errors(junction, tmp_path):
     data = mask_to_json(junction, st.mask)
     p = tmp_path / "mask.json"
     p.write_text(json.dumps(data))
-    loaded = load_mask(junction, p)
+    loaded = mask_from_json(junction, read_mask(p), str(p))
     assert worst_case(junction, loaded.allowed).as_dict() == st.mask.worst.as_dict()
     data["states"][0]["allowed"] = ["visit2_1_1"]
     p.write_text(json.dumps(data))
     with pytest.raises(
         MaskError, match=r"states\[0\].allowed: action not available in this state \(got 'visit2_1_1'\)"
     ):
-        load_mask(junction, p)
+        mask_from_json(junction, read_mask(p), str(p))
 
 
 def test_paper_partition_mask(paper_amdp, paper_stage2):

@@ -203,7 +203,8 @@ def test_the_12_room_plant_needs_and_uses_its_whole_team(plant_12):
     visits = {k: sum(p.option.visits(k) for p in comp.parts) for k in d.room_ids}
     assert visits == {k: 3 for k in d.room_ids}  # the shares add up to every room's visits
     rep = comp.report()
-    assert rep["working_robots"] == 4 and rep["guarantee"]["meets"] == {"C1": True, "C2": True, "C3": True}
+    meets = {"C1": True, "C3": True, **{f"C2_{i}": True for i in range(1, 5)}}
+    assert rep["working_robots"] == 4 and rep["guarantee"]["meets"] == meets
     for r in rep["robots"]:
         assert r["energy_per_run"] <= d.energy_budget + 1e-9 and 0 < r["finished"] <= 1
     assert rep["values"]["energy_max"] == max(rep["values"]["energy_per_robot"])

@@ -6,10 +6,13 @@ from __future__ import annotations
 import json
 
 import pytest
+from assured_marl import vocabulary as vocab
 from assured_marl.domain_loader import load_domain
 from assured_marl.paths import DATA
 from assured_marl.synthesis.composition import compose
 from assured_marl.synthesis.files import Stage2FileError, read_mask, read_stage2, write_stage2
+from assured_marl.synthesis.pipeline import stage2_for
+from assured_marl.synthesis.result import Stage2Result
 from assured_marl.synthesis.robot_masks import check_composition_mask
 
 from .conftest import run_cli
@@ -37,7 +40,8 @@ def test_compositional_result_uses_the_same_writer_and_its_mask_checks_without_t
     comp = compose(d)
     write_stage2(comp, tmp_path / "c")
     back = read_stage2(tmp_path / "c")
-    assert back.guarantee["meets"] == {"C1": True, "C3": True, "C2": True}
+    # the same keys as the joint path's guarantee and as the recheck below: C2 per robot
+    assert back.guarantee["meets"] == {"C1": True, "C3": True, **{f"C2_{i}": True for i in range(1, 5)}}
     values, meets = check_composition_mask(d, back.mask, "mask.json")
     # Storm on each robot's sub-model again gives the composed worst case stage 2 wrote
     assert values["finished"] == pytest.approx(back.guarantee["finished"], abs=1e-9)
@@ -65,3 +69,36 @@ def test_the_reader_refuses_a_policy_and_junk(tmp_path, paper_stage2):
     (tmp_path / "junk.json").write_text("[1, 2]")
     with pytest.raises(Stage2FileError, match="junk.json: not a mask file"):
         read_mask(tmp_path / "junk.json")
+
+
+def test_both_paths_give_one_result_shape_on_the_3_robot_plant(tmp_path):
+    # the 3-robot plant still fits the joint model, so both paths run on it: the command line,
+    # the notebooks and scaling ask these members and never which path made the result
+    d = load_domain(DATA / "nuclear_plant_3robots.yaml")
+    joint = stage2_for(d, compositional=False)
+    comp = stage2_for(d, compositional=True)
+    assert (joint.path, comp.path) == ("joint", "compositional")
+    assert isinstance(joint, Stage2Result) and isinstance(comp, Stage2Result)
+    for r in (joint, comp):
+        assert r.feasible and r.status == "optimal" and r.mask_ok is True and r.deterministic
+        assert r.seconds > 0 and r.freedom and r.summary()
+    gj, gc = joint.guarantee, comp.guarantee
+    assert set(gj) == set(gc) == {"finished", "risk", "energy_per_run", "meets"}
+    assert list(gj["meets"]) == list(gc["meets"]) == ["C1", "C3", "C2_1", "C2_2", "C2_3"]
+    assert gj["meets"] == gc["meets"]  # both masks meet every bound
+    assert len(gj["energy_per_run"]) == len(gc["energy_per_run"]) == 3
+    # each worst case meets its bounds as vocabulary.meets reads them
+    for g in (gj, gc):
+        assert g["finished"] >= d.constraints.c1_finished - vocab.TOLERANCE
+        assert g["risk"] <= d.constraints.c3_risk + vocab.TOLERANCE
+        assert max(g["energy_per_run"]) <= d.energy_budget + vocab.TOLERANCE
+    # partitions: robot -> room -> visits, for the same robots and rooms of the domain
+    for r in (joint, comp):
+        assert set(r.partition) <= {f"robot_{i}" for i in range(1, 4)}
+        assert all(set(rooms) <= set(d.room_ids) for rooms in r.partition.values())
+    # the reports share the bounds, and the files are those the one reader reads back
+    assert joint.report()["bounds"] == comp.report()["bounds"]
+    for name, r in (("j", joint), ("c", comp)):
+        r.write(tmp_path / name)
+        back = read_stage2(tmp_path / name)
+        assert back.guarantee == json.loads(json.dumps(r.guarantee))

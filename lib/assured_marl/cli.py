@@ -96,132 +96,40 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_table(df) -> None:
-    def fmt(x):
-        return (
-            "-"
-            if x is None
-            else (
-                ("pass" if x else "FAIL") if isinstance(x, bool) else (f"{x:.6g}" if isinstance(x, float) else str(x))
-            )
-        )
-
-    cols = ["constraint", "bound", "policy", "policy ok", "mask worst case", "mask ok"]
-    rows = [[fmt(r[c]) for c in cols] for r in df.to_dict("records")]
-    widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
-    for r in rows:
-        print("  ".join(x.ljust(w) for x, w in zip(r, widths)))
-
-
-def _print_infeasible(syn) -> None:
-    info = syn.infeasibility or {}
-    print(
-        f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})"
-    )
-    for k, v in info.get("best", {}).items():
-        extra = f", {v['best_given_C1']:.6g} while C1 holds" if "best_given_C1" in v else ""
-        print(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
-
-
-def cmd_compose(args: argparse.Namespace, d) -> int:
-    """``assured-marl synthesise`` on the compositional path (one sub-model per robot)."""
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.composition import compose
-    from assured_marl.synthesis.files import write_stage2
-    from assured_marl.synthesis.pipeline import composition_limits
-    from assured_marl.synthesis.robot_masks import verify_on_monolithic
-
-    comp = compose(d, workers=2, makespan_weight=args.makespan_weight, **composition_limits(d))
-    if comp.feasible and args.check_monolithic:
-        amdp = build_amdp(d, max_states=args.max_states)
-        values, unmapped = verify_on_monolithic(amdp, comp)
-        comp.monolithic_check = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
-    out = Path(args.output)
-    report = write_stage2(comp, out, force=args.force)
-    if not comp.feasible:
-        kept = "" if report.parent == out else f"; {out}/ is left as it was"
-        print(
-            f"infeasible: no assignment of rooms to robots among {comp.options} plans meets the bounds; wrote {report}{kept}"
-        )
-        return EXIT_INFEASIBLE
-    v, w = comp.values, comp.worst
-    print(
-        f"compositional: {comp.sets} shares, {comp.options} plans priced by Storm; {len(comp.parts)} of {d.robots} robots "
-        f"at work, partition {comp.partition()}"
-    )
-    print(f"  expected battery: team {v['energy']:.6g}, busiest robot {v['energy_max']:.6g}")
-    print(
-        f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})"
-    )
-    print(f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})")
-    battery = [round(x, 4) for x in v["energy_per_run"]]
-    print(
-        f"  battery on every run {battery} (mask worst case {[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})"
-    )
-    if comp.monolithic_check:
-        mono = comp.monolithic_check
-        print(
-            f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}"
-        )
-    print(f"stage 2 took {comp.seconds:.2f} s; wrote {out}/")
-    return 0
-
-
 def cmd_synthesise(args: argparse.Namespace) -> int:
-    """``assured-marl synthesise``: stage 2 into an output folder."""
+    """``assured-marl synthesise``: stage 2 into an output folder, on whichever path fits."""
     from assured_marl.atomic import check_output_directory, output_lock
-    from assured_marl.synthesis.pipeline import needs_composition
+    from assured_marl.synthesis.column_generation import SynthesisConfig
+    from assured_marl.synthesis.pipeline import stage2_for
 
     d = _domain(args)
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
     _finite("--makespan-weight", args.makespan_weight, minimum=0.0, maximum=1.0)
     check_output_directory(args.output, force=args.force)  # before any work, not after it
     with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
-        if args.compositional or needs_composition(d, args.max_states):
-            return cmd_compose(args, d)
-        return _synthesise_joint(args, d)
-
-
-def _synthesise_joint(args: argparse.Namespace, d) -> int:
-    """``assured-marl synthesise`` on the joint model."""
-    from assured_marl.abstraction.model import build_amdp
-    from assured_marl.synthesis.column_generation import SynthesisConfig
-    from assured_marl.synthesis.pipeline import partition_summary, run_stage2
-
-    amdp = build_amdp(d, max_states=args.max_states)
-    cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
-    st = run_stage2(amdp, d, cfg, mask_mode=args.mask, compare_with_storm=args.storm_multi)
-    syn = st.synthesis
-    report = st.write(args.output, force=args.force)
-    if not syn.feasible:
-        _print_infeasible(syn)
+        result = stage2_for(
+            d,
+            compositional=True if args.compositional else None,
+            max_states=args.max_states,
+            config=SynthesisConfig(method=args.method, risk_weight=args.risk_weight),
+            mask_mode=args.mask,
+            compare_with_storm=args.storm_multi,
+            makespan_weight=args.makespan_weight,
+            check_monolithic=args.check_monolithic,
+        )
+        report = result.write(args.output, force=args.force)
+    if not result.feasible:
+        for line in result.summary():
+            print(line)
         kept = "" if report.parent == Path(args.output) else f"; the earlier result in {args.output}/ is left as it was"
         print(f"wrote {report}{kept}")
         return EXIT_INFEASIBLE
-    if args.deterministic:
-        if syn.deterministic is None:
-            print("no deterministic plan found that meets every bound")
-            return EXIT_INFEASIBLE
-        print(
-            f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}"
-        )
-    check = (
-        f"Storm's multi(...): {syn.storm_multi:.6g}"
-        if syn.storm_multi is not None
-        else "--storm-multi also asks Storm's multi(...)"
-    )
-    print(
-        f"policy: {len(syn.components)} plan(s) mixed at the start, P(finished) of each {[round(c.values.finished, 4) for c in syn.components]}; energy {syn.verified.energy:.6g} ({check})"
-    )
-    _print_table(st.table())
-    if st.mask:
-        f = st.mask.freedom
-        print(
-            f"mask ({st.mask.mode}): {f['states']} states, {f['with_choice']} with a choice, mean {f['mean_actions']:.2f} actions, 10^{f['log10_plans']:.1f} plans inside"
-        )
-        print(f"partition: {partition_summary(st.partition)}")
-    print(f"stage 2 took {st.seconds:.2f} s; wrote {args.output}/")
+    if args.deterministic and not result.deterministic:
+        print("no deterministic plan found that meets every bound")
+        return EXIT_INFEASIBLE
+    for line in result.summary(deterministic=args.deterministic):
+        print(line)
+    print(f"stage 2 took {result.seconds:.2f} s; wrote {args.output}/")
     return 0
 
 
@@ -229,31 +137,34 @@ def cmd_verify(args: argparse.Namespace) -> int:
     """``assured-marl verify``: re-check a policy and/or a mask's worst case with Storm."""
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
-    mask = _read_mask(args.mask) if args.mask else None
-    if mask is not None and mask.get("mode") == "composition":
-        if args.policy:
-            raise UsageError(
-                "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
-            )
-        from assured_marl.synthesis.robot_masks import check_composition_mask
-
-        values, meets = check_composition_mask(d, mask, args.mask)
-        checks.append((f"worst case of compositional mask {args.mask} (each robot on its sub-model)", values, meets))
-    else:
+    mask = _read_mask(args.mask, d) if args.mask else None
+    if mask is not None and args.policy and mask.get("mode") == "composition":
+        raise UsageError(
+            "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
+        )
+    amdp = None
+    if args.policy:
         from assured_marl.abstraction.model import build_amdp, storm_environment
-        from assured_marl.synthesis.masks import mask_from_json
         from assured_marl.synthesis.policy_files import load_policy, verify_components
-        from assured_marl.synthesis.verification import worst_case
 
         amdp = build_amdp(d, max_states=args.max_states)
         if args.sound or args.exact:
             amdp.env = storm_environment(sound=args.sound, exact=args.exact)
-        if args.policy:
-            values = verify_components(amdp, load_policy(amdp, args.policy))[0]
-            checks.append((f"policy {args.policy}", values.as_dict(), values.meets(d)))
-        if mask is not None:
-            values = worst_case(amdp, mask_from_json(amdp, mask, args.mask).allowed)
-            checks.append((f"worst case of mask {args.mask}", values.as_dict(), values.meets(d)))
+        values = verify_components(amdp, load_policy(amdp, args.policy))[0]
+        checks.append((f"policy {args.policy}", values.as_dict(), values.meets(d)))
+    if mask is not None:
+        from assured_marl.synthesis.pipeline import mask_worst_case
+
+        values, meets, where = mask_worst_case(
+            d, mask, args.mask, max_states=args.max_states, sound=args.sound, exact=args.exact, amdp=amdp
+        )
+        checks.append(
+            (
+                f"worst case of {where} {args.mask}{'' if where == 'mask' else ' (each robot on its sub-model)'}",
+                values,
+                meets,
+            )
+        )
     ok = True
     for what, values, meets in checks:
         ok &= all(meets.values())
@@ -264,12 +175,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if ok else EXIT_INFEASIBLE
 
 
-def _read_mask(path: str) -> dict:
+def _read_mask(path: str, domain=None) -> dict:
     """The one reader of mask files, with its errors as the command line's (one line)."""
     from assured_marl.synthesis.files import Stage2FileError, read_mask
 
     try:
-        return read_mask(path)
+        return read_mask(path, domain)
     except Stage2FileError as exc:
         raise UsageError(str(exc)) from None
 
@@ -399,24 +310,15 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
 def _checked_mask(d, path: str, max_states: int | None) -> dict:
     """A mask file for this domain whose worst case Storm has just checked against C1 to C3.
 
-    A policy file is refused, and so is a mask whose worst case breaks a bound. A joint mask is
-    checked on the joint model; a compositional one robot by robot, on each robot's sub-model.
+    A policy file is refused, and so is a mask whose worst case breaks a bound
+    (:func:`~assured_marl.synthesis.pipeline.mask_worst_case`: a joint mask on the joint model,
+    a compositional one robot by robot, on each robot's sub-model).
     """
     from assured_marl.synthesis.masks import MaskError
+    from assured_marl.synthesis.pipeline import mask_worst_case
 
-    data = _read_mask(path)
-    if data.get("mode") == "composition":
-        from assured_marl.synthesis.robot_masks import check_composition_mask
-
-        worst, meets = check_composition_mask(d, data, path)
-    else:
-        from assured_marl.abstraction.model import build_amdp
-        from assured_marl.synthesis.masks import mask_from_json
-        from assured_marl.synthesis.verification import worst_case
-
-        amdp = build_amdp(d, max_states=max_states)
-        values = worst_case(amdp, mask_from_json(amdp, data, path).allowed)
-        worst, meets = values.as_dict(), values.meets(d)
+    data = _read_mask(path, d)
+    worst, meets, _ = mask_worst_case(d, data, path, max_states=max_states)
     broken = [k for k, ok in meets.items() if not ok]
     if broken:
         raise MaskError(f"{path}: worst case breaks {', '.join(broken)} (Storm: {worst})")

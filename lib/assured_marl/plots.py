@@ -342,7 +342,7 @@ def figure_scaling(table: pd.DataFrame, axes=None):
 def figure_work_split(reports: dict[str, dict], axes=None):
     """Each robot's share of the patrol on the compositional path: visits it makes (bars) and its
     battery on every run against C2's budget (dots). ``reports`` maps a title to a compositional
-    ``report.json`` with ``budget`` added."""
+    ``report.json``."""
     if axes is None:
         _, axes = plt.subplots(1, len(reports), figsize=(4.4 * len(reports), 3.4), squeeze=False, layout="constrained")
         axes = axes[0]
@@ -358,8 +358,8 @@ def figure_work_split(reports: dict[str, dict], axes=None):
         ax.set_ylim(0, max(visits, default=1) * 1.45)  # headroom for the legend
         ax2 = ax.twinx()
         ax2.plot(ids, [r["energy_per_run"] for r in robots], "o", color="black", label="battery, every run")
-        _bound(ax2, rep["budget"], "C2's budget")
-        ax2.set_ylim(0, rep["budget"] * 1.45)
+        _bound(ax2, rep["bounds"]["energy_budget"], "C2's budget")
+        ax2.set_ylim(0, rep["bounds"]["energy_budget"] * 1.45)
         ax2.set_ylabel("battery used")
         ax.set_title(f"{title}: {rep['working_robots']} of {rep['team']} robots at work", fontsize=8)
         h1, l1 = ax.get_legend_handles_labels()

@@ -35,7 +35,7 @@ def measure_team(base: Domain, robots: int, *, with_mask: bool = False) -> dict:
         st = run_stage2(amdp, d, compare_with_storm=False)
         s = st.synthesis
         row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
-        row["mask_ok"] = bool(st.mask and all(st.mask.worst.meets(d).values()))
+        row["mask_ok"] = bool(st.mask_ok)
     else:
         s = synthesise(amdp)
     row["stage2_s"] = time.perf_counter() - t
@@ -72,8 +72,8 @@ def measure_symbolic(d: Domain) -> dict:
 def measure_composition(d: Domain, workers: int = 2) -> dict:
     """The compositional path: shares, assignment, plans and per-robot masks checked by Storm.
 
-    The row's ``report`` is the compositional ``report.json`` with the team size and C2's budget
-    added (what :func:`assured_marl.plots.figure_work_split` draws); drop it before writing CSV.
+    The row's ``report`` is the compositional ``report.json`` (what
+    :func:`assured_marl.plots.figure_work_split` draws); drop it before writing CSV.
     """
 
     t = time.perf_counter()
@@ -90,7 +90,7 @@ def measure_composition(d: Domain, workers: int = 2) -> dict:
         "energy": comp.values.get("energy"),
         "energy_max": comp.values.get("energy_max"),
         "working_robots": len(comp.parts),
-        "mask_ok": all(comp.worst["meets"].values()) if comp.worst else None,
+        "mask_ok": comp.mask_ok,
         "peak_gb": peak_rss_gb(),
-        "report": {**comp.report(), "team": d.robots, "budget": d.energy_budget},
+        "report": comp.report(),
     }

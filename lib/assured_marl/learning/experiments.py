@@ -8,7 +8,6 @@ condition, and the same root gives the same numbers with any number of worker pr
 
 from __future__ import annotations
 
-import json
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import asdict
@@ -24,6 +23,7 @@ from assured_marl.learning.configs import CONDITIONS, ExperimentConfig
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
+from assured_marl.synthesis.files import read_mask
 
 
 def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
@@ -89,7 +89,7 @@ def run_experiment(
     d = domain if isinstance(domain, Domain) else load_domain(domain)
     conditions = _check_conditions(cfg.conditions)
     if isinstance(mask, (str, Path)):
-        mask = json.loads(Path(mask).read_text())
+        mask = read_mask(mask, d)
     if "constrained" in conditions and mask is None:
         raise ValueError("mask: the constrained condition needs a stage-2 mask (got None)")
     if mask is not None:

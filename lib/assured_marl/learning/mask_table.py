@@ -8,12 +8,12 @@ simulator looks a robot's allowed moves up here after every committed move.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from assured_marl import vocabulary as vocab
 from assured_marl.domain import Domain
+from assured_marl.synthesis.files import check_mask, read_mask
 
 if TYPE_CHECKING:
     from assured_marl.learning.env import PatrolEnv
@@ -110,8 +110,8 @@ class MaskTable:
         if mask is None or isinstance(mask, MaskTable):
             return mask
         if isinstance(mask, (str, Path)):
-            return cls(domain, json.loads(Path(mask).read_text()), str(mask))
-        return cls(domain, mask)
+            return cls(domain, read_mask(mask, domain), str(mask))
+        return cls(domain, check_mask(mask, domain=domain))
 
     def __len__(self) -> int:
         return len(self.table)

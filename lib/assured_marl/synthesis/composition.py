@@ -31,17 +31,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
+from assured_marl.synthesis import files
 from assured_marl.synthesis.assignment import SHARE_MAX_STATES, Option, _price_all, assign, binding_bounds
-from assured_marl.synthesis.column_generation import _Pricer, plan_probs
-from assured_marl.synthesis.files import guarantee
-from assured_marl.synthesis.masks import Mask, mask_to_json
-from assured_marl.synthesis.policy_files import policy_to_json
+from assured_marl.synthesis.column_generation import _Pricer
+from assured_marl.synthesis.masks import Mask
+from assured_marl.synthesis.result import Stage2Result
 from assured_marl.synthesis.robot_masks import derive_robot_masks
 from assured_marl.synthesis.sub_domains import candidate_sets, quota_variants, sub_domain
 from assured_marl.synthesis.team_columns import generate as generate_shares
@@ -62,8 +63,8 @@ class RobotPart:
 
 
 @dataclass
-class Composition:
-    """The result of :func:`compose`.
+class Composition(Stage2Result):
+    """The result of :func:`compose`: the compositional path's :class:`~.result.Stage2Result`.
 
     Attributes:
         domain: The team's domain.
@@ -97,26 +98,73 @@ class Composition:
         """Wall time of the compositional stage 2."""
         return self.timings.get("total", 0.0)
 
+    path: ClassVar[str] = "compositional"
+
     @property
     def guarantee(self) -> dict | None:
         """The composed worst case of the per-robot masks and whether it meets C1 to C3."""
-        return guarantee(self.worst, self.worst["meets"]) if self.worst else None
+        w = self.worst
+        return (
+            files.guarantee(self.domain, finished=w["finished"], risk=w["risk"], energy_per_run=w["energy_per_run"])
+            if w
+            else None
+        )
 
-    def mask_json(self) -> dict | None:
-        """``mask.json``: :func:`composition_mask_json`, with the :attr:`guarantee`."""
-        return {**composition_mask_json(self), "guarantee": self.guarantee} if self.feasible else None
+    @property
+    def amdp(self) -> None:
+        """The joint model: never built on this path (each robot's sub-model is in :attr:`parts`)."""
+        return None
 
-    def files(self) -> dict[str, dict]:
-        """policy.json and mask.json when feasible (see :mod:`assured_marl.synthesis.files`)."""
-        return {"policy.json": composition_policy_json(self), "mask.json": self.mask_json()} if self.feasible else {}
-
-    def report(self) -> dict:
-        """``report.json``: :func:`composition_report`."""
-        return composition_report(self, self.monolithic_check)
-
+    @property
     def partition(self) -> dict[str, dict[int, int]]:
         """Visits each robot makes to each room it serves."""
         return {f"robot_{p.robot}": dict(p.option.quota) for p in self.parts}
+
+    @property
+    def freedom(self) -> list[dict]:
+        """Each working robot's mask freedom."""
+        return [p.mask.freedom for p in self.parts if p.mask]
+
+    def mask_json(self) -> dict | None:
+        """``mask.json``: :func:`~.files.composition_mask_json`, with the :attr:`guarantee`."""
+        return {**files.composition_mask_json(self), "guarantee": self.guarantee} if self.feasible else None
+
+    def files(self) -> dict[str, dict]:
+        """policy.json and mask.json when feasible (see :mod:`assured_marl.synthesis.files`)."""
+        return (
+            {"policy.json": files.composition_policy_json(self), "mask.json": self.mask_json()} if self.feasible else {}
+        )
+
+    def report(self) -> dict:
+        """``report.json``: :func:`~.files.composition_report`."""
+        return files.composition_report(self, self.monolithic_check)
+
+    @property
+    def deterministic(self) -> bool:
+        """Each robot's plan is deterministic: True whenever the assignment is feasible."""
+        return self.feasible
+
+    def summary(self, deterministic: bool = False) -> list[str]:
+        """What ``assured-marl synthesise`` prints on this path (each robot's plan is
+        deterministic already, so ``deterministic`` adds nothing)."""
+        d, v, w = self.domain, self.values, self.worst
+        if not self.feasible:
+            return [f"infeasible: no assignment of rooms to robots among {self.options} plans meets the bounds"]
+        lines = [
+            f"compositional: {self.sets} shares, {self.options} plans priced by Storm; {len(self.parts)} of {d.robots} robots "
+            f"at work, partition {self.partition}",
+            f"  expected battery: team {v['energy']:.6g}, busiest robot {v['energy_max']:.6g}",
+            f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})",
+            f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})",
+            f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case "
+            f"{[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})",
+        ]
+        if self.monolithic_check:
+            mono = self.monolithic_check
+            lines.append(
+                f"  on the joint model (robots one after another): {mono['values']}, unmapped states {mono['unmapped_states']}"
+            )
+        return lines
 
 
 def compose(
@@ -219,87 +267,4 @@ def _composed(values: list[Values], robots: int) -> dict:
             "energy_per_robot": [float(a * v.energy_per_robot[0]) for a, v in zip(alive, values)]
             + [0.0] * (robots - len(values)),
         },
-    }
-
-
-# ------------------------------------------------------------------------------------ files
-
-
-def composition_mask_json(comp: Composition) -> dict:
-    """The per-robot masks in one file: ``{"domain", "mode": "composition", "robots": [{"robot",
-    "rooms", "states": [{"state": {<sub-model variable>: value}, "allowed": [label]}]}]}``.
-    Robot ``i``'s sub-model is single-robot, so its labels end in ``_1`` and its state uses
-    ``r1``, ``e1`` and the counters of its own rooms."""
-
-    robots = []
-    for p in comp.parts:
-        robots.append(
-            {
-                "robot": p.robot,
-                "rooms": sorted(p.option.rooms),
-                "quota": {str(k): q for k, q in p.option.quota},
-                "pass_through": p.option.through,
-                "states": mask_to_json(p.amdp, p.mask)["states"],
-            }
-        )
-    for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
-        robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
-    return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
-
-
-def composition_policy_json(comp: Composition) -> dict:
-    """``{"domain", "robots": [{"robot", "quota", "states": [...]}]}``: each robot's plan on its
-    own sub-model, in ``policy.json``'s form."""
-
-    return {
-        "domain": comp.domain.name,
-        "robots": [
-            {
-                "robot": p.robot,
-                "quota": {str(k): q for k, q in p.option.quota},
-                **policy_to_json(p.amdp, [(1.0, plan_probs(p.amdp, p.plan))]),
-            }
-            for p in comp.parts
-        ],
-    }
-
-
-def composition_report(comp: Composition, monolithic: dict | None = None) -> dict:
-    """``report.json`` of the compositional path: status, the working robots, partition, composed
-    values (total energy and the busiest robot's) and worst case with the composed guarantee,
-    each robot's rooms and quota, values (P(finished), risk, expected energy and energy on every
-    run), slack bounds, mask worst case, freedom and sub-model size, the number of room sets and
-    plans priced, whether C1 and C3 bind (:func:`binding_bounds`), the check on the joint model,
-    and timings."""
-    return {
-        "domain": comp.domain.name,
-        "status": comp.status,
-        "working_robots": len(comp.parts),
-        "guarantee": comp.guarantee,
-        "partition": comp.partition(),
-        "values": comp.values,
-        "worst_case": comp.worst,
-        "robots": [
-            {
-                "robot": p.robot,
-                "rooms": sorted(p.option.rooms),
-                "quota": {str(k): q for k, q in p.option.quota},
-                "finished": p.values.finished,
-                "risk": p.values.risk,
-                "energy": p.values.energy,
-                "energy_per_run": p.values.energy_per_run[0],
-                "values": p.values.as_dict(),
-                "bounds": p.bounds,
-                "mask_worst_case": p.mask.worst.as_dict() if p.mask else None,
-                "freedom": p.mask.freedom if p.mask else None,
-                "sub_model": p.amdp.summary(),
-            }
-            for p in comp.parts
-        ],
-        "sets": comp.sets,
-        "options": comp.options,
-        "column_generation": comp.column_generation,
-        "binding": comp.binding,
-        "monolithic_check": monolithic,
-        "timings": comp.timings,
     }

@@ -35,16 +35,13 @@ Modes restrict which choices may be admitted:
 from __future__ import annotations
 
 import heapq
-import json
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
-from assured_marl.atomic import write_json
 from assured_marl.synthesis.verification import Values, restrict, worst_case
 from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
 from assured_marl.vocabulary import MASK_MODES as MODES
@@ -401,11 +398,6 @@ def mask_to_json(amdp: AMDP, mask: Mask) -> dict:
     return {"domain": amdp.domain.name, "mode": mask.mode, "states": rows}
 
 
-def save_mask(amdp: AMDP, mask: Mask, path: str | Path) -> Path:
-    """Write :func:`mask_to_json` of the mask, atomically."""
-    return write_json(path, mask_to_json(amdp, mask))
-
-
 def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
     """Read a mask; unlisted states are unrestricted. Errors name the file, field and value."""
     if not isinstance(data, dict) or not isinstance(data.get("states"), list):
@@ -437,12 +429,3 @@ def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
         for name in names:
             allowed[here[name]] = True
     return Mask(allowed, data.get("mode", "given"))
-
-
-def load_mask(amdp: AMDP, path: str | Path) -> Mask:
-    """Read a mask file for this model (:func:`mask_from_json`)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MaskError(f"{path}: cannot read mask ({exc})") from None
-    return mask_from_json(amdp, data, str(path))

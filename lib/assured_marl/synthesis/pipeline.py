@@ -10,25 +10,28 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP, build_amdp
+from assured_marl.abstraction.model import AMDP, build_amdp, storm_environment
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, estimated_states
 from assured_marl.domain import Domain
+from assured_marl.synthesis import files
 from assured_marl.synthesis.column_generation import Synthesis, SynthesisConfig, synthesise
 from assured_marl.synthesis.composition import compose
-from assured_marl.synthesis.files import guarantee, write_stage2
-from assured_marl.synthesis.masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_to_json
+from assured_marl.synthesis.masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_from_json, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json, rin_rto_lines
+from assured_marl.synthesis.result import Stage2Result
+from assured_marl.synthesis.robot_masks import check_composition_mask, verify_on_monolithic
+from assured_marl.synthesis.verification import worst_case
 
 
 @dataclass
-class Stage2:
-    """Everything stage 2 produces.
+class Stage2(Stage2Result):
+    """Everything stage 2 produces on the joint model: the joint path's :class:`~.result.Stage2Result`.
 
     Attributes:
         synthesis: The synthesised policy and its values.
@@ -44,15 +47,41 @@ class Stage2:
     seconds: float = 0.0
     amdp: AMDP | None = None
 
+    path: ClassVar[str] = "joint"
+
     @property
     def feasible(self) -> bool:
         """Whether a policy meeting C1 to C3 was found."""
         return self.synthesis.feasible
 
     @property
+    def status(self) -> str:
+        """The solver's status (``"optimal"`` when feasible)."""
+        return self.synthesis.status
+
+    @property
+    def timings(self) -> dict:
+        """Seconds per step of synthesis, and stage 2's total."""
+        return {**self.synthesis.timings, "stage2_total": self.seconds}
+
+    @property
+    def freedom(self) -> list[dict]:
+        """The mask's freedom (one mask on this path)."""
+        return [self.mask.freedom] if self.mask else []
+
+    @property
     def guarantee(self) -> dict | None:
         """The mask's worst case (Storm) and whether it meets C1 to C3; None without a mask."""
-        return guarantee(self.mask.worst.as_dict(), self.mask.worst.meets(self.domain)) if self.mask else None
+        if not self.mask:
+            return None
+        w = self.mask.worst
+        return files.guarantee(
+            self.domain,
+            finished=w.finished,
+            risk=w.risk,
+            energy_per_run=w.energy_per_run,
+            energy_expected=w.energy_per_robot,
+        )
 
     def mask_json(self) -> dict | None:
         """``mask.json``: the mask, with its :attr:`guarantee`."""
@@ -62,6 +91,46 @@ class Stage2:
     def domain(self) -> Domain:
         """The domain stage 2 ran on."""
         return self.synthesis.domain
+
+    @property
+    def deterministic(self) -> bool:
+        """Whether a deterministic plan meeting every bound was found (the plan the mask grew from)."""
+        return self.synthesis.deterministic is not None
+
+    def summary(self, deterministic: bool = False) -> list[str]:
+        """What ``assured-marl synthesise`` prints on this path; with ``deterministic``, also the
+        deterministic plan's energy against the randomised optimum."""
+        syn = self.synthesis
+        if not syn.feasible:
+            info = syn.infeasibility or {}
+            lines = [
+                f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})"
+            ]
+            for k, v in info.get("best", {}).items():
+                extra = f", {v['best_given_C1']:.6g} while C1 holds" if "best_given_C1" in v else ""
+                lines.append(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
+            return lines
+        lines = []
+        if deterministic and syn.deterministic:
+            lines.append(
+                f"deterministic plan: energy {syn.deterministic.values.energy:.6g} against the randomised optimum {syn.verified.energy:.6g}"
+            )
+        check = (
+            f"Storm's multi(...): {syn.storm_multi:.6g}"
+            if syn.storm_multi is not None
+            else "--storm-multi also asks Storm's multi(...)"
+        )
+        lines.append(
+            f"policy: {len(syn.components)} plan(s) mixed at the start, P(finished) of each {[round(c.values.finished, 4) for c in syn.components]}; energy {syn.verified.energy:.6g} ({check})"
+        )
+        lines += _table_lines(self.table())
+        if self.mask:
+            f = self.mask.freedom
+            lines.append(
+                f"mask ({self.mask.mode}): {f['states']} states, {f['with_choice']} with a choice, mean {f['mean_actions']:.2f} actions, 10^{f['log10_plans']:.1f} plans inside"
+            )
+            lines.append(f"partition: {partition_summary(self.partition)}")
+        return lines
 
     def table(self) -> pd.DataFrame:
         """C1 to C3: bound, the policy's value (Storm), the mask's worst case, pass or fail."""
@@ -125,46 +194,8 @@ class Stage2:
         return pd.DataFrame(out)
 
     def report(self) -> dict:
-        """``report.json``: bounds; model size; status, method and column-generation iterations;
-        the values predicted by the LP and verified by Storm; the relaxation with C2 in
-        expectation (and Storm's ``multi(...)`` when asked); each plan of the mix with its weight
-        and values; the deterministic plan; why it is infeasible, when it is; timings in seconds;
-        and the mask's mode, worst case, freedom and refinement rounds, with the partition."""
-        s = self.synthesis
-        rep = {
-            "domain": self.domain.name,
-            "bounds": {
-                "c1_finished": self.domain.constraints.c1_finished,
-                "c2_battery": self.domain.constraints.c2_battery,
-                "c3_risk": self.domain.constraints.c3_risk,
-                "energy_budget": self.domain.energy_budget,
-            },
-            "model": self.amdp.summary(),
-            "status": s.status,
-            "method": s.method,
-            "iterations": s.iterations,
-            "predicted": s.predicted,
-            "verified": s.verified.as_dict() if s.verified else None,
-            "relaxation_expected_c2": s.relaxation,
-            "storm_multi": s.storm_multi,
-            "components": [
-                {"weight": c.weight, "deterministic": c.deterministic, "values": c.values.as_dict()}
-                for c in s.components
-            ],
-            "deterministic": s.deterministic.values.as_dict() if s.deterministic else None,
-            "infeasibility": s.infeasibility,
-            "timings": {**s.timings, "stage2_total": self.seconds},
-        }
-        if self.mask:
-            rep["mask"] = {
-                "mode": self.mask.mode,
-                "worst_case": self.mask.worst.as_dict(),
-                "freedom": self.mask.freedom,
-                "refinement_rounds": self.mask.rounds,
-                "timings": self.mask.timings,
-            }
-            rep["partition"] = self.partition
-        return rep
+        """``report.json``: :func:`~.files.joint_report`."""
+        return files.joint_report(self)
 
     def files(self) -> dict[str, dict | str]:
         """policy.json, policy.txt and plan.json when feasible; mask.json when there is a mask."""
@@ -179,9 +210,23 @@ class Stage2:
             out["mask.json"] = self.mask_json()
         return out
 
-    def write(self, outdir: str | Path, *, force: bool = False) -> Path:
-        """:func:`~assured_marl.synthesis.files.write_stage2` of this result."""
-        return write_stage2(self, outdir, force=force)
+
+def _table_lines(df: pd.DataFrame) -> list[str]:
+    """:meth:`Stage2.table` as aligned text."""
+
+    def fmt(x):
+        if x is None:
+            return "-"
+        if isinstance(x, bool):
+            return "pass" if x else "FAIL"
+        return f"{x:.6g}" if isinstance(x, float) else str(x)
+
+    cols = ["constraint", "bound", "policy", "policy ok", "mask worst case", "mask ok"]
+    rows = [[fmt(r[c]) for c in cols] for r in df.to_dict("records")]
+    widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+    return ["  ".join(c.ljust(w) for c, w in zip(cols, widths))] + [
+        "  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in rows
+    ]
 
 
 def plan_choices(probs: np.ndarray) -> np.ndarray:
@@ -235,16 +280,58 @@ def stage2_for(
     compositional: bool | None = None,
     mask_mode: str = DEFAULT_MODE,
     max_states: int | None = DEFAULT_MAX_STATES,
-):
-    """Stage 2 on whichever path fits: the joint model when it can be built here, otherwise the
-    compositional one. Both results have ``feasible``, ``guarantee``, ``mask_json()``,
-    ``files()`` and ``report()``."""
-    if compositional is None:
-        compositional = needs_composition(domain)
-    if compositional:
-        return compose(domain, workers=2, **composition_limits(domain))
+    config: SynthesisConfig | None = None,
+    compare_with_storm: bool = False,
+    makespan_weight: float = 0.0,
+    check_monolithic: bool = False,
+    workers: int = 2,
+) -> Stage2Result:
+    """Stage 2 on whichever path fits: the joint model when it can be built here (at most
+    ``max_states`` estimated states), otherwise the compositional one.
 
-    return run_stage2(build_amdp(domain, max_states=None), domain, mask_mode=mask_mode, compare_with_storm=False)
+    ``config``, ``mask_mode`` and ``compare_with_storm`` are the joint path's;
+    ``makespan_weight`` and ``check_monolithic`` (replay the composed plans on the joint model,
+    :func:`~.robot_masks.verify_on_monolithic`) the compositional one's.
+    """
+    if compositional is None:
+        compositional = needs_composition(domain, max_states)
+    if compositional:
+        comp = compose(domain, workers=workers, makespan_weight=makespan_weight, **composition_limits(domain))
+        if comp.feasible and check_monolithic:
+            amdp = build_amdp(domain, max_states=max_states)
+            values, unmapped = verify_on_monolithic(amdp, comp)
+            comp.monolithic_check = {"values": values.as_dict(), "unmapped_states": unmapped, "model": amdp.summary()}
+        return comp
+    amdp = build_amdp(domain, max_states=None)
+    return run_stage2(amdp, domain, config, mask_mode=mask_mode, compare_with_storm=compare_with_storm)
+
+
+def mask_worst_case(
+    domain: Domain,
+    data: dict,
+    source: str = "<mask>",
+    *,
+    max_states: int | None = DEFAULT_MAX_STATES,
+    sound: bool = False,
+    exact: bool = False,
+    amdp: AMDP | None = None,
+) -> tuple[dict, dict[str, bool], str]:
+    """Storm's worst case of a mask file read by :func:`~.files.read_mask`, on either path's
+    form: a joint mask on the joint model (``amdp``, built if not given, with Storm's ``sound``
+    or ``exact`` solvers if asked),
+    a compositional one robot by robot (:func:`~.robot_masks.check_composition_mask`).
+
+    Returns the worst case, :func:`~assured_marl.vocabulary.meets` of it, and what was checked
+    (``"mask"`` or ``"compositional mask"``)."""
+    if data.get("mode") == "composition":
+        values, meets = check_composition_mask(domain, data, source)
+        return values, meets, "compositional mask"
+    if amdp is None:
+        amdp = build_amdp(domain, max_states=max_states)
+    if sound or exact:
+        amdp.env = storm_environment(sound=sound, exact=exact)
+    worst = worst_case(amdp, mask_from_json(amdp, data, source).allowed)
+    return worst.as_dict(), worst.meets(domain), "mask"
 
 
 def mask_for_learning(

@@ -13,7 +13,6 @@ A mix of plans, drawn once at the start of a run, is
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
+from assured_marl.synthesis.files import Stage2FileError, read_policy_file
 from assured_marl.synthesis.verification import Values, restrict, verify_plan, verify_randomised
 
 SUM_SLACK = 1e-6
@@ -122,13 +122,12 @@ def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[f
 
 
 def load_policy(amdp: AMDP, path: str | Path) -> list[tuple[float, np.ndarray]]:
-    """Read a ``policy.json`` for this model (:func:`policy_from_json`)."""
+    """Read a ``policy.json`` for this model (:func:`~.files.read_policy_file`, then
+    :func:`policy_from_json`)."""
     try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise PolicyError(f"{path}: cannot read policy ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise PolicyError(f"{path}: line {exc.lineno}: not valid JSON") from None
+        data = read_policy_file(path)
+    except Stage2FileError as exc:
+        raise PolicyError(str(exc)) from None
     return policy_from_json(amdp, data, str(path))
 
 

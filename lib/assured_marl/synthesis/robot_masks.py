@@ -42,11 +42,7 @@ def derive_robot_masks(domain: Domain, comp: Composition) -> None:
         "finished": finished,
         "risk": risk,
         "energy_per_run": per_run,
-        "meets": {
-            "C1": meets["C1"],
-            "C3": meets["C3"],
-            "C2": all(v for key, v in meets.items() if key.startswith("C2")),
-        },
+        "meets": meets,
         "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
     }
 
