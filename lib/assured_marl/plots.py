@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
 
+from assured_marl import vocabulary as vocab
 from assured_marl.domain import Domain
 from assured_marl.paths import FIGURES
 
@@ -57,7 +58,7 @@ def _mean_band(g: pd.DataFrame, column: str):
 def _c1_episodes(g: pd.DataFrame, bound: float) -> np.ndarray:
     """Episodes in which the share of seeds that finished the mission meets C1's bound."""
     rate = g.groupby("episode")["c1_ok"].mean()
-    return rate.index[rate.to_numpy() >= bound].to_numpy()
+    return rate.index[vocab.C1.holds(rate.to_numpy(), bound)].to_numpy()
 
 
 def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, greedy: str | None = None):

@@ -25,7 +25,9 @@ name                    meaning in the PRISM model
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 TOLERANCE = 1e-9
 """The one slack used when a computed value is compared with a bound (C1 to C3, battery budgets):
@@ -171,14 +173,67 @@ def constraint_properties(robots: int, c1: float, budget: float, c3: float) -> d
 
 
 # ----------------------------------------------------------------------------- C1 to C3
-def at_least(value: float, bound: float) -> bool:
-    """``value >= bound`` up to :data:`TOLERANCE`."""
+def at_least(value, bound: float):
+    """``value >= bound`` up to :data:`TOLERANCE` (elementwise on an array)."""
     return value >= bound - TOLERANCE
 
 
-def at_most(value: float, bound: float) -> bool:
-    """``value <= bound`` up to :data:`TOLERANCE`."""
+def at_most(value, bound: float):
+    """``value <= bound`` up to :data:`TOLERANCE` (elementwise on an array)."""
     return value <= bound + TOLERANCE
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One row of the constraint table (the paper's Table 2): every decision against C1 to C3
+    goes through one of :data:`C1`, :data:`C2`, :data:`C3`.
+
+    Attributes:
+        name: ``"C1"``, ``"C2"`` or ``"C3"``; C2's keys are per robot, ``"C2_1"``...
+        field: The field of the domain's ``constraints`` that states the bound.
+        direction: ``">="`` (a lower bound) or ``"<="`` (an upper bound) on the value compared.
+        value: What is compared: P(finished), a robot's battery use, or the expected joint risk.
+        per_robot: Whether the bound holds for each robot on its own.
+        relaxed: The field's value that asks nothing (the bound dropped).
+    """
+
+    name: str
+    field: str
+    direction: str
+    value: str
+    per_robot: bool = False
+    relaxed: float = 0.0
+
+    def bound(self, domain) -> float:
+        """The number values are compared with. C2 states the battery that must remain, as a
+        fraction of capacity; it is read as a budget of battery use, ``(1 - C2) x capacity``
+        per robot (``domain.energy_budget``), in expectation and on every run."""
+        return domain.energy_budget if self.per_robot else getattr(domain.constraints, self.field)
+
+    def holds(self, value, bound: float):
+        """``value`` against ``bound`` in this bound's direction, up to :data:`TOLERANCE`
+        (elementwise on an array)."""
+        return at_least(value, bound) if self.direction == ">=" else at_most(value, bound)
+
+    def met(self, domain, value):
+        """:meth:`holds` against this bound of ``domain``."""
+        return self.holds(value, self.bound(domain))
+
+    def key(self, robot: int | None = None) -> str:
+        """``meets``'s key: the name, with the robot for C2 (``"C2_1"``)."""
+        return f"{self.name}_{robot}" if self.per_robot else self.name
+
+
+C1 = Bound("C1", "c1_finished", ">=", "P(finished)")
+C2 = Bound("C2", "c2_battery", "<=", "battery used by each robot", per_robot=True)
+C3 = Bound("C3", "c3_risk", "<=", "expected joint risk", relaxed=math.inf)
+BOUNDS = (C1, C2, C3)
+"""The constraint table, in the paper's order."""
+
+
+def bound_of(key: str) -> Bound:
+    """The :class:`Bound` of a ``meets`` key (``"C2_3"`` gives :data:`C2`)."""
+    return next(b for b in BOUNDS if key == b.name or key.startswith(b.name + "_"))
 
 
 def meets(
@@ -189,18 +244,20 @@ def meets(
     energy_expected: Sequence[float] | None = None,
     energy_per_run: Sequence[float] | None = None,
 ) -> dict[str, bool]:
-    """Whether values meet C1 to C3: the one test, used by every stage.
+    """Whether values meet C1 to C3: the one test, used by every stage; it iterates
+    :data:`BOUNDS`.
 
     C2 is read both ways, each only when its values are given: in expectation (the paper's
     reading, ``R{"energy_i"}<=budget``) and on every run (the largest battery use of any
     failure-free run, which is what "battery never falls below" means). ``C2_i`` holds when every
-    reading given holds.
+    reading given holds. The keys are ``C1``, ``C3``, then ``C2_1``...
     """
-    c, budget = domain.constraints, domain.energy_budget
-    out = {"C1": at_least(finished, c.c1_finished), "C3": at_most(risk, c.c3_risk)}
+    values = {C1.name: finished, C3.name: risk}
+    out = {b.key(): bool(b.met(domain, values[b.name])) for b in BOUNDS if not b.per_robot}
     readings = [r for r in (energy_expected, energy_per_run) if r is not None]
-    for i in range(1, max((len(r) for r in readings), default=0) + 1):
-        out[f"C2_{i}"] = all(at_most(r[i - 1], budget) for r in readings)
+    for b in (b for b in BOUNDS if b.per_robot):
+        for i in range(1, max((len(r) for r in readings), default=0) + 1):
+            out[b.key(i)] = all(b.met(domain, r[i - 1]) for r in readings)
     return out
 
 

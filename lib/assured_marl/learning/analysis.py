@@ -38,7 +38,7 @@ def mean_interval(x, level: float = 0.95) -> tuple[float, float, float]:
 def first_consistent_episode(rate: np.ndarray, bound: float, run: int = CONSISTENT_RUN) -> int | None:
     """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` episodes."""
     for e in range(len(rate) - run + 1):
-        if (rate[e : e + run] >= bound).all():
+        if vocab.C1.holds(rate[e : e + run], bound).all():
             return e
     return None
 
@@ -73,7 +73,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "(a/b) mean joint risk": risk,
                 "(a/b) mean joint risk, 95% low": risk_lo,
                 "(a/b) mean joint risk, 95% high": risk_hi,
-                "(a/b) mean risk within C3": vocab.at_most(risk_hi, c.c3_risk),
+                "(a/b) mean risk within C3": bool(vocab.C3.met(domain, risk_hi)),
                 "episodes with risk over C3": float((~g.c3_ok).mean()),
                 "(a/b) breaks C2 or risk over C3": float((~g.c2_ok | ~g.c3_ok).mean()),
                 f"(c) first episode, greedy finish >= {c.c1_finished:g} for {run}": first_consistent_episode(

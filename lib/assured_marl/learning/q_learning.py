@@ -153,7 +153,6 @@ def episode_summary(env, steps: int) -> dict:
     (seconds since each room's last visit, at the end).
     """
     d = env.domain
-    c = d.constraints
     battery = [max(b, 0.0) / d.battery for b in env.battery]
     joint = float(sum(env.risk))
     row = {f"battery_robot_{i + 1}": b for i, b in enumerate(battery)}
@@ -162,8 +161,8 @@ def episode_summary(env, steps: int) -> dict:
     row.update({f"exposure_robot_{i + 1}": e for i, e in enumerate(env.exposure)})
     row.update({f"visits_room_{k}": v for k, v in env.visits.items()})
     row["c1_ok"] = bool(env.success)
-    row["c2_ok"] = bool(min(battery) >= c.c2_battery)
-    row["c3_ok"] = vocab.at_most(joint, c.c3_risk)
+    row["c2_ok"] = all(vocab.C2.met(d, d.battery - max(b, 0.0)) for b in env.battery)  # battery used
+    row["c3_ok"] = bool(vocab.C3.met(d, joint))
     row["robots_out"] = int(sum(env.out))
     row["failure"] = env.failure or "none"
     row["decisions"] = env.decisions

@@ -106,7 +106,7 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     if not 0.0 <= makespan_weight <= 1.0:
         raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
     c = domain.constraints
-    ok = [o for o in options if vocab.at_most(o.energy_per_run, domain.energy_budget)]
+    ok = [o for o in options if vocab.C2.met(domain, o.energy_per_run)]
     if not ok:
         return None
     ids = domain.room_ids
@@ -142,8 +142,9 @@ def binding_bounds(domain: Domain, options: list[Option], chosen: list[Option], 
     value = team_objective(chosen, makespan_weight)
     c = domain.constraints
     out: dict = {"objective": value}
-    for key, bounds in (("C1", replace(c, c1_finished=0.0)), ("C3", replace(c, c3_risk=math.inf))):
-        alt = assign(domain.with_(constraints=bounds), options, makespan_weight)
+    for b in (vocab.C1, vocab.C3):
+        key = b.name
+        alt = assign(domain.with_(constraints=replace(c, **{b.field: b.relaxed})), options, makespan_weight)
         without = None if alt is None else team_objective(alt, makespan_weight)
         out[key] = {
             "objective_without": without,

@@ -190,12 +190,12 @@ class _Column:
         return np.array([v.finished, v.risk, *v.energy_per_robot[:robots]])
 
     def per_run_ok(self, budget: float) -> bool:
-        return vocab.at_most(max(self.values.energy_per_run), budget)
+        return vocab.C2.holds(max(self.values.energy_per_run), budget)
 
     def deliverable(self, d: Domain) -> bool:
         """Whether the plan may be drawn on its own: C2 on every run, and C1 by itself, so that
         no plan in a delivered mix gives up the mission (whichever plan is drawn meets C1)."""
-        return self.per_run_ok(d.energy_budget) and vocab.at_least(self.values.finished, d.constraints.c1_finished)
+        return self.per_run_ok(vocab.C2.bound(d)) and vocab.C1.met(d, self.values.finished)
 
 
 BIG = 1e4  # cost of the artificial column that makes the first master feasible
@@ -311,10 +311,10 @@ def _column_generation(
             # The price led to a plan that drains a battery on some run, or that finishes less
             # often than C1 asks: make that robot's battery (or failing) dearer in the pricing
             # step (a Lagrangian heuristic) and try again.
-            over = np.array(col.values.energy_per_run) > budget + vocab.TOLERANCE
+            over = ~vocab.C2.holds(np.array(col.values.energy_per_run), budget)
             scale = max(1.0, max(duals["energy"]), duals["risk"], duals["finished"])
             penalty = np.where(over, np.maximum(2 * penalty, 0.01 * scale), penalty)
-            if not vocab.at_least(col.values.finished, d.constraints.c1_finished):
+            if not vocab.C1.met(d, col.values.finished):
                 fail_penalty = max(2 * fail_penalty, 0.01 * scale * d.total_visits)
             if max(penalty.max(), fail_penalty) > 1e3 * scale * max(1, d.total_visits):
                 break

@@ -27,7 +27,7 @@ def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
         q = vocab.total(vocab.energy_reward(i), "min")
         best[f"C2_{i}"] = {"bound": b, "best": amdp.check(q), "query": q}
     # best each can reach while C1 holds (alone, the minima above are met by failing at once)
-    if best["C1"]["best"] >= c.c1_finished:
+    if vocab.C1.met(d, best["C1"]["best"]):
         q = vocab.multi(vocab.total(vocab.RISK, "min"), vocab.at_least_reach(c.c1_finished))
         best["C3"]["best_given_C1"] = amdp.check(q)
         for i in range(1, n + 1):
@@ -46,7 +46,7 @@ def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
 
 def _reachable(key: str, v: dict) -> bool:
     best = v.get("best_given_C1", v["best"])
-    return vocab.at_least(best, v["bound"]) if key == "C1" else vocab.at_most(best, v["bound"])
+    return bool(vocab.bound_of(key).holds(best, v["bound"]))
 
 
 def _feasible_without(amdp: AMDP, d: Domain, key: str) -> bool:

@@ -257,7 +257,7 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     done = amdp.state_mask(vocab.DONE)
     W = np.vstack([_plan_per_run(amdp, plan, c, nxt) for c in costs])  # plan's totals to the end
     s0 = amdp.initial_state
-    if np.any(W[:, s0] > bounds + vocab.TOLERANCE):
+    if not np.all(vocab.at_most(W[:, s0], bounds)):  # every bound is an upper one here
         # The plan meets the bounds in expectation but its failure-free run does not (a tight
         # risk share on a sub-model of the compositional path): no run certificate, so the mask
         # is the plan alone, which Storm still checks.
@@ -291,9 +291,7 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
         f = F.pop(s)
         lo, hi = groups[s], groups[s + 1]
         ts = nxt[lo:hi]
-        ok = usable[lo:hi] & np.all(
-            f[:, None] + costs[:, lo:hi] <= slack_at[:, np.maximum(ts, 0)] + vocab.TOLERANCE, axis=0
-        )
+        ok = usable[lo:hi] & np.all(vocab.at_most(f[:, None] + costs[:, lo:hi], slack_at[:, np.maximum(ts, 0)]), axis=0)
         ok[plan[s] - lo] = True
         admitted[lo:hi] = ok
         for c in np.flatnonzero(ok):

@@ -137,58 +137,41 @@ class Stage2(Stage2Result):
         d = self.domain
         v = self.synthesis.verified
         w = self.mask.worst if self.mask else None
-        c = d.constraints
-        rows = [
-            (
-                "C1",
-                vocab.at_least_reach(f"{c.c1_finished:g}"),
-                ">=",
-                c.c1_finished,
-                v.finished if v else None,
-                w.finished if w else None,
-            )
-        ]
         readings = (
             ("expected", "energy_per_robot", vocab.at_most_total),
             ("every run", "energy_per_run", vocab.at_most_every_run),
         )
-        for i in range(d.robots):
-            for reading, field_name, pctl in readings:
-                values = [getattr(x, field_name)[i] if x else None for x in (v, w)]
+        rows = []  # (name, PCTL, bound record, bound, the policy's value, the mask's worst case)
+        for b in vocab.BOUNDS:
+            bound = b.bound(d)
+            if b is vocab.C1:
                 rows.append(
-                    (
-                        f"C2 robot {i + 1} ({reading})",
-                        pctl(vocab.energy_reward(i + 1), f"{d.energy_budget:g}"),
-                        "<=",
-                        d.energy_budget,
-                        *values,
-                    )
+                    (b.name, vocab.at_least_reach(f"{bound:g}"), b, bound, *(x.finished if x else None for x in (v, w)))
                 )
-        rows.append(
-            (
-                "C3",
-                vocab.at_most_total(vocab.RISK, f"{c.c3_risk:g}"),
-                "<=",
-                c.c3_risk,
-                v.risk if v else None,
-                w.risk if w else None,
-            )
-        )
+            elif b is vocab.C3:
+                pctl = vocab.at_most_total(vocab.RISK, f"{bound:g}")
+                rows.append((b.name, pctl, b, bound, *(x.risk if x else None for x in (v, w))))
+            else:
+                for i in range(d.robots):
+                    for reading, field_name, pctl in readings:
+                        values = [getattr(x, field_name)[i] if x else None for x in (v, w)]
+                        name = f"{b.name} robot {i + 1} ({reading})"
+                        rows.append((name, pctl(vocab.energy_reward(i + 1), f"{bound:g}"), b, bound, *values))
 
-        def ok(x, op, bound):
-            return None if x is None else (vocab.at_least(x, bound) if op == ">=" else vocab.at_most(x, bound))
+        def ok(x, b, bound):
+            return None if x is None else bool(b.holds(x, bound))
 
         out = []
-        for name, pctl, op, bound, pol, worst in rows:
+        for name, pctl, b, bound, pol, worst in rows:
             out.append(
                 {
                     "constraint": name,
                     "PCTL": pctl,
                     "bound": bound,
                     "policy": pol,
-                    "policy ok": ok(pol, op, bound),
+                    "policy ok": ok(pol, b, bound),
                     "mask worst case": worst,
-                    "mask ok": ok(worst, op, bound),
+                    "mask ok": ok(worst, b, bound),
                 }
             )
         return pd.DataFrame(out)

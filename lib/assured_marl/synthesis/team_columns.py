@@ -164,7 +164,7 @@ def generate(
         seen.update(fresh)
         small = [q for q in fresh if fits(q)]
         too_large += len(fresh) - len(small)
-        found = [o for opts in price(small) for o in opts if vocab.at_most(o.energy_per_run, domain.energy_budget)]
+        found = [o for opts in price(small) for o in opts if vocab.C2.met(domain, o.energy_per_run)]
         pool.extend(found)
         return len(found)
 
