@@ -17,6 +17,7 @@ from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
 from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, QConfig
+from assured_marl.synthesis.config import METHODS, SynthesisConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
 EXIT_USAGE = 1
@@ -99,7 +100,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_synthesise(args: argparse.Namespace) -> int:
     """``assured-marl synthesise``: stage 2 into an output folder, on whichever path fits."""
     from assured_marl.atomic import check_output_directory, output_lock
-    from assured_marl.synthesis.column_generation import SynthesisConfig
     from assured_marl.synthesis.pipeline import stage2_for
 
     d = _domain(args)
@@ -410,7 +410,7 @@ def parser() -> argparse.ArgumentParser:
 
     p = _domain_command(sub, "synthesise", "stage 2: synthesise a policy and a verified mask", cmd_synthesise)
     p.add_argument("-o", "--output", default="build/synthesis")
-    p.add_argument("--method", choices=["colgen", "lp"], default="colgen")
+    add_arguments(p, SynthesisConfig, {"method": "--method"}, choices={"method": METHODS})
     p.add_argument("--mask", choices=list(MASK_MODES), default=DEFAULT_MASK_MODE)
     p.add_argument(
         "--makespan-weight",
@@ -418,9 +418,7 @@ def parser() -> argparse.ArgumentParser:
         default=0.0,
         help="compositional path: weight in [0, 1] of the busiest robot's energy against the team's (default 0)",
     )
-    p.add_argument(
-        "--risk-weight", type=float, default=0.0, help="weight of expected risk added to the energy objective"
-    )
+    add_arguments(p, SynthesisConfig, {"risk_weight": "--risk-weight"})
     p.add_argument(
         "--deterministic", action="store_true", help="report the best deterministic plan against the randomised optimum"
     )
@@ -490,9 +488,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rooms", type=int, required=True)
     p.add_argument("--radioactive", type=int, default=1)
     p.add_argument("--battery", type=float, default=None)
-    p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default 0.8, the paper's)")
-    p.add_argument("--c2", type=float, help="battery fraction that must remain (default 0.35)")
-    p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default 0.2)")
+    p.add_argument(
+        "--c1", type=float, help="lower bound on P(F finished) (default: the paper's, data/nuclear_plant.yaml)"
+    )
+    p.add_argument("--c2", type=float, help="battery fraction that must remain (default: the paper's)")
+    p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default: the paper's)")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--force", action="store_true", help="replace an existing domain file")
     p.set_defaults(func=cmd_generate)

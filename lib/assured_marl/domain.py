@@ -98,7 +98,8 @@ class Move:
 
 @dataclass(frozen=True)
 class Constraints:
-    """The bounds of the paper's Table 2.
+    """The bounds of the paper's Table 2, as a domain file states them (they have no defaults
+    here: every domain file gives all three; the paper's are in ``data/nuclear_plant.yaml``).
 
     Attributes:
         c1_finished: Lower bound on P(F finished).
@@ -106,9 +107,9 @@ class Constraints:
         c3_risk: Upper bound on the expected joint risk.
     """
 
-    c1_finished: float = 0.8
-    c2_battery: float = 0.35
-    c3_risk: float = 0.20
+    c1_finished: float
+    c2_battery: float
+    c3_risk: float
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ class Domain:
     visits: int
     navigation_fault_per_metre: float
     damage_per_risk: float
-    constraints: Constraints = field(default_factory=Constraints)
+    constraints: Constraints
     simulator: Simulator = field(default_factory=Simulator)
     source: str = "<domain>"
     quota: tuple[tuple[int, int], ...] | None = None

@@ -14,11 +14,19 @@ from pathlib import Path
 
 import yaml
 
+from assured_marl import vocabulary as vocab
 from assured_marl.atomic import write_text
 from assured_marl.domain import Domain, DomainError
-from assured_marl.domain_loader import parse_domain
+from assured_marl.domain_loader import load_domain, parse_domain
+from assured_marl.paths import PAPER_DOMAIN
 
 ENERGY_PER_METRE = 0.25
+
+
+def paper_bounds() -> dict[str, float]:
+    """The paper's bounds C1 to C3, read from the paper's domain file (declared there only)."""
+    c = load_domain(PAPER_DOMAIN).constraints
+    return {"c1_finished": c.c1_finished, "c2_battery": c.c2_battery, "c3_risk": c.c3_risk}
 
 
 def _risk(time: float) -> float:
@@ -33,9 +41,9 @@ def generate_plant(
     radius: float = 12.0,
     battery: float | None = None,
     name: str | None = None,
-    c1: float = 0.8,
-    c2: float = 0.35,
-    c3: float = 0.2,
+    c1: float | None = None,
+    c2: float | None = None,
+    c3: float | None = None,
 ) -> dict:
     """The domain as a dict ready for YAML.
 
@@ -46,10 +54,12 @@ def generate_plant(
         radius: Ring radius in metres.
         battery: Capacity per robot; default: enough for a fair share of the patrol with slack.
         name: Domain name.
-        c1: C1, the lower bound on P(finished); the paper's 0.8 by default.
-        c2: C2, the battery fraction that must remain; the paper's 0.35 by default.
-        c3: C3, the upper bound on expected joint risk; the paper's 0.20 by default.
+        c1: C1, the lower bound on P(finished); None: the paper's (:func:`paper_bounds`).
+        c2: C2, the battery fraction that must remain; None: the paper's.
+        c3: C3, the upper bound on expected joint risk; None: the paper's.
     """
+    paper = paper_bounds()
+    c1, c2, c3 = (paper[k] if v is None else v for k, v in zip(("c1_finished", "c2_battery", "c3_risk"), (c1, c2, c3)))
     if rooms < 3:
         raise ValueError(f"rooms: need at least 3 (got {rooms})")
     if not 0 <= radioactive < rooms:
@@ -108,7 +118,7 @@ def team_bound(domain: Domain) -> dict:
     Returns ``{"cheapest_entry", "budget", "max_visits_per_robot", "total_visits", "robots_needed"}``.
     """
     cheapest = min(m.energy for m in domain.moves)
-    per_robot = math.floor(domain.energy_budget / cheapest + 1e-9)
+    per_robot = math.floor(domain.energy_budget / cheapest + vocab.TOLERANCE)
     total = domain.total_visits
     return {
         "cheapest_entry": cheapest,

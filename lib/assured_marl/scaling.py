@@ -15,7 +15,7 @@ from assured_marl.abstraction.model import build_amdp, parse_program
 from assured_marl.abstraction.prism import to_prism
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import synthesise
-from assured_marl.synthesis.composition import compose
+from assured_marl.synthesis.composition import WORKERS, compose
 from assured_marl.synthesis.pipeline import composition_limits, run_stage2
 
 
@@ -69,7 +69,7 @@ def measure_symbolic(d: Domain) -> dict:
     }
 
 
-def measure_composition(d: Domain, workers: int = 2) -> dict:
+def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
     """The compositional path: shares, assignment, plans and per-robot masks checked by Storm.
 
     The row's ``report`` is the compositional ``report.json`` (what

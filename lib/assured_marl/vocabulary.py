@@ -36,10 +36,13 @@ Storm solves to 1e-10 and HiGHS to about 1e-9, so values equal to a bound may la
 NEGLIGIBLE = 1e-12
 """A probability or weight at or below this is zero (the support of a randomised policy)."""
 
-MASK_MODES = ("support", "partition", "certified")
+CERTIFIED = "certified"
+"""The mask mode that admits anything the run certificate allows (see :data:`MASK_MODES`)."""
+
+MASK_MODES = ("support", "partition", CERTIFIED)
 """How a mask may be grown: the policy's support, the paper's partition, or anything certified."""
 
-DEFAULT_MASK_MODE = "certified"
+DEFAULT_MASK_MODE = CERTIFIED
 """The default: it leaves each robot a real choice at about half of its decisions (README)."""
 
 # ----------------------------------------------------------------------------- labels and rewards
@@ -113,6 +116,12 @@ def state_variables(robots: int, rooms: Iterable[int], radioactive: bool) -> lis
 def action_label(stem: str, robot: int) -> str:
     """Label of the command by which robot ``robot`` takes the move ``stem`` (``"0_1"``)."""
     return f"visit{stem}_{robot}"
+
+
+def relabel(label: str, robot: int) -> str:
+    """The label of the same move taken by robot ``robot`` (a one-robot sub-model's
+    ``visit0_1_1`` is robot 3's ``visit0_1_3`` in the joint model)."""
+    return action_label(label[len("visit") :].rsplit("_", 1)[0], robot)
 
 
 def label_robot(label: str) -> int | None:

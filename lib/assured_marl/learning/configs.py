@@ -3,30 +3,27 @@ from them (:mod:`assured_marl.config_help`) and must start without PettingZoo or
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
+
+from assured_marl.config_help import documented, option
 
 if TYPE_CHECKING:
     from assured_marl.learning.env import RewardConfig
 
 
+@documented
 @dataclass(frozen=True)
 class QConfig:
-    """Q-learning hyperparameters; the defaults are the paper's.
+    """Q-learning hyperparameters; the defaults are the paper's."""
 
-    Attributes:
-        alpha: Learning rate (paper: 0.3).
-        gamma: Discount per decision (paper: 0.7).
-        epsilon: Probability of a uniformly random allowed action (paper: 0.5).
-        epsilon_decay: Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon).
-        episodes: Learning episodes per run (paper: 200).
-    """
-
-    alpha: float = 0.3
-    gamma: float = 0.7
-    epsilon: float = 0.5
-    epsilon_decay: float = 1.0
-    episodes: int = 200
+    alpha: float = option(0.3, help="Learning rate (paper: 0.3).")
+    gamma: float = option(0.7, help="Discount per decision (paper: 0.7).")
+    epsilon: float = option(0.5, help="Probability of a uniformly random allowed action (paper: 0.5).")
+    epsilon_decay: float = option(
+        1.0, help="Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon)."
+    )
+    episodes: int = option(200, help="Learning episodes per run (paper: 200).")
 
 
 def _default_reward() -> RewardConfig:
@@ -39,25 +36,21 @@ def _default_reward() -> RewardConfig:
 CONDITIONS = ("unconstrained", "constrained")
 
 
+@documented
 @dataclass(frozen=True)
 class ExperimentConfig:
-    """What to run.
+    """What to run."""
 
-    Attributes:
-        conditions: ``unconstrained`` and/or ``constrained`` (inside the stage-2 mask).
-        seeds: Independent runs per condition.
-        root_seed: Root of the ``SeedSequence`` every draw comes from.
-        q: Q-learning hyperparameters (episodes included).
-        reward: The learners' reward.
-        evaluation_episodes: Greedy episodes per condition after learning, spread over the seeds.
-        greedy_rollouts: Greedy rollouts of the joint policy after every learning episode (with
-            seeds of their own), which give ``greedy_finished`` and ``greedy_return``.
-    """
-
-    conditions: tuple[str, ...] = CONDITIONS
-    seeds: int = 20
-    root_seed: int = 2021
-    q: QConfig = field(default_factory=QConfig)
-    reward: RewardConfig = field(default_factory=_default_reward)
-    evaluation_episodes: int = 1000
-    greedy_rollouts: int = 10
+    conditions: tuple[str, ...] = option(
+        CONDITIONS, help="``unconstrained`` and/or ``constrained`` (inside the stage-2 mask)."
+    )
+    seeds: int = option(20, help="Independent runs per condition.")
+    root_seed: int = option(2021, help="Root of the ``SeedSequence`` every draw comes from.")
+    q: QConfig = option(default_factory=QConfig, help="Q-learning hyperparameters (episodes included).")
+    reward: RewardConfig = option(default_factory=_default_reward, help="The learners' reward.")
+    evaluation_episodes: int = option(1000, help="Greedy episodes per condition after learning, spread over the seeds.")
+    greedy_rollouts: int = option(
+        10,
+        help="Greedy rollouts of the joint policy after every learning episode (with seeds of their own), "
+        "which give ``greedy_finished`` and ``greedy_return``.",
+    )

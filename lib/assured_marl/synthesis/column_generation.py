@@ -31,6 +31,7 @@ from scipy.optimize import linprog
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
+from assured_marl.synthesis.config import SynthesisConfig
 from assured_marl.synthesis.infeasibility import diagnose_infeasibility
 from assured_marl.synthesis.occupation import solve_occupation_lp
 from assured_marl.synthesis.verification import Values, verify_plan, verify_randomised
@@ -46,27 +47,6 @@ PATH_SLACK = 1e-6
 
 PRICE = "price"
 """The reward pricing builds on the fly: the weighted sum a column must beat."""
-
-
-@dataclass(frozen=True)
-class SynthesisConfig:
-    """How to synthesise.
-
-    Attributes:
-        method: ``"colgen"`` (column generation with Storm pricing) or ``"lp"`` (full LP).
-        risk_weight: Weight of expected risk in the objective, added to expected energy.
-        per_run_battery: Make C2 hold on every run, not only in expectation, and C1 hold for
-            every plan of the mix (colgen only: the LP's randomised policy is reported with both
-            readings).
-        max_iterations: Cap on pricing rounds.
-        tolerance: Reduced-cost tolerance that ends column generation.
-    """
-
-    method: str = "colgen"
-    risk_weight: float = 0.0
-    per_run_battery: bool = True
-    max_iterations: int = 200
-    tolerance: float = 1e-7
 
 
 @dataclass
@@ -227,7 +207,7 @@ def _master(cols: list[_Column], domain: Domain, risk_weight: float):
 def _price_weights(
     duals: dict, risk_weight: float, n: int, penalty: np.ndarray | None = None, fail_penalty: float = 0.0
 ) -> dict[str, float]:
-    w = {"energy": 1.0, "risk": risk_weight + duals["risk"], "fail": duals["finished"] + fail_penalty}
+    w = {vocab.ENERGY: 1.0, vocab.RISK: risk_weight + duals["risk"], vocab.FAIL: duals["finished"] + fail_penalty}
     for i in range(n):
         w[vocab.energy_reward(i + 1)] = duals["energy"][i] + (0.0 if penalty is None else penalty[i])
     return w

@@ -48,6 +48,10 @@ from assured_marl.synthesis.sub_domains import candidate_sets, quota_variants, s
 from assured_marl.synthesis.team_columns import generate as generate_shares
 from assured_marl.synthesis.verification import Values, verify_plan
 
+WORKERS = 2
+"""Processes that price the shares when a caller names none (``stage2_for``, the command line,
+:mod:`assured_marl.scaling`): the 2 cores this was measured on."""
+
 
 @dataclass
 class RobotPart:

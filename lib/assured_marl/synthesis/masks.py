@@ -165,7 +165,7 @@ def candidates(amdp: AMDP, mode: str, policy_choices: list[np.ndarray]) -> np.nd
     used = np.zeros(n, dtype=bool)
     for ch in policy_choices:
         used[ch] = True
-    if mode == "certified":
+    if mode == vocab.CERTIFIED:
         return np.ones(n, dtype=bool)
     if mode == "support":
         return used

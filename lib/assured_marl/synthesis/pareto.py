@@ -9,7 +9,8 @@ import stormpy
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.domain import Domain
-from assured_marl.synthesis.column_generation import SynthesisConfig, synthesise
+from assured_marl.synthesis.column_generation import synthesise
+from assured_marl.synthesis.config import SynthesisConfig
 
 
 def pareto_sweep(amdp: AMDP, c3_values, domain: Domain | None = None, config: SynthesisConfig | None = None):

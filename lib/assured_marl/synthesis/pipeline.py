@@ -20,8 +20,9 @@ from assured_marl.abstraction.model import AMDP, build_amdp, storm_environment
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, estimated_states
 from assured_marl.domain import Domain
 from assured_marl.synthesis import files
-from assured_marl.synthesis.column_generation import Synthesis, SynthesisConfig, synthesise
-from assured_marl.synthesis.composition import compose
+from assured_marl.synthesis.column_generation import Synthesis, synthesise
+from assured_marl.synthesis.composition import WORKERS, compose
+from assured_marl.synthesis.config import SynthesisConfig
 from assured_marl.synthesis.masks import DEFAULT_MODE, Mask, derive_mask, expected_visits, mask_from_json, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json, rin_rto_lines
 from assured_marl.synthesis.result import Stage2Result
@@ -267,7 +268,7 @@ def stage2_for(
     compare_with_storm: bool = False,
     makespan_weight: float = 0.0,
     check_monolithic: bool = False,
-    workers: int = 2,
+    workers: int = WORKERS,
 ) -> Stage2Result:
     """Stage 2 on whichever path fits: the joint model when it can be built here (at most
     ``max_states`` estimated states), otherwise the compositional one.

@@ -33,7 +33,7 @@ def derive_robot_masks(domain: Domain, comp: Composition) -> None:
         c3 = p.values.risk + risk_slack / k
         p.bounds = {"c1_finished": c1, "c3_risk": c3}
         d = p.amdp.domain.with_constraints(c1=min(1.0, c1), c3=max(0.0, c3))
-        p.mask = derive_mask(p.amdp, p.plan, "certified", domain=d)
+        p.mask = derive_mask(p.amdp, p.plan, vocab.CERTIFIED, domain=d)
     worst = [p.mask.worst for p in parts]
     finished, risk = float(np.prod([w.finished for w in worst])), float(sum(w.risk for w in worst))
     per_run = [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k)
@@ -108,14 +108,18 @@ def _joint_choice(d: Domain, comp: Composition, sub_choice, val: dict, labels, l
             for k in d.room_ids:
                 before[k] += q.get(k, 0)
             continue
-        sub_val = {vocab.FAILED: 0, "r1": val[vocab.robot_var(j)], **{vocab.visits_var(k): own[k] for k in d.room_ids}}
+        sub_val = {
+            vocab.FAILED: 0,
+            vocab.robot_var(1): val[vocab.robot_var(j)],
+            **{vocab.visits_var(k): own[k] for k in d.room_ids},
+        }
         if d.radioactive:
             sub_val[vocab.entry_var(1)] = val[vocab.entry_var(j)]
         keys, table = sub_choice[j - 1]
         label = table.get(tuple(sorted((k, v) for k, v in sub_val.items() if k in keys)))
-        if label is None or not label.endswith("_1"):
+        if label is None or vocab.label_robot(label) != 1:
             return None
-        want = label[: -len("_1")] + f"_{j}"
+        want = vocab.relabel(label, j)
         for c in range(lo, hi):
             if labels[c] == want:
                 return c

@@ -10,6 +10,7 @@ import heapq
 import math
 from itertools import combinations
 
+from assured_marl import vocabulary as vocab
 from assured_marl.domain import Domain
 
 
@@ -37,7 +38,7 @@ def _cheapest_paths(domain: Domain, source: int, avoid: frozenset[int] = frozens
             continue
         for m in domain.moves_from(r):
             c = cost + m.energy
-            if c < best.get(m.dst, math.inf) - 1e-12:
+            if c < best.get(m.dst, math.inf) - vocab.NEGLIGIBLE:  # a tie keeps the first path found
                 best[m.dst], paths[m.dst] = c, paths[r] + [m.dst]
                 heapq.heappush(todo, (c, m.dst))
     return paths

@@ -27,6 +27,10 @@ from scipy.optimize import linprog
 from assured_marl import vocabulary as vocab
 from assured_marl.domain import Domain
 
+REDUCED_COST_TOLERANCE = 1e-7
+"""A share enters the pool when its reduced cost is below minus this (the joint path's
+``SynthesisConfig.tolerance`` default)."""
+
 UNCOVERED = 1e3
 """Cost of a visit that no share makes yet: keeps the first master LPs feasible."""
 
@@ -173,7 +177,7 @@ def generate(
     while rounds < max_rounds and idle < patience:
         rounds += 1
         m = master(domain, pool, makespan_weight)
-        in_use = [o for o, w in zip(pool, m.weights) if w > 1e-9]
+        in_use = [o for o, w in zip(pool, m.weights) if w > vocab.TOLERANCE]
         ranked = sorted(pool, key=lambda o: reduced_cost(m, o))[: max(4, len(in_use))]
         proposals = {q for o in {id(o): o for o in in_use + ranked}.values() for q in neighbours(domain, o.quota)}
         # the visits' worth at the duals, less their cheapest cost: the likeliest to improve first
@@ -185,7 +189,7 @@ def generate(
         before = len(pool)
         add(proposals)
         # no improving share among the likeliest: price the next ones before giving up
-        idle = 0 if any(reduced_cost(m, o) < -1e-7 for o in pool[before:]) else idle + 1
+        idle = 0 if any(reduced_cost(m, o) < -REDUCED_COST_TOLERANCE for o in pool[before:]) else idle + 1
     polish_rounds = 0
     if choose is not None:
         chosen = choose(pool)
@@ -197,7 +201,7 @@ def generate(
             polish_rounds += 1
             add(sorted(near))
             chosen = choose(pool)
-            if chosen is None or team_objective(chosen, makespan_weight) >= before - 1e-9 * max(1.0, before):
+            if chosen is None or team_objective(chosen, makespan_weight) >= before - vocab.TOLERANCE * max(1.0, before):
                 break
     stats = {
         "rounds": rounds,
