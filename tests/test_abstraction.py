@@ -187,7 +187,7 @@ def test_cli_bad_domain_is_one_line(tmp_path):
 @given(small_domains())
 def test_counters_never_decrease_and_finished_means_all_visited(d):
     a = build_amdp(d)
-    vals = a.valuations
+    vals = [a.valuation(s) for s in range(a.model.nr_states)]
     rooms = [f"v{k}" for k in d.room_ids]
     fin = a.state_mask("finished")
     for s, v in enumerate(vals):

@@ -13,14 +13,25 @@ import pandas as pd
 import pytest
 from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.generator import generate_plant, team_bound
-from assured_marl.paths import DATA, ROOT
-from assured_marl.sweep import collect, load_config, run_sweep
+from assured_marl.paths import DATA, ROOT, anchored
+from assured_marl.sweep import load_config, run_sweep
 from assured_marl.synthesis.composition import compose
 from assured_marl.synthesis.pipeline import composition_limits
 from assured_marl.synthesis.robot_masks import check_composition_mask, verify_on_monolithic
 from assured_marl.synthesis.sub_domains import reachable_through
 
 from .conftest import TINY_LEARN, run_cli
+
+
+def collect(config_path) -> pd.DataFrame:
+    """All finished cells of a sweep as one table, in grid order."""
+    conf, cells = load_config(config_path)
+    cell_dir = anchored(conf["output"]) / "cells"
+    frames = [
+        pd.read_csv(cell_dir / f"{c.id}.csv").assign(cell=c.id) for c in cells if (cell_dir / f"{c.id}.csv").exists()
+    ]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
 
 pytestmark = (
     pytest.mark.slow

@@ -8,13 +8,14 @@ import json
 import pytest
 from assured_marl.abstraction.model import build_amdp
 from assured_marl.synthesis.column_generation import synthesise
-from assured_marl.synthesis.occupation import solve_deterministic_milp, solve_occupation_lp
+from assured_marl.synthesis.occupation import solve_occupation_lp
 from assured_marl.synthesis.pipeline import run_stage2
 from assured_marl.synthesis.policy_files import PolicyError, load_policy, policy_to_json, verify_components
 from assured_marl.synthesis.verification import Values, verify_randomised
 from hypothesis import HealthCheck, given, settings
 
 from .conftest import example, run_cli
+from .deterministic_milp import solve_deterministic_milp
 from .strategies import small_domains
 
 pytestmark = pytest.mark.guard  # `make mutants` runs these (the command-line ones never see a mutant)

@@ -31,7 +31,6 @@ from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, w
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pandas as pd
 import yaml
 
 from assured_marl.atomic import write_json, write_text
@@ -300,13 +299,3 @@ def run_sweep(
         "errors": errors,
         "output": str(out),
     }
-
-
-def collect(config_path: str | Path) -> pd.DataFrame:
-    """All finished cells of a sweep as one table, in grid order."""
-    conf, cells = load_config(config_path)
-    cell_dir = anchored(conf["output"]) / "cells"
-    frames = [
-        pd.read_csv(cell_dir / f"{c.id}.csv").assign(cell=c.id) for c in cells if (cell_dir / f"{c.id}.csv").exists()
-    ]
-    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

@@ -10,6 +10,7 @@ import os
 import re
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property
@@ -36,7 +37,6 @@ values with an LP's to 1e-6."""
 
 def storm_environment(*, sound: bool = False, exact: bool = False, precision: float = PRECISION) -> stormpy.Environment:
     """A Storm environment: ``sound`` for sound solvers, ``exact`` for exact arithmetic."""
-    dev = stormpy.developer
     env = stormpy.Environment()
     se = env.solver()
     if sound:
@@ -49,8 +49,19 @@ def storm_environment(*, sound: bool = False, exact: bool = False, precision: fl
     # multi-objective queries stop at a relative gap (default 1e-4): tighten it so that Storm's
     # constrained optimum can be compared with the LP's
     env.modelchecker().multi().precision = stormpy.Rational("1/1000000")
-    del dev
     return env
+
+
+def with_rewards(matrix, labeling, rewards: dict[str, Sequence[float]], *, dtmc: bool = False):
+    """A Storm model over ``matrix`` and ``labeling`` with the given reward vectors: per choice
+    on an MDP, per state on a DTMC (``dtmc``). Every re-weighted or restricted model is built here."""
+    kind = "optional_state_reward_vector" if dtmc else "optional_state_action_reward_vector"
+    comps = stormpy.models.SparseModelComponents(
+        transition_matrix=matrix,
+        state_labeling=labeling,
+        reward_models={k: stormpy.models.SparseRewardModel(**{kind: list(v)}) for k, v in rewards.items()},
+    )
+    return stormpy.models.SparseDtmc(comps) if dtmc else stormpy.models.SparseMdp(comps)
 
 
 def parse_program(prism_text: str) -> stormpy.PrismProgram:
@@ -198,11 +209,6 @@ class AMDP:
         return {k: (bool(v) if k in self.boolean_variables else v) for k, v in self.valuation(s).items()}
 
     @cached_property
-    def valuations(self) -> list[dict[str, int]]:
-        """Every state's valuation, as a list of dicts."""
-        return [self.valuation(s) for s in range(self.model.nr_states)]
-
-    @cached_property
     def state_index(self) -> dict[tuple, int]:
         """State index by valuation tuple, in :attr:`variables` order."""
         return {key: s for s, key in enumerate(zip(*(c.tolist() for c in self.variables.values())))}
@@ -247,14 +253,6 @@ class AMDP:
             raise CheckError(f"property {formula!r}: unknown reward model {r!r} (have {sorted(have_r)})")
         for lab in sorted(labels - have_l):
             raise CheckError(f"property {formula!r}: unknown label {lab!r} (have {sorted(have_l)})")
-
-    def check_vector(self, formula: str, model=None) -> np.ndarray:
-        """The property's value in every state."""
-        target = model if model is not None else self.model
-        self._check_names(formula, target)
-        props = stormpy.parse_properties(formula, self.program)
-        res = stormpy.model_checking(target, props[0], only_initial_states=False, environment=self.env)
-        return np.asarray(res.get_value_vector(), dtype=float)
 
 
 def _value_at(res, s: int) -> float | bool:

@@ -35,6 +35,12 @@ def mean_interval(x, level: float = 0.95) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
+def first_episode_column(domain: Domain, run: int = CONSISTENT_RUN) -> str:
+    """The name of :func:`claims`'s column (c): the first episode from which C1's share of the
+    seeds' greedy policies finish for ``run`` episodes."""
+    return f"(c) first episode, greedy finish >= {domain.constraints.c1_finished:g} for {run}"
+
+
 def first_consistent_episode(rate: np.ndarray, bound: float, run: int = CONSISTENT_RUN) -> int | None:
     """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` episodes."""
     for e in range(len(rate) - run + 1):
@@ -76,9 +82,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "(a/b) mean risk within C3": bool(vocab.C3.met(domain, risk_hi)),
                 "episodes with risk over C3": float((~g.c3_ok).mean()),
                 "(a/b) breaks C2 or risk over C3": float((~g.c2_ok | ~g.c3_ok).mean()),
-                f"(c) first episode, greedy finish >= {c.c1_finished:g} for {run}": first_consistent_episode(
-                    greedy, c.c1_finished, run
-                ),
+                first_episode_column(domain, run): first_consistent_episode(greedy, c.c1_finished, run),
                 "(c) the same, finishing within C2": first_consistent_episode(
                     per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run
                 )

@@ -8,7 +8,7 @@ import pandas as pd
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
-from assured_marl.learning.analysis import claims, mask_freedom_in_simulator
+from assured_marl.learning.analysis import claims, first_episode_column, mask_freedom_in_simulator
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 
@@ -47,7 +47,7 @@ def headline(
     row["mask worst P(finished)"] = stage2.mask.worst.finished
     row["mask worst risk"] = stage2.mask.worst.risk
     row.update({f"choice share {r}": v for r, v in zip(freedom.robot, freedom["choice share"])})
-    first = f"(c) first episode, greedy finish >= {domain.constraints.c1_finished:g} for 10"
+    first = first_episode_column(domain)
     for cond in c.index:
         for k in (*CLAIM_COLUMNS[:2], first, *CLAIM_COLUMNS[2:]):
             row[f"{cond}: {k}"] = c.loc[cond, k]

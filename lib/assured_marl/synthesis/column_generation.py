@@ -29,7 +29,7 @@ import stormpy
 from scipy.optimize import linprog
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP
+from assured_marl.abstraction.model import AMDP, with_rewards
 from assured_marl.domain import Domain
 from assured_marl.synthesis.config import SynthesisConfig
 from assured_marl.synthesis.infeasibility import diagnose_infeasibility
@@ -132,14 +132,8 @@ class _Pricer:
         w = sum(weights.get(n, 0.0) * v for n, v in self.vectors.items())
         if banned is not None:
             w = np.where(banned, BANNED_COST, w)
-        comps = stormpy.models.SparseModelComponents(
-            transition_matrix=m.transition_matrix,
-            state_labeling=m.labeling,
-            reward_models={PRICE: stormpy.models.SparseRewardModel(optional_state_action_reward_vector=w.tolist())},
-        )
-        res = stormpy.model_checking(
-            stormpy.models.SparseMdp(comps), self.prop, extract_scheduler=True, environment=self.amdp.env
-        )
+        priced = with_rewards(m.transition_matrix, m.labeling, {PRICE: w.tolist()})
+        res = stormpy.model_checking(priced, self.prop, extract_scheduler=True, environment=self.amdp.env)
         sch = res.get_scheduler()
         offsets = np.fromiter(
             (sch.get_choice(s).get_deterministic_choice() for s in range(m.nr_states)),

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP
+from assured_marl.abstraction.model import AMDP, with_rewards
 from assured_marl.synthesis.verification import Values, restrict, worst_case
 from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
 from assured_marl.vocabulary import MASK_MODES as MODES
@@ -130,8 +130,6 @@ def freedom(amdp: AMDP, allowed: np.ndarray) -> dict:
 
 def expected_visits(amdp: AMDP, choice: np.ndarray) -> dict[str, dict[int, float]]:
     """Expected visits of each robot to each room under a deterministic plan (Storm)."""
-    import stormpy
-
     allowed = np.zeros(amdp.model.nr_choices, dtype=bool)
     allowed[choice] = True
     sub, _, old_choice = restrict(amdp, allowed)
@@ -146,13 +144,9 @@ def expected_visits(amdp: AMDP, choice: np.ndarray) -> dict[str, dict[int, float
                     for c in old_choice
                 ]
             )
-            comps = stormpy.models.SparseModelComponents(
-                transition_matrix=sub.transition_matrix,
-                state_labeling=sub.labeling,
-                reward_models={HIT: stormpy.models.SparseRewardModel(optional_state_action_reward_vector=hit.tolist())},
-            )
             # one choice per state: max and min agree, and equal the plan's expected visits
-            out[f"robot_{i}"][k] = float(amdp.check(vocab.total(HIT, "max"), stormpy.models.SparseMdp(comps)))
+            hits = with_rewards(sub.transition_matrix, sub.labeling, {HIT: hit.tolist()})
+            out[f"robot_{i}"][k] = float(amdp.check(vocab.total(HIT, "max"), hits))
     return out
 
 

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 import stormpy
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP, action_rewards, row_groups, sparse_matrix
+from assured_marl.abstraction.model import AMDP, action_rewards, row_groups, sparse_matrix, with_rewards
 from assured_marl.vocabulary import energy_rewards, meets
 
 DS = stormpy.datastructures
@@ -66,12 +66,7 @@ def worst_run_mdp(model, reward_names: list[str]) -> MD.SparseMdp:
                 for name in reward_names:
                     new_rewards[name].append(float(rewards[name][c]))
                 row += 1
-    comps = MD.SparseModelComponents(
-        transition_matrix=builder.build(),
-        state_labeling=model.labeling,
-        reward_models={k: MD.SparseRewardModel(optional_state_action_reward_vector=v) for k, v in new_rewards.items()},
-    )
-    return MD.SparseMdp(comps)
+    return with_rewards(builder.build(), model.labeling, new_rewards)
 
 
 @dataclass
@@ -156,15 +151,8 @@ def verify_randomised(amdp: AMDP, probs: sp.csr_matrix | np.ndarray) -> Values:
         for k in range(lo, hi):
             builder.add_next_value(s, int(T.indices[k]), float(T.data[k]))
     names = [vocab.ENERGY, vocab.RISK, *energy_rewards(amdp.domain.robots)]
-    rewards = {
-        name: MD.SparseRewardModel(optional_state_reward_vector=list(weights @ amdp.reward_vector(name)))
-        for name in names
-    }
-    dtmc = MD.SparseDtmc(
-        MD.SparseModelComponents(
-            transition_matrix=builder.build(), state_labeling=amdp.model.labeling, reward_models=rewards
-        )
-    )
+    rewards = {name: list(weights @ amdp.reward_vector(name)) for name in names}
+    dtmc = with_rewards(builder.build(), amdp.model.labeling, rewards, dtmc=True)
     support = probs > vocab.NEGLIGIBLE
     per_run = worst_case(amdp, support).energy_per_run
     return Values(
