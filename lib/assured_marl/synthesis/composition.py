@@ -5,25 +5,32 @@ responsibilities between robots; here that partition is decided first, and each 
 MDP of its own, so the cost grows with the number of candidate room sets, not with the joint
 state space:
 
-1. **Options.** For every set ``S`` of rooms a robot could own (reachable from the start
-   through rooms of ``S``), build the robot's sub-model: the AMDP with one robot whose visit
-   targets are 3 for the rooms of ``S`` and 0 elsewhere, and which may enter *only* the rooms of
-   ``S``. Storm prices a few deterministic plans on it (weights on energy, risk and failure) and
-   checks each: ``P(finished)``, expected risk, expected battery and battery on every run.
-2. **Assignment.** A small MILP on HiGHS picks one option per robot so that the sets partition
-   the rooms, minimising expected energy subject to: battery on every run within C2 for each
-   robot, ``sum of risks <= C3`` and ``sum of log P(finished) >= log C1``.
-3. **Guarantees compose exactly**, because a robot only ever touches the counters of its own
-   rooms: energy and risk add, and ``P(all finish)`` is the product, since the robots' faults are
-   independent and no robot's moves change what another can do. A robot may not pass through a
-   room it does not own (that would spend another robot's visits); this is the explicit
-   assumption that replaces a joint check of shared rooms, and it is why the compositional
-   optimum can cost more than the monolithic one.
-4. **Masks** are derived per robot on its sub-model (:func:`assured_marl.synthesis.masks.derive_mask`),
-   with C1's and C3's slack split between the robots, and checked by Storm in the worst case;
-   the composed worst case is ``prod Pmin_i`` and ``sum Rmax_i``.
+1. **Options** (:mod:`.sub_domains`, :mod:`.assignment`). For every share of the visits a
+   robot could take (a set ``S`` of rooms, with one room served only in part when ``share``),
+   build the robot's sub-model: the AMDP with one robot whose visit targets are its share and 0
+   elsewhere. On maps of up to 6 rooms the robot may enter *only* the rooms of ``S`` (reachable
+   from the start through them); on larger maps the shares come from column generation
+   (:mod:`.team_columns`) and the robot may also pass through the rooms of its *corridor*
+   (:func:`~.sub_domains.corridor`), counting only its own visits
+   (:func:`~assured_marl.synthesis.pipeline.composition_limits`). Storm prices a few
+   deterministic plans on it (weights on energy, risk and failure) and checks each:
+   ``P(finished)``, expected risk, expected battery and battery on every run.
+2. **Assignment** (:mod:`.assignment`). A small MILP on HiGHS picks one option per robot so that
+   every room's visits are made exactly once, minimising expected energy subject to: battery on
+   every run within C2 for each robot, ``sum of risks <= C3`` and
+   ``sum of log P(finished) >= log C1``.
+3. **Guarantees compose exactly**, because a robot only ever counts its own visits: energy and
+   risk add, and ``P(all finish)`` is the product, since the robots' faults are independent and
+   no robot's moves change what another can do. Where robots may not pass through rooms they do
+   not serve, this is the explicit assumption that replaces a joint check of shared rooms, and
+   it is why the compositional optimum can cost more than the monolithic one; where they may,
+   each counts its own visits only, and the joint model cannot replay the plans.
+4. **Masks** (:mod:`.robot_masks`) are derived per robot on its sub-model
+   (:func:`assured_marl.synthesis.masks.derive_mask`), with C1's and C3's slack split between
+   the robots, and checked by Storm in the worst case; the composed worst case is
+   ``prod Pmin_i`` and ``sum Rmax_i``.
 
-Where the monolithic model still fits (2 and 3 robots), :func:`verify_on_monolithic` runs the
+Where the monolithic model still fits (2 and 3 robots), :func:`~.robot_masks.verify_on_monolithic` runs the
 composed plans one robot after another on it and checks them with Storm: the numbers agree.
 """
 
