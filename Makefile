@@ -33,11 +33,12 @@ test: $(STAMP) ## lint, check formatting, and run the fast tests (everything but
 test-slow: $(STAMP) ## the slow tests: every notebook with quick=True, the scale path, sweeps on Dask
 	$(BIN)/python -m pytest -m slow
 
-figures: $(EXECUTED) ## run every notebook with the paper's parameters and write figures/
+figures: $(STAMP) ## run every notebook with the paper's parameters (two at a time) and write figures/
+	@$(MAKE) --no-print-directory -j2 $(EXECUTED)
 
+# one line per notebook with its time; the executed copy lands in build/notebooks/ only if it ran whole
 build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(shell find lib/assured_marl -name '*.py') $(wildcard data/*.yaml)
-	@mkdir -p build/notebooks
-	$(BIN)/papermill --no-progress-bar --log-level WARNING --cwd notebooks -p figures_dir figures $< $(@D)/.$(*F).tmp.ipynb && mv $(@D)/.$(*F).tmp.ipynb $@
+	@$(BIN)/python -m assured_marl.run_notebook $< -p figures_dir figures
 
 lab: $(STAMP) ## open JupyterLab in notebooks/
 	$(BIN)/jupyter lab --notebook-dir=notebooks

@@ -124,3 +124,44 @@ def test_explorer_widgets_headless(paper_amdp):
     ex.episodes.value = 5
     learning = ex.on_learn()
     assert learning is not None and len(learning) == 2 * 1 * 5
+
+
+def _tiny_notebook(path, *cells):
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    params = nbformat.v4.new_code_cell("x = 1  # a parameter")
+    params.metadata["tags"] = ["parameters"]
+    nb.cells = [params, *(nbformat.v4.new_code_cell(c) for c in cells)]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, path)
+    return path
+
+
+def test_the_figures_runner_prints_one_line_and_replaces_a_copy_only_when_the_run_is_whole(tmp_path):
+    """``make figures`` runs each notebook through ``assured_marl.run_notebook``: one line with the
+    time and no kernel transport warning; a failing notebook leaves the previous executed copy
+    byte-identical and keeps its own copy beside it as ``.failed.ipynb``."""
+    import subprocess
+    import sys
+
+    import nbformat
+
+    out = tmp_path / "executed"
+    good = _tiny_notebook(tmp_path / "tiny.ipynb", "y = x * 7")
+    cmd = [sys.executable, "-m", "assured_marl.run_notebook", str(good), "--output-dir", str(out), "-p", "x", "6"]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("\n") == 1 and r.stdout.startswith("tiny") and " ok " in r.stdout
+    assert "TCP" not in r.stderr and "Traceback" not in r.stderr
+    executed = nbformat.read(out / "tiny.ipynb", as_version=4)
+    assert "x = 6" in executed.cells[1].source  # papermill's injected parameters
+    before = (out / "tiny.ipynb").read_bytes()
+
+    _tiny_notebook(good, "raise ValueError(f'bad x {x}')")
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 1
+    assert "FAILED" in r.stdout and "ValueError: bad x 6" in r.stdout and r.stdout.count("\n") == 1
+    assert (out / "tiny.ipynb").read_bytes() == before
+    assert (out / "tiny.failed.ipynb").exists()
+    assert sorted(p.name for p in out.iterdir()) == ["tiny.failed.ipynb", "tiny.ipynb"]

@@ -1,0 +1,102 @@
+"""Run one notebook as ``make figures`` does, and print one line with its time.
+
+``python -m assured_marl.run_notebook notebooks/03_assured_learning.ipynb -p episodes 50``
+executes the notebook through papermill into ``build/notebooks/`` (atomically: a failed run
+leaves the previous executed copy as it was) and prints ``03_assured_learning  ok  612.3 s``.
+
+The kernel talks to papermill over IPC (a Unix socket) rather than TCP: nothing leaves the
+machine either way, but over TCP ipykernel prints a warning about unencrypted transport on
+every notebook, which tells a newcomer nothing about their figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+import time
+from pathlib import Path
+
+from .paths import BUILD, anchored
+
+
+def _ipc_kernel_manager():
+    from jupyter_client.manager import AsyncKernelManager
+
+    class IPCKernelManager(AsyncKernelManager):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.transport = "ipc"
+
+    return IPCKernelManager
+
+
+def _parameter(text: str):
+    """A ``-p NAME VALUE`` value as papermill's CLI reads it: a Python literal, else a string."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def failed_copy(notebook: Path, output_dir: Path) -> Path:
+    """Where a failed run's executed copy is kept, for the user to open at the failing cell."""
+    return output_dir / f"{notebook.stem}.failed.ipynb"
+
+
+def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
+    """Execute ``notebook`` into ``output_dir``.
+
+    The executed copy replaces the previous one only when every cell succeeded; a failed run's
+    copy goes to :func:`failed_copy` instead.
+    """
+    import papermill
+
+    output_dir.mkdir(parents=True, exist_ok=True)
+    partial = output_dir / f".{notebook.stem}.tmp.ipynb"
+    try:
+        papermill.execute_notebook(
+            str(notebook),
+            str(partial),
+            parameters=parameters,
+            cwd=str(notebook.parent),
+            kernel_name="python3",
+            progress_bar=False,
+            kernel_manager_class=_ipc_kernel_manager(),
+        )
+    except BaseException:
+        if partial.exists():
+            partial.replace(failed_copy(notebook, output_dir))
+        raise
+    failed_copy(notebook, output_dir).unlink(missing_ok=True)
+    return partial.replace(output_dir / notebook.name)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m assured_marl.run_notebook", description=__doc__.splitlines()[0])
+    parser.add_argument("notebook", help="the notebook to run (relative to the repository root or absolute)")
+    parser.add_argument("-p", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"), help="a parameter")
+    parser.add_argument("--output-dir", default=str(BUILD / "notebooks"), help="where the executed copy goes")
+    args = parser.parse_args(argv)
+    notebook = anchored(args.notebook)
+    if not notebook.is_file():
+        print(f"error: {args.notebook}: notebook: no such file", file=sys.stderr)
+        return 1
+    import logging
+
+    logging.getLogger("papermill").setLevel(logging.ERROR)
+    start = time.perf_counter()
+    try:
+        run(notebook, anchored(args.output_dir), {name: _parameter(value) for name, value in args.p})
+    except Exception as exc:  # a failing cell: papermill's message names the cell and its exception
+        lines = [line for line in str(exc).splitlines() if line.strip()]
+        cause = lines[-1] if lines else repr(exc)
+        copy = failed_copy(notebook, anchored(args.output_dir))
+        print(f"{notebook.stem:<22} FAILED {time.perf_counter() - start:4.1f} s: {cause} (executed copy: {copy})")
+        return 1
+    print(f"{notebook.stem:<22} ok {time.perf_counter() - start:8.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
