@@ -96,8 +96,12 @@ def test_both_paths_give_one_result_shape_on_the_3_robot_plant(tmp_path):
     for r in (joint, comp):
         assert set(r.partition) <= {f"robot_{i}" for i in range(1, 4)}
         assert all(set(rooms) <= set(d.room_ids) for rooms in r.partition.values())
-    # the reports share the bounds, and the files are those the one reader reads back
-    assert joint.report()["bounds"] == comp.report()["bounds"]
+    # the reports share the bounds, the team and the guarantee, and the files are those the one
+    # reader reads back
+    rj, rc = joint.report(), comp.report()
+    assert {"domain", "bounds", "team", "status", "guarantee", "partition", "timings"} <= set(rj) & set(rc)
+    assert rj["bounds"] == rc["bounds"] and rj["team"] == rc["team"] == 3
+    assert rj["guarantee"]["meets"] == rc["guarantee"]["meets"]
     for name, r in (("j", joint), ("c", comp)):
         r.write(tmp_path / name)
         back = read_stage2(tmp_path / name)

@@ -193,7 +193,8 @@ def bounds(domain: Domain) -> dict:
 
 
 def joint_report(st: Stage2) -> dict:
-    """``report.json`` of the joint path: bounds; model size; status, method and
+    """``report.json`` of the joint path: bounds, team size and the mask's guarantee (as on the
+    compositional path); model size; status, method and
     column-generation iterations; the values predicted by the LP and verified by Storm; the
     relaxation with C2 in expectation (and Storm's ``multi(...)`` when asked); each plan of the
     mix with its weight and values; the deterministic plan; why it is infeasible, when it is;
@@ -203,6 +204,8 @@ def joint_report(st: Stage2) -> dict:
     rep = {
         "domain": d.name,
         "bounds": bounds(d),
+        "team": d.robots,
+        "guarantee": st.guarantee,
         "model": st.amdp.summary(),
         "status": s.status,
         "method": s.method,
