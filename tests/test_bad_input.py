@@ -519,3 +519,179 @@ def test_generate_refuses_bad_sizes(tmp_path, args, words):
     flat = [x for kv in base.items() for x in kv]
     _one_line_error(_cli("generate", *flat, "-o", tmp_path / "g.yaml"), *words)
     assert not (tmp_path / "g.yaml").exists()
+
+
+# ------------------------------------------------------------------------- masks checked whole
+
+THREE_ROOMS = str(DATA / "examples" / "two_robots_three_rooms.yaml")
+
+
+@pytest.fixture(scope="module")
+def composition_result(tmp_path_factory):
+    """A compositional synthesis of two robots and three rooms: robot 1 serves all, robot 2 idles."""
+    out = tmp_path_factory.mktemp("comp") / "synthesis"
+    r = _cli("synthesise", THREE_ROOMS, "--compositional", "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _edited(data: dict, edit) -> dict:
+    import copy
+
+    data = copy.deepcopy(data)
+    edit(data)
+    return data
+
+
+def _robot(k: int, **changes):
+    return lambda d: d["robots"][k].update(changes)
+
+
+def _drop_room(d):
+    d["robots"][0]["quota"].pop("2")
+    d["robots"][0]["rooms"] = [0, 1]
+
+
+def _row(k: int, **changes):
+    return lambda d: d["robots"][0]["states"][k].update(changes)
+
+
+COMPOSITION_ATTACKS = {
+    "no robots": (lambda d: d.update(robots=[]), ["robots", "2 robots"]),
+    "robot 2 left out": (lambda d: d["robots"].pop(), ["robots", "robot 2 is missing"]),
+    "robot 1 twice": (lambda d: d["robots"].append(dict(d["robots"][0])), ["robots[2].robot", "twice"]),
+    "room 2 unserved": (_drop_room, ["quota", "room 2 0 visit"]),
+    "quota above the visits": (lambda d: d["robots"][0]["quota"].update({"2": 2}), ["robots[0].quota.2"]),
+    "quota negative": (lambda d: d["robots"][0]["quota"].update({"2": -1}), ["robots[0].quota.2", "-1"]),
+    "quota for no room": (lambda d: d["robots"][0]["quota"].update({"7": 1}), ["robots[0].quota", "7"]),
+    "quota not a mapping": (_robot(0, quota=[0, 1, 2]), ["robots[0].quota"]),
+    "working robot, empty mask": (_robot(0, states=[]), ["robots[0].states", "empty mask"]),
+    "idle robot with a mask": (lambda d: d["robots"][1].update(states=d["robots"][0]["states"]), ["robots[1].states"]),
+    "robot as a string": (_robot(0, robot="1"), ["robots[0].robot", '"1"']),
+    "robot as true": (_robot(0, robot=True), ["robots[0].robot", "true"]),
+    "robot 3 of 2": (_robot(1, robot=3), ["robots[1].robot", "3"]),
+    "robot not an object": (lambda d: d["robots"].__setitem__(1, 2), ["robots[1]"]),
+    "rooms unlike the quota": (_robot(0, rooms=[0]), ["robots[0].rooms"]),
+    "pass_through not a bool": (_robot(0, pass_through="yes"), ["robots[0].pass_through"]),
+    "unknown robot field": (_robot(0, extra=1), ["robots[0].extra", "unknown field"]),
+    "a reachable state left out": (lambda d: d["robots"][0]["states"].pop(), ["robots[0].states", "not listed"]),
+    "a state listed twice": (
+        lambda d: d["robots"][0]["states"].append(d["robots"][0]["states"][0]),
+        ["robots[0].states[3].state", "twice"],
+    ),
+    "allowed a string": (_row(0, allowed="visit0_1_1"), ["robots[0].states[0].allowed"]),
+    "allowed a number": (_row(0, allowed=[1]), ["robots[0].states[0].allowed", "1"]),
+    "allowed a list in a list": (_row(0, allowed=[["visit0_1_1"]]), ["robots[0].states[0].allowed"]),
+    "allowed empty": (_row(0, allowed=[]), ["robots[0].states[0].allowed"]),
+    "allowed twice": (_row(0, allowed=["visit0_1_1", "visit0_1_1"]), ["robots[0].states[0].allowed", "twice"]),
+    "allowed another robot's label": (_row(0, allowed=["visit0_1_2"]), ["robots[0].states[0].allowed", "visit0_1_2"]),
+    "state a list": (_row(0, state=[0, 0]), ["robots[0].states[0].state"]),
+    "state with a variable too many": (
+        lambda d: d["robots"][0]["states"][0]["state"].update(r2=0),
+        ["robots[0].states[0].state", "r2"],
+    ),
+    "state value a float": (
+        lambda d: d["robots"][0]["states"][0]["state"].update(r1=0.5),
+        ["robots[0].states[0].state.r1", "0.5"],
+    ),
+    "state value huge": (
+        lambda d: d["robots"][0]["states"][0]["state"].update(r1=10**400),
+        ["robots[0].states[0].state.r1", "out of range"],
+    ),
+    "row not an object": (lambda d: d["robots"][0]["states"].__setitem__(0, "x"), ["robots[0].states[0]"]),
+    "row with an unknown field": (_row(0, note="x"), ["robots[0].states[0].note"]),
+    "top-level states": (lambda d: d.update(states=[]), ["states", "unknown field"]),
+    "no domain": (lambda d: d.pop("domain"), ["domain", "missing"]),
+    "another domain": (lambda d: d.update(domain="nuclear_plant"), ["domain", "nuclear_plant"]),
+    "another version of the domain": (lambda d: d.update(domain_sha256="sha256:0"), ["domain_sha256"]),
+    "mode not a string": (lambda d: d.update(mode=["composition"]), ["not a mask file"]),
+}
+
+
+@pytest.mark.parametrize("attack", sorted(COMPOSITION_ATTACKS))
+def test_verify_refuses_a_compositional_mask_it_cannot_check_whole(composition_result, tmp_path, attack):
+    edit, words = COMPOSITION_ATTACKS[attack]
+    bad = tmp_path / "mask.json"
+    bad.write_text(json.dumps(_edited(json.loads((composition_result / "mask.json").read_text()), edit)))
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("verify", THREE_ROOMS, "--mask", bad), "mask.json", *words)
+    assert _snapshot(tmp_path) == before
+
+
+def test_the_vacuous_mask_is_not_verified(tmp_path):
+    # the first hostile round's reproduction: no robots at all came back as P(finished) 1, risk 0
+    bad = tmp_path / "e.json"
+    bad.write_text('{"domain": "nuclear_plant", "mode": "composition", "robots": []}')
+    _one_line_error(_cli("verify", PAPER, "--mask", bad), "e.json", "robots")
+    bad.write_text('{"mode": "composition", "robots": []}')
+    _one_line_error(_cli("verify", PAPER, "--mask", bad), "e.json", "domain")
+
+
+def test_learn_refuses_the_vacuous_mask_and_writes_nothing(tmp_path):
+    bad = tmp_path / "e.json"
+    bad.write_text('{"domain": "two_robots_three_rooms", "mode": "composition", "robots": []}')
+    r = _cli(
+        "learn", THREE_ROOMS, "--mask", bad, "--conditions", "constrained", "--episodes", 1, "--seeds", 1, "--quiet",
+        "-o", tmp_path / "r.csv",
+    )  # fmt: skip
+    _one_line_error(r, "e.json", "robots")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.json"]
+
+
+def test_learn_refuses_a_mask_that_leaves_a_room_unserved(composition_result, tmp_path):
+    bad = tmp_path / "mask.json"
+    bad.write_text(json.dumps(_edited(json.loads((composition_result / "mask.json").read_text()), _drop_room)))
+    r = _cli("learn", THREE_ROOMS, "--mask", bad, "--conditions", "constrained", "--episodes", 1, "--seeds", 1,
+             "--quiet", "-o", tmp_path / "r.csv")  # fmt: skip
+    _one_line_error(r, "mask.json", "room 2")
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_whole_compositional_mask_still_verifies_and_names_its_domain(composition_result):
+    data = json.loads((composition_result / "mask.json").read_text())
+    assert data["domain"] == "two_robots_three_rooms" and data["domain_sha256"].startswith("sha256:")
+    r = _cli("verify", THREE_ROOMS, "--mask", composition_result / "mask.json")
+    assert r.returncode == 0 and "C1: pass" in r.stdout, r.stderr
+    # a tighter bound given on the command line is checked against the same mask (the hash leaves bounds out)
+    r = _cli("verify", THREE_ROOMS, "--c2", "0.9", "--mask", composition_result / "mask.json")
+    assert r.returncode == 2 and "FAIL" in r.stdout, r.stderr
+
+
+def _joint_row(k: int, **changes):
+    return lambda d: d["states"][k].update(changes)
+
+
+JOINT_ATTACKS = {
+    "a state listed twice, the second looser": (
+        lambda d: d["states"].append({"state": d["states"][1]["state"], "allowed": ["visit1_0A_1", "visit1_0B_1"]}),
+        ["states[3].state", "twice"],
+    ),
+    "failed true where the file means the start": (
+        lambda d: d["states"][0]["state"].update(failed=True),
+        ["states[0].state"],
+    ),
+    "a variable the model lacks": (lambda d: d["states"][0]["state"].update(zz=1), ["states[0].state", "zz"]),
+    "a variable missing": (lambda d: d["states"][0]["state"].pop("r1"), ["states[0].state", "r1"]),
+    "stuck where moves exist": (_joint_row(0, allowed=["stuck"]), ["states[0].allowed", "stuck"]),
+    "a label of no action": (_joint_row(0, allowed=["visit0_9_1"]), ["states[0].allowed", "visit0_9_1"]),
+    "allowed a mapping": (_joint_row(0, allowed={"visit0_1A_1": 1}), ["states[0].allowed"]),
+    "a per-robot list in a joint mask": (lambda d: d.update(robots=[]), ["robots"]),
+    "another version of the domain": (lambda d: d.update(domain_sha256="sha256:0"), ["domain_sha256"]),
+    "no domain": (lambda d: d.pop("domain"), ["domain", "missing"]),
+    "states not a list": (lambda d: d.update(states={"0": 1}), ["states"]),
+    "state value NaN": (lambda d: d["states"][0]["state"].update(r1=float("nan")), ["states[0].state.r1", "NaN"]),
+}
+
+
+@pytest.mark.parametrize("attack", sorted(JOINT_ATTACKS))
+def test_verify_refuses_a_joint_mask_it_cannot_check_whole(good_result, tmp_path, attack):
+    edit, words = JOINT_ATTACKS[attack]
+    bad = tmp_path / "mask.json"
+    bad.write_text(json.dumps(_edited(json.loads((good_result / "mask.json").read_text()), edit)))
+    _one_line_error(_cli("verify", HALLWAYS, "--mask", bad), "mask.json", *words)
+
+
+def test_a_mask_nested_too_deep_is_one_line(tmp_path):
+    bad = tmp_path / "mask.json"
+    bad.write_text("[" * 100_000 + "]" * 100_000)
+    _one_line_error(_cli("verify", HALLWAYS, "--mask", bad), "mask.json", "nested too deep")

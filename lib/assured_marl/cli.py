@@ -228,7 +228,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     """``assured-marl verify``: re-check a policy and/or a mask's worst case with Storm."""
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
-    mask = _read_mask(args.mask) if args.mask else None
+    mask = _read_mask(args.mask, d) if args.mask else None
     if mask is not None and mask.get("mode") == "composition":
         if args.policy:
             raise UsageError(
@@ -263,14 +263,19 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if ok else EXIT_INFEASIBLE
 
 
-def _read_mask(path: str) -> dict:
-    """The one reader of mask files, with its errors as the command line's (one line)."""
+def _read_mask(path: str, d) -> dict:
+    """The one reader of mask files, checked whole against the domain
+    (:func:`~assured_marl.synthesis.mask_checks.check_mask`), with its errors as the command
+    line's (one line)."""
     from assured_marl.synthesis.files import Stage2FileError, read_mask
+    from assured_marl.synthesis.mask_checks import check_mask
 
     try:
-        return read_mask(path)
+        data = read_mask(path)
     except Stage2FileError as exc:
         raise UsageError(str(exc)) from None
+    check_mask(data, d, str(path))
+    return data
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -412,7 +417,7 @@ def _checked_mask(d, path: str, max_states: int | None) -> dict:
     """
     from assured_marl.synthesis.masks import MaskError
 
-    data = _read_mask(path)
+    data = _read_mask(path, d)
     if data.get("mode") == "composition":
         from assured_marl.synthesis.composition import check_composition_mask
 
@@ -616,6 +621,7 @@ def main(argv: list[str] | None = None) -> int:
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.synthesis.column_generation import SynthesisError
+    from assured_marl.synthesis.mask_checks import MaskFileError
     from assured_marl.synthesis.masks import MaskError
     from assured_marl.synthesis.policy_files import PolicyError
 
@@ -626,7 +632,16 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError, OutputError, UsageError) as exc:
+    except (
+        DomainError,
+        CheckError,
+        PolicyError,
+        MaskError,
+        MaskFileError,
+        SynthesisError,
+        OutputError,
+        UsageError,
+    ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

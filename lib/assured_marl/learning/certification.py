@@ -26,6 +26,7 @@ from assured_marl.domain import Domain
 from assured_marl.learning.analysis import clopper_pearson, mean_interval
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
+from assured_marl.synthesis.mask_checks import MaskFileError, check_mask
 from assured_marl.synthesis.masks import MaskError, mask_from_json
 from assured_marl.synthesis.verification import worst_case
 
@@ -186,8 +187,12 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
         condition, seed = f.stem.rsplit("_seed", 1)
         try:
             data = json.loads(f.read_text(encoding="utf-8"))
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:
             raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
+        try:
+            check_mask(data, domain, str(f))
+        except MaskFileError as exc:
+            raise MaskError(str(exc)) from None
         rows.append(
             {
                 "condition": condition,

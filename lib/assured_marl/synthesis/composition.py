@@ -45,6 +45,7 @@ from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import _Pricer, plan_probs
 from assured_marl.synthesis.files import guarantee
+from assured_marl.synthesis.mask_checks import check_complete, check_mask, model_fingerprint
 from assured_marl.synthesis.masks import Mask, MaskError, derive_mask, mask_from_json, mask_to_json
 from assured_marl.synthesis.policy_files import policy_to_json
 from assured_marl.synthesis.team_columns import generate as generate_shares
@@ -579,7 +580,12 @@ def composition_mask_json(comp: Composition) -> dict:
         )
     for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
         robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
-    return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
+    return {
+        "domain": comp.domain.name,
+        "domain_sha256": model_fingerprint(comp.domain),
+        "mode": "composition",
+        "robots": robots,
+    }
 
 
 def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -> tuple[dict, dict[str, bool]]:
@@ -589,10 +595,11 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
     compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
     own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
     """
+    check_mask(data, domain, source)  # every robot once, quotas that serve every room, no empty mask
     finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
-    for j, robot in enumerate(data.get("robots", [])):
-        if not robot.get("states"):
-            continue  # an idle robot: it owns no rooms
+    for j, robot in enumerate(data["robots"]):
+        if not robot.get("quota"):
+            continue  # an idle robot: it owns no rooms (and check_mask saw that its mask is empty)
         try:
             i = int(robot["robot"])
             quota = {int(k): int(q) for k, q in robot["quota"].items()}
@@ -606,7 +613,9 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
         if not isinstance(through, bool):
             raise MaskError(f"{source}: robots[{j}].pass_through: must be true or false (got {through!r:.100})")
         amdp = build_amdp(sub_domain(domain, quota, through))
-        worst = worst_case(amdp, mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed)
+        allowed = mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed
+        check_complete(amdp, allowed, robot["states"], source, f"robots[{j}].states")
+        worst = worst_case(amdp, allowed)
         finished *= worst.finished
         risk += worst.risk
         per_run[i - 1] = worst.energy_per_run[0]

@@ -71,6 +71,8 @@ def read_json(path: str | Path, what: str) -> dict:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise Stage2FileError(f"{path}: cannot read {what} ({str(exc).splitlines()[0][:100]})") from None
+    except RecursionError:
+        raise Stage2FileError(f"{path}: cannot read {what} (nested too deep)") from None
     if not isinstance(data, dict):
         raise Stage2FileError(f"{path}: not a {what} file (got {type(data).__name__})")
     return data

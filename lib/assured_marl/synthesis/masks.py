@@ -45,6 +45,7 @@ import numpy as np
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.atomic import write_json
+from assured_marl.synthesis.mask_checks import model_fingerprint
 from assured_marl.synthesis.verification import Values, restrict, worst_case
 from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
 from assured_marl.vocabulary import MASK_MODES as MODES
@@ -398,7 +399,12 @@ def mask_to_json(amdp: AMDP, mask: Mask) -> dict:
         rows.append(
             {"state": amdp.prism_valuation(int(s)), "allowed": [labels[c] for c in range(lo, hi) if mask.allowed[c]]}
         )
-    return {"domain": amdp.domain.name, "mode": mask.mode, "states": rows}
+    return {
+        "domain": amdp.domain.name,
+        "domain_sha256": model_fingerprint(amdp.domain),
+        "mode": mask.mode,
+        "states": rows,
+    }
 
 
 def save_mask(amdp: AMDP, mask: Mask, path: str | Path) -> Path:
@@ -425,6 +431,12 @@ def mask_from_json(amdp: AMDP, data: dict, source: str = "<mask>") -> Mask:
             raise MaskError(f"{source}: states[{j}].state.{exc}") from None
         if s is None:
             raise MaskError(f"{source}: states[{j}].state: no such state in the model (got {row.get('state')!r})")
+        # a variable the model lacks would be ignored here but keyed by the simulator
+        extra = sorted(
+            k for k, v in row["state"].items() if k not in amdp.variables and not (k == vocab.FAILED and not v)
+        )
+        if extra:
+            raise MaskError(f"{source}: states[{j}].state: not a variable of the model (got {extra[0]!r})")
         lo, hi = amdp.row_groups[s], amdp.row_groups[s + 1]
         here = {labels[c]: c for c in range(lo, hi)}
         names = row.get("allowed", [])
