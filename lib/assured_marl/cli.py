@@ -510,6 +510,7 @@ def main(argv: list[str] | None = None) -> int:
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.synthesis.column_generation import SynthesisError
+    from assured_marl.synthesis.mask_checks import MaskFileError
     from assured_marl.synthesis.masks import MaskError
     from assured_marl.synthesis.policy_files import PolicyError
 
@@ -520,7 +521,16 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError, OutputError, UsageError) as exc:
+    except (
+        DomainError,
+        CheckError,
+        PolicyError,
+        MaskError,
+        MaskFileError,
+        SynthesisError,
+        OutputError,
+        UsageError,
+    ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from assured_marl import vocabulary as vocab
 from assured_marl.domain import Domain
-from assured_marl.synthesis.files import check_mask, read_mask
+from assured_marl.synthesis.files import check_mask_data, read_mask
 
 if TYPE_CHECKING:
     from assured_marl.learning.env import PatrolEnv
@@ -111,7 +111,7 @@ class MaskTable:
             return mask
         if isinstance(mask, (str, Path)):
             return cls(domain, read_mask(mask, domain), str(mask))
-        return cls(domain, check_mask(mask, domain=domain))
+        return cls(domain, check_mask_data(mask, domain=domain))
 
     def __len__(self) -> int:
         return len(self.table)

@@ -10,6 +10,7 @@
 - :mod:`.infeasibility`: which bounds cannot be met; :mod:`.pareto`: the risk/energy front;
 - :mod:`.config`: :class:`~.config.SynthesisConfig`, without Storm;
 - :mod:`.result`: :class:`~.result.Stage2Result`, what stage 2 returns on either path;
+- :mod:`.mask_checks`: a mask file checked whole against its domain before Storm checks it;
 - :mod:`.policy_files`: ``policy.json`` and the paper's ``rin_rto_id`` lines;
 - :mod:`.files`: the output folder's JSON, its one writer and its one reader;
 - :mod:`.pipeline`: stage 2 end to end, on whichever path fits.

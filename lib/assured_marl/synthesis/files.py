@@ -69,6 +69,8 @@ def read_json(path: str | Path, what: str) -> dict:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise Stage2FileError(f"{path}: cannot read {what} ({str(exc).splitlines()[0][:100]})") from None
+    except RecursionError:
+        raise Stage2FileError(f"{path}: cannot read {what} (nested too deep)") from None
     if not isinstance(data, dict):
         raise Stage2FileError(f"{path}: not a {what} file (got {type(data).__name__})")
     return data
@@ -82,11 +84,13 @@ def read_mask(path: str | Path, domain: Domain | None = None) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / "mask.json"
-    return check_mask(read_json(path, "mask"), path, domain)
+    return check_mask_data(read_json(path, "mask"), path, domain)
 
 
-def check_mask(data: dict, source: str | Path = "<mask>", domain: Domain | None = None) -> dict:
-    """The checks of :func:`read_mask` on a mask already parsed (a notebook's dict)."""
+def check_mask_data(data: dict, source: str | Path = "<mask>", domain: Domain | None = None) -> dict:
+    """The checks of :func:`read_mask` on a mask already parsed (a notebook's dict); given the
+    ``domain``, also :func:`~assured_marl.synthesis.mask_checks.check_mask`, the mask checked
+    whole against it."""
     if not isinstance(data, dict):
         raise Stage2FileError(f"{source}: not a mask file (got {type(data).__name__})")
     if "components" in data or any(isinstance(r, dict) and "actions" in r for r in data.get("states", [])):
@@ -101,11 +105,10 @@ def check_mask(data: dict, source: str | Path = "<mask>", domain: Domain | None 
     ):
         raise Stage2FileError(f"{source}: states: not a mask file (every state needs an 'allowed' list)")
     if domain is not None:
-        # the checks of the mask as a whole against its domain, after parsing, before use
-        if data.get("domain", domain.name) != domain.name:
-            raise Stage2FileError(
-                f"{source}: domain: mask is for another domain (got {data.get('domain')!r:.100}, not {domain.name!r})"
-            )
+        # the mask as a whole against its domain, after parsing, before any use
+        from assured_marl.synthesis.mask_checks import check_mask
+
+        check_mask(data, domain, str(source))
     return data
 
 
@@ -256,7 +259,14 @@ def composition_mask_json(comp: Composition) -> dict:
         )
     for r in range(len(comp.parts) + 1, comp.domain.robots + 1):
         robots.append({"robot": r, "rooms": [], "quota": {}, "states": []})
-    return {"domain": comp.domain.name, "mode": "composition", "robots": robots}
+    from assured_marl.synthesis.mask_checks import model_fingerprint
+
+    return {
+        "domain": comp.domain.name,
+        "domain_sha256": model_fingerprint(comp.domain),
+        "mode": "composition",
+        "robots": robots,
+    }
 
 
 def composition_policy_json(comp: Composition) -> dict:

@@ -13,6 +13,7 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.synthesis.assignment import _log
+from assured_marl.synthesis.mask_checks import check_complete, check_mask
 from assured_marl.synthesis.masks import MaskError, derive_mask, mask_from_json
 from assured_marl.synthesis.sub_domains import sub_domain
 from assured_marl.synthesis.verification import Values, verify_plan, worst_case
@@ -134,10 +135,11 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
     compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
     own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
     """
+    check_mask(data, domain, source)  # every robot once, quotas that serve every room, no empty mask
     finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
-    for j, robot in enumerate(data.get("robots", [])):
-        if not robot.get("states"):
-            continue  # an idle robot: it owns no rooms
+    for j, robot in enumerate(data["robots"]):
+        if not robot.get("quota"):
+            continue  # an idle robot: it owns no rooms (and check_mask saw that its mask is empty)
         try:
             i = int(robot["robot"])
             quota = {int(k): int(q) for k, q in robot["quota"].items()}
@@ -151,7 +153,9 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
         if not isinstance(through, bool):
             raise MaskError(f"{source}: robots[{j}].pass_through: must be true or false (got {through!r:.100})")
         amdp = build_amdp(sub_domain(domain, quota, through))
-        worst = worst_case(amdp, mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed)
+        allowed = mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed
+        check_complete(amdp, allowed, robot["states"], source, f"robots[{j}].states")
+        worst = worst_case(amdp, allowed)
         finished *= worst.finished
         risk += worst.risk
         per_run[i - 1] = worst.energy_per_run[0]
