@@ -507,6 +507,21 @@ def _terminate(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run one command; errors are one line and an exit code, never a traceback."""
+    args = parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
+    if args.command == "verify" and not (args.policy or args.mask):
+        print("error: verify: give a policy.json or --mask mask.json", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # also while the command's modules are still being imported
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command, with the library's user errors as one line and exit code 1. Their modules
+    (Storm's among them) are imported only now, after the arguments: ``--help`` stays fast."""
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.synthesis.column_generation import SynthesisError
@@ -514,11 +529,6 @@ def main(argv: list[str] | None = None) -> int:
     from assured_marl.synthesis.masks import MaskError
     from assured_marl.synthesis.policy_files import PolicyError
 
-    args = parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminate)
-    if args.command == "verify" and not (args.policy or args.mask):
-        print("error: verify: give a policy.json or --mask mask.json", file=sys.stderr)
-        return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
     except (
@@ -533,9 +543,6 @@ def main(argv: list[str] | None = None) -> int:
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":
