@@ -695,3 +695,163 @@ def test_a_mask_nested_too_deep_is_one_line(tmp_path):
     bad = tmp_path / "mask.json"
     bad.write_text("[" * 100_000 + "]" * 100_000)
     _one_line_error(_cli("verify", HALLWAYS, "--mask", bad), "mask.json", "nested too deep")
+
+
+# ------------------------------------------------------------------------- learn, certify, abstract: outputs as a unit
+
+LEARN_TINY = ("--episodes", 2, "--seeds", 1, "--evaluate", 2, "--quiet")
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    """A tiny learn run on the two-hallway example: CSV, config, evaluation and policies."""
+    out = tmp_path_factory.mktemp("learned") / "r.csv"
+    r = _cli("learn", HALLWAYS, *LEARN_TINY, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _copy_run(learned: Path, into: Path) -> Path:
+    import shutil
+
+    for p in learned.parent.iterdir():
+        (shutil.copytree if p.is_dir() else shutil.copy2)(p, into / p.name)
+    return into / learned.name
+
+
+@pytest.mark.parametrize(
+    "name,content",
+    [("r.config.json", "{}"), ("r_evaluation.csv", "mine\n"), ("r.policies/notes.txt", "mine")],
+)
+def test_learn_into_a_new_csv_keeps_the_users_files_beside_it(tmp_path, name, content):
+    f = tmp_path / name
+    f.parent.mkdir(exist_ok=True)
+    f.write_text(content)
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("learn", HALLWAYS, *LEARN_TINY, "-o", tmp_path / "r.csv"), name.split("/")[0], "--force")
+    assert _snapshot(tmp_path) == before
+
+
+def test_learn_keeps_the_users_files_in_its_policies_folder(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    (tmp_path / "r.policies" / "notes.txt").write_text("mine")
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("learn", HALLWAYS, *LEARN_TINY, "-o", out), "r.policies", "notes.txt", "--force")
+    assert _snapshot(tmp_path) == before
+
+
+def test_learn_refuses_a_folder_as_its_results_file(tmp_path):
+    _one_line_error(_cli("learn", HALLWAYS, *LEARN_TINY, "-o", ".", cwd=tmp_path), "-o", "folder")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_certify_checks_the_results_and_the_policies_of_one_run(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    r = _cli("certify", HALLWAYS, out)
+    assert r.returncode == 0 and "certified" in r.stdout, r.stderr
+    assert (tmp_path / "r.certificates.csv").read_text().startswith("condition,seed,states,")
+    assert _cli("certify", HALLWAYS, out).returncode == 0  # its own certificates: replaced
+
+
+def test_certify_refuses_a_csv_of_another_run(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    out.write_text(out.read_text().replace(",", ", ", 1))  # as a newer run's CSV beside the old policies
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out), "r.csv", "different runs")
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("kind", ["missing", "garbage", "fifo", "folder"])
+def test_certify_refuses_results_that_are_not_a_results_csv(learned, tmp_path, kind):
+    out = _copy_run(learned, tmp_path)
+    out.unlink()
+    if kind == "garbage":
+        out.write_text("garbage\n")
+    elif kind == "fifo":
+        os.mkfifo(out)
+    elif kind == "folder":
+        out.mkdir()
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out, timeout=120), "r.csv", "results")
+    assert _snapshot(tmp_path) == before
+
+
+def test_certify_keeps_a_certificates_file_it_did_not_write(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    (tmp_path / "r.certificates.csv").write_text("mine\n")
+    _one_line_error(_cli("certify", HALLWAYS, out), "r.certificates.csv", "--force")
+    assert (tmp_path / "r.certificates.csv").read_text() == "mine\n"
+    assert _cli("certify", HALLWAYS, out, "--force").returncode == 0
+
+
+@pytest.mark.parametrize("example", ["junction", "q_two_routes", "two_robots_three_rooms"])
+def test_learn_and_certify_run_on_every_shipped_example(tmp_path, example):
+    domain = str(DATA / "examples" / f"{example}.yaml")
+    r = _cli("learn", domain, *LEARN_TINY, "-o", tmp_path / "r.csv")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    r = _cli("certify", domain, tmp_path / "r.csv")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    rows = (tmp_path / "r.certificates.csv").read_text().splitlines()
+    assert len(rows) == 3 and {x.split(",")[0] for x in rows[1:]} == {"constrained", "unconstrained"}
+
+
+def test_abstract_never_overwrites_the_domain_file(tmp_path):
+    domain = tmp_path / "my.yaml"
+    domain.write_text(Path(HALLWAYS).read_text())
+    before = _snapshot(tmp_path)
+    for extra in ([], ["--force"]):
+        _one_line_error(_cli("abstract", domain, "-o", domain, *extra), "my.yaml", "domain file")
+    props = tmp_path / "my.props"  # a domain file named .props, beside the PRISM file asked for
+    props.write_text(Path(HALLWAYS).read_text())
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("abstract", props, "-o", tmp_path / "my.prism", "--force"), "my.props", "domain file")
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("name", ["m.prism", "m.props"])
+def test_abstract_keeps_a_file_it_did_not_write(tmp_path, name):
+    (tmp_path / name).write_text("mine\n")
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("abstract", HALLWAYS, "-o", tmp_path / "m.prism"), name, "--force")
+    assert _snapshot(tmp_path) == before
+
+
+def test_abstract_replaces_its_own_files(tmp_path):
+    assert _cli("abstract", HALLWAYS, "-o", tmp_path / "m.prism").returncode == 0
+    assert _cli("abstract", HALLWAYS, "-o", tmp_path / "m.prism").returncode == 0
+    assert (tmp_path / "m.prism").read_text().splitlines()[0].endswith("generated by assured-marl.")
+
+
+def test_synthesise_into_the_folder_it_runs_in_is_one_line_at_once(tmp_path):
+    for extra in ([], ["--force"]):
+        _one_line_error(_cli("synthesise", HALLWAYS, "-o", ".", *extra, cwd=tmp_path), "-o", "folder you are in")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------- validation holes
+
+_HALLWAYS_TEXT = Path(HALLWAYS).read_text()
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        (_HALLWAYS_TEXT.replace("name: two_hallways", 'name: "two_hallways\\n"'), ["name", "identifier"]),
+        (_HALLWAYS_TEXT.replace("name: two_hallways", "? [a, b]\n: 1\nname: two_hallways"), ["key", "list"]),
+        ("a: " + "[" * 100_000 + "]" * 100_000 + "\n", ["nested too deep"]),
+        ("a: " + "{b: " * 50_000 + "1" + "}" * 50_000 + "\n", ["nested too deep"]),
+        (_HALLWAYS_TEXT.replace("count: 1,", "count: 1" + "0" * 400 + ","), ["robots.count", "401-digit"]),
+        (_HALLWAYS_TEXT.replace("count: 1,", "count: 1000000000000000000000000000000,"), ["robots.count", "<="]),
+        (_HALLWAYS_TEXT.replace("visits: 1}", "visits: 1000000000}"), ["mission.visits", "<="]),
+    ],
+)
+def test_domain_validation_holes_are_one_line(tmp_path, text, words):
+    f = tmp_path / "d.yaml"
+    f.write_text(text)
+    _one_line_error(_cli("abstract", f, "-o", tmp_path / "m.prism"), "d.yaml", *words)
+    assert not (tmp_path / "m.prism").exists()
+
+
+def test_a_fifo_as_the_domain_file_is_refused_at_once(tmp_path):
+    os.mkfifo(tmp_path / "d.yaml")
+    _one_line_error(_cli("check", tmp_path / "d.yaml", 'Pmax=? [F "finished"]', timeout=120), "d.yaml", "regular file")

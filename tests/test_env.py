@@ -455,3 +455,33 @@ def test_leaving_the_reactor_draws_table_1s_risk_and_damage():
     lo, hi = clopper_pearson(damaged, n, 0.999)
     assert lo <= 0.1 <= hi
     assert abs(np.mean(risk) - 0.1) < 4 * np.std(risk, ddof=1) / np.sqrt(n)
+
+
+def test_a_robot_that_visits_one_room_twice_counts_both_visits_under_its_mask():
+    # two visits a room; robot 1 owns both visits of room 1 (0 -> 1 -> 0 -> 1), and only its
+    # mask row for "in room 1 with 2 visits made" allows 1 -> 2: the counter must read 2 there
+    d = _noiseless("two_robots_three_rooms").with_(visits=2)
+    mask = _composition_mask(
+        [
+            (
+                {1: 2},
+                [
+                    ({"r1": 0, "v1": 0}, ["visit0_1_1"]),
+                    ({"r1": 1, "v1": 1}, ["visit1_0_1"]),
+                    ({"r1": 0, "v1": 1}, ["visit0_1_1"]),
+                    ({"r1": 1, "v1": 2}, ["visit1_2_1"]),
+                ],
+            ),
+            ({0: 2, 2: 2}, []),
+        ]
+    )
+    env = make_env(d, mask=mask)
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    only = lambda stem: [int(a == k[stem]) for a in range(env.n_actions)]  # noqa: E731
+    obs, _ = env.reset(seed=0)
+    assert obs["robot_1"]["action_mask"].tolist() == only("0_1")
+    for stem, then in (("0_1", "1_0"), ("1_0", "0_1"), ("0_1", "1_2")):
+        obs, _, term, _, _ = env.step({"robot_1": k[stem]})
+        assert not any(term.values())
+        assert obs["robot_1"]["action_mask"].tolist() == only(then), stem
+    assert env.own_visits[0] == {0: 1, 1: 2, 2: 0}

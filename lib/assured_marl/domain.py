@@ -320,16 +320,22 @@ def _probability(src: str, fld: str, value: Any) -> float:
     return v
 
 
+MAX_INTEGER = 1_000_000
+"""Largest integer a domain file may hold (an id, a count, visits): far above any model Storm builds."""
+
+
 def _integer(src: str, fld: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         _fail(src, fld, "expected an integer", value)
     if value < minimum:
         _fail(src, fld, f"must be >= {minimum}", value)
+    if value > MAX_INTEGER:  # robots: 10**30 or visits: 10**9 would exhaust memory long before a model
+        _fail(src, fld, f"must be <= {MAX_INTEGER:,}", value if value < 10**30 else f"a {len(str(value))}-digit number")
     return int(value)
 
 
 def _ident(src: str, fld: str, value: Any, pattern: re.Pattern = IDENTIFIER) -> str:
-    if not isinstance(value, str) or not pattern.match(value):
+    if not isinstance(value, str) or not pattern.fullmatch(value):  # `$` would pass a trailing newline
         what = "letters or digits" if pattern is HALLWAY else "letters, digits or underscores"
         _fail(src, fld, f"must be an identifier (a letter, then {what})", value)
     return value
@@ -373,6 +379,10 @@ class _DomainLoader(yaml.SafeLoader):
         seen = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, (str, int, float, bool)) and key is not None:
+                raise _Refused(
+                    None, None, f"a key must be a name or a number (got a {type(key).__name__})", key_node.start_mark
+                )
             if key in seen:
                 raise _Refused(None, None, f"duplicate key {str(key)[:100]!r}", key_node.start_mark)
             seen.add(key)
@@ -401,6 +411,8 @@ def load_domain(path: str | Path) -> Domain:
     p = resolve(path)
     src = str(path)
     try:
+        if p.exists() and not p.is_file():  # a FIFO or a device would block or never end
+            raise DomainError(f"{src}: not a regular file")
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise DomainError(f"{src}: cannot read file ({exc.strerror})") from None
@@ -410,6 +422,8 @@ def load_domain(path: str | Path) -> Domain:
         ) from None
     try:
         raw = yaml.load(text, Loader=_DomainLoader)  # noqa: S506  a SafeLoader subclass
+    except RecursionError:
+        raise DomainError(f"{src}: nested too deep") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "?"

@@ -94,7 +94,7 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
         s = todo.popleft()
         if done[s]:
             continue
-        val = amdp.valuation(s)
+        val = {vocab.FAILED: 0, **amdp.valuation(s)}  # Storm drops ``failed`` where no move can fail
         key = tuple(val[k] for k in env._order) if table is not None else None
         allowed_labels = []
         for i in range(d.robots):
