@@ -755,7 +755,8 @@ def test_certify_checks_the_results_and_the_policies_of_one_run(learned, tmp_pat
 
 def test_certify_refuses_a_csv_of_another_run(learned, tmp_path):
     out = _copy_run(learned, tmp_path)
-    out.write_text(out.read_text().replace(",", ", ", 1))  # as a newer run's CSV beside the old policies
+    text = out.read_text()
+    out.write_text(text + text.splitlines()[-1] + "\n")  # as a newer run's CSV beside the old policies
     before = _snapshot(tmp_path)
     _one_line_error(_cli("certify", HALLWAYS, out), "r.csv", "different runs")
     assert _snapshot(tmp_path) == before
@@ -855,3 +856,47 @@ def test_domain_validation_holes_are_one_line(tmp_path, text, words):
 def test_a_fifo_as_the_domain_file_is_refused_at_once(tmp_path):
     os.mkfifo(tmp_path / "d.yaml")
     _one_line_error(_cli("check", tmp_path / "d.yaml", 'Pmax=? [F "finished"]', timeout=120), "d.yaml", "regular file")
+
+
+# ------------------------------------------------------------------------- workers and the parent
+
+
+def _learn_with_workers(tmp_path, workers: int) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "assured_marl.cli", "learn", PAPER, "--conditions", "unconstrained",
+           "--episodes", "100000", "--seeds", "4", "--workers", str(workers), "--quiet", "-o", str(tmp_path / "r.csv")]  # fmt: skip
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_kill_9_of_learn_takes_its_workers_with_it(tmp_path):
+    import psutil
+
+    p = _learn_with_workers(tmp_path, 2)
+    proc = psutil.Process(p.pid)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(proc.children(recursive=True)) < 2:
+        time.sleep(0.2)
+    workers = proc.children(recursive=True)
+    assert workers, "no worker started"
+    time.sleep(2.0)  # the workers are at work
+    p.kill()  # what the OOM killer does: no handler runs in the parent
+    p.communicate(timeout=60)
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, alive
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_more_workers_than_cpus_are_capped_with_a_warning(tmp_path):
+    import psutil
+
+    p = _learn_with_workers(tmp_path, 64)
+    proc = psutil.Process(p.pid)
+    deadline, most = time.time() + 90, 0
+    while time.time() < deadline and most < (os.cpu_count() or 1):
+        most = max(most, len(proc.children(recursive=True)))
+        time.sleep(0.2)
+    time.sleep(2.0)
+    most = max(most, len(proc.children(recursive=True)))
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert most <= (os.cpu_count() or 1)
+    assert f"--workers: 64 is more than the {os.cpu_count()} CPUs" in err

@@ -27,7 +27,7 @@ import itertools
 import json
 import os
 import time
-from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +40,7 @@ from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored
 from assured_marl.synthesis.pipeline import mask_for_learning
+from assured_marl.workers import capped_workers, worker_pool
 
 _Q, _E = QConfig(), ExperimentConfig()  # a sweep's defaults are the dataclasses'
 
@@ -213,7 +214,7 @@ def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executo
                 f"--dask: cannot reach a Dask scheduler at {address[:100]!r} within {DASK_CONNECT_SECONDS:g} s ({reason})"
             ) from None
         return client.get_executor(), client
-    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
+    return worker_pool(capped_workers(workers)), None
 
 
 def _finished(futures: dict, client, progress: bool):

@@ -22,6 +22,7 @@ from assured_marl.domain import Domain, load_domain
 from assured_marl.learning.env import PatrolEnv, RewardConfig
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QConfig, QLearner, greedy_rollouts, run_episode
+from assured_marl.workers import capped_workers, worker_pool
 
 CONDITIONS = ("unconstrained", "constrained")
 
@@ -121,8 +122,8 @@ def run_experiment(
     tasks = [(d, mask, c, k, cfg) for c in conditions for k in range(cfg.seeds)]
     own = executor is None
     if own:
-        n = workers or min(len(tasks), os.cpu_count() or 1)
-        executor = ProcessPoolExecutor(max_workers=n) if n > 1 else None
+        n = min(capped_workers(workers), len(tasks)) if workers else min(len(tasks), os.cpu_count() or 1)
+        executor = worker_pool(n) if n > 1 else None
     try:
         if executor is None:
             results = [_run_one(*t) for t in tasks]

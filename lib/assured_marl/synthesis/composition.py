@@ -32,7 +32,6 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from itertools import combinations
 
@@ -51,6 +50,7 @@ from assured_marl.synthesis.policy_files import policy_to_json
 from assured_marl.synthesis.team_columns import generate as generate_shares
 from assured_marl.synthesis.team_columns import team_objective
 from assured_marl.synthesis.verification import Values, verify_plan, worst_case
+from assured_marl.workers import capped_workers, worker_pool
 
 SHARE_MAX_STATES = 200_000
 """The largest sub-model (estimated states) column generation prices: a share as large as the
@@ -275,7 +275,7 @@ def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
 def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
     """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
     if workers and workers > 1 and len(quotas) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
+        with worker_pool(capped_workers(workers)) as ex:
             chunk = max(1, len(quotas) // (4 * workers))
             return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
     return [options_for(domain, q, through) for q in quotas]

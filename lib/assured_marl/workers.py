@@ -1,0 +1,48 @@
+"""Process pools whose workers die with their parent.
+
+A worker forked by :class:`~concurrent.futures.ProcessPoolExecutor` would outlive a parent
+killed with ``kill -9`` (what the OOM killer does), holding the caller's pipes open. Each worker
+here asks Linux to kill it when its parent dies (``PR_SET_PDEATHSIG``), ends on SIGTERM as a
+process does by default (not through the parent's handler, which it inherited), and leaves
+Ctrl-C to the parent, which stops the pool itself. Pools are capped at the CPU count.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+PR_SET_PDEATHSIG = 1
+"""``prctl`` option: the signal a process gets when its parent dies (linux/prctl.h)."""
+
+
+def _die_with_parent(parent: int) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent turns Ctrl-C into a clean stop
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before prctl took hold
+        os._exit(1)
+
+
+def capped_workers(requested: int | None, flag: str = "--workers") -> int:
+    """``requested`` workers, at most the CPU count (with a warning on stderr when capped)."""
+    cpus = os.cpu_count() or 1
+    if requested is None:
+        return cpus
+    if requested > cpus:
+        print(f"warning: {flag}: {requested} is more than the {cpus} CPUs here; using {cpus}", file=sys.stderr)
+        return cpus
+    return requested
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` processes that die with this one (see the module docstring)."""
+    return ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
