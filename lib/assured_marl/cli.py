@@ -216,7 +216,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
     here = Path.cwd().resolve()
     if Path(args.output).resolve() in (here, *here.parents):
         raise UsageError(
-            f"{args.output}: -o: is the folder you are in, which cannot be replaced (use a folder inside it)"
+            f"{args.output}: -o: output is the folder you are in, which cannot be replaced (use a folder inside it)"
         )
     check_output_directory(args.output, force=args.force)  # before any work, not after it
     with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
