@@ -457,6 +457,8 @@ def _check_results(results: Path) -> None:
 
     from assured_marl.learning.certification import policies_folder
 
+    if not policies_folder(results).is_dir():
+        return  # certify_results says there are no learned policies, and how to make them
     try:
         mode = results.stat().st_mode
     except OSError as exc:
@@ -467,8 +469,6 @@ def _check_results(results: Path) -> None:
     header = text.split(b"\n", 1)[0].decode("utf-8", "replace")
     if not {"condition", "seed"} <= set(header.split(",")):
         raise UsageError(f"{results}: results: not a results CSV of learn (its header is {_quote(header)})")
-    if not policies_folder(results).is_dir():
-        return  # certify_results says there are no learned policies, and how to make them
     run = policies_folder(results) / RUN_FILE
     try:
         recorded = json.loads(run.read_text(encoding="utf-8"))["results_sha256"]
