@@ -24,6 +24,7 @@ from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
 from assured_marl.synthesis.files import read_mask
+from assured_marl.workers import capped_workers, worker_pool
 
 
 def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
@@ -97,8 +98,8 @@ def run_experiment(
     tasks = [(d, mask, c, k, cfg) for c in conditions for k in range(cfg.seeds)]
     own = executor is None
     if own:
-        n = workers or min(len(tasks), os.cpu_count() or 1)
-        executor = ProcessPoolExecutor(max_workers=n) if n > 1 else None
+        n = min(capped_workers(workers), len(tasks)) if workers else min(len(tasks), os.cpu_count() or 1)
+        executor = worker_pool(n) if n > 1 else None
     try:
         if executor is None:
             results = [_run_one(*t) for t in tasks]

@@ -9,7 +9,6 @@ option per robot so that the visits are covered exactly once and the composed bo
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,6 +21,7 @@ from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.sub_domains import sub_domain
 from assured_marl.synthesis.team_columns import team_objective
 from assured_marl.synthesis.verification import verify_plan
+from assured_marl.workers import capped_workers, worker_pool
 
 SHARE_MAX_STATES = 200_000
 """The largest sub-model (estimated states) column generation prices: a share as large as the
@@ -84,7 +84,7 @@ def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
 def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
     """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
     if workers and workers > 1 and len(quotas) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
+        with worker_pool(capped_workers(workers)) as ex:
             chunk = max(1, len(quotas) // (4 * workers))
             return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
     return [options_for(domain, q, through) for q in quotas]
