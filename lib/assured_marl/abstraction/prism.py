@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from collections.abc import Callable
 from typing import NamedTuple
 
 from assured_marl import vocabulary as vocab
@@ -158,10 +159,17 @@ def finished_expression(domain: Domain) -> str:
     return " & ".join(parts)
 
 
-def to_prism(domain: Domain) -> str:
+def point_branches(c: Command) -> str:
+    """A command's update with its failure branch, as exact point probabilities."""
+    return c.update if c.p_fail == 0 else f"{_frac(c.p_fail)}:(failed'=true) + {_frac(1 - c.p_fail)}:{c.update}"
+
+
+def to_prism(domain: Domain, branches: Callable[[Command], str] = point_branches) -> str:
     """The AMDP as a PRISM program that both Storm and PRISM 4.x accept.
 
     All state is module-local (PRISM refuses synchronising commands that modify globals).
+    ``branches`` writes each command's probabilistic update (the interval MDP of
+    :mod:`~assured_marl.abstraction.intervals` writes intervals instead).
     """
     n, V = domain.robots, domain.visits
     top = max(domain.room_ids)
@@ -201,7 +209,7 @@ def to_prism(domain: Domain) -> str:
         for c in cmds:
             m = c.move
             via = f" via {m.via}" + (f", entered by {c.entry}" if c.entry else "")
-            body = c.update if c.p_fail == 0 else f"{_frac(c.p_fail)}:(failed'=true) + {_frac(1 - c.p_fail)}:{c.update}"
+            body = branches(c)
             lines.append(f"  [{c.label}] !done & {c.guard} -> {body}; // {m.src} -> {m.dst}{via}")
     if stuck:
         can = " | ".join(f"can_move_{i}" for i in range(1, n + 1))

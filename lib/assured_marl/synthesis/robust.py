@@ -1,0 +1,344 @@
+"""Robust stage 2: guarantees for every model inside a calibration's intervals.
+
+The interval MDP (:mod:`~assured_marl.abstraction.intervals`) has the AMDP's states and choices
+and an interval for every failure probability. A guarantee is *robust* when it holds for the
+worst case over every policy inside a mask (or the one policy checked) **and** over nature's
+choice of every probability inside its interval. Storm computes it with robust value iteration:
+``Pmin`` of finishing with nature minimising too (``UncertaintyResolutionMode.MINIMIZE``), and
+``Rmax`` of risk and battery with nature maximising (``MAXIMIZE``). C2 on every run depends only
+on which runs exist, so it is read from the pessimistic point model's failure-free runs.
+
+**Synthesis.** What Storm measured (stormpy 2.0.0): interval models check ``P`` and ``R``
+properties and give schedulers for ``P`` but not for rewards, and ``multi(...)`` is refused
+("only supported for non-parametric sparse models"). So robust synthesis is nominal synthesis
+on the *pessimistic point model* (every failure probability at its interval's upper end, every
+risk at its upper bound), followed by robust verification of the policy and the mask on the
+interval MDP. The point model is the interval MDP's worst model for P(finished), so C1 found
+there holds robustly. Risk and battery can be worse elsewhere in the intervals (fewer failures,
+longer runs), so when the robust risk of the policy or the mask breaks C3, C3 is tightened by
+the excess and synthesis runs again (at most :data:`MAX_ROUNDS` rounds). The certified mask's
+own certificate (largest risk of any run, union bound on failures with the upper ends) does not
+depend on the probabilities, so it is robust by construction; Storm checks it anyway.
+
+A randomised policy is a mix of plans drawn once at the start; nature may answer each plan
+differently, so the mix's robust value is the weighted mean of each plan's robust value.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import stormpy
+
+from assured_marl import vocabulary as vocab
+from assured_marl.abstraction.intervals import IntervalModel, build_interval_model, pessimistic_domain
+from assured_marl.abstraction.model import AMDP, CheckError, build_amdp
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
+from assured_marl.domain import Domain
+from assured_marl.learning.calibration import Calibration
+from assured_marl.synthesis.column_generation import SynthesisConfig
+from assured_marl.synthesis.files import guarantee
+from assured_marl.synthesis.masks import DEFAULT_MODE
+from assured_marl.synthesis.pipeline import Stage2, run_stage2
+from assured_marl.synthesis.verification import Values, bitvector, restrict, worst_run_mdp
+
+MAX_ROUNDS = 5
+"""Most synthesis rounds with C3 tightened before robust synthesis reports failure."""
+
+MARGIN = 1e-6
+"""Extra tightening of C3 beyond the measured excess, so the next round lands inside the bound."""
+
+DS = stormpy.datastructures
+MODE = stormpy.UncertaintyResolutionMode
+
+
+@dataclass
+class RobustModels:
+    """The models robust checks need.
+
+    Attributes:
+        domain: The domain with its own bounds.
+        point: The pessimistic point model (an AMDP; policies and masks map onto it).
+        interval: The interval MDP, with the same states and choices in the same order.
+        calibration: The calibration it was built from.
+    """
+
+    domain: Domain
+    point: AMDP
+    interval: IntervalModel
+    calibration: Calibration
+
+    def check(self, formula: str, model, mode) -> float:
+        """A robust check at the initial state of ``model`` (a sub-model of :attr:`interval`)."""
+        props = stormpy.parse_properties(formula, self.interval.program)
+        try:
+            res = stormpy.model_checking(model, props[0], uncertainty_resolution_mode=mode, environment=self.point.env)
+        except RuntimeError as exc:
+            raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
+        return float(res.get_value(int(model.initial_states[0])))
+
+
+def robust_models(domain: Domain, cal: Calibration, *, max_states: int | None = DEFAULT_MAX_STATES) -> RobustModels:
+    """Build the pessimistic point model and the interval MDP, and check that their states and
+    choices agree one to one (so a choice index means the same move in both)."""
+    point = build_amdp(pessimistic_domain(domain, cal), max_states=max_states)
+    interval = build_interval_model(domain, cal)
+    im = interval.model
+    if im.nr_states != point.model.nr_states or im.nr_choices != point.model.nr_choices:
+        raise CheckError(
+            f"{cal.source}: the interval MDP ({im.nr_states} states) and the point model ({point.model.nr_states}) differ"
+        )
+    lab = im.choice_labeling
+    labels = [""] * im.nr_choices
+    for name in lab.get_labels():
+        for c in lab.get_choices(name):
+            labels[c] = name
+    if labels != point.choice_labels:
+        raise CheckError(f"{cal.source}: the interval MDP's choices are not the point model's")
+    return RobustModels(domain, point, interval, cal)
+
+
+def robust_worst_case(rm: RobustModels, allowed: np.ndarray) -> Values:
+    """Worst case over every scheduler inside ``allowed`` and over nature inside the intervals."""
+    opts = stormpy.transformations.SubsystemBuilderOptions()
+    res = stormpy.transformations.build_submodel(
+        rm.interval.model,
+        DS.BitVector(rm.interval.model.nr_states, True),
+        bitvector(allowed),
+        keep_unreachable_states=False,
+        options=opts,
+    )
+    sub = res.model
+    names = vocab.energy_rewards(rm.domain.robots)
+    point_sub, _, _ = restrict(rm.point, allowed)
+    runs = worst_run_mdp(point_sub, names)
+    return Values(
+        finished=rm.check(vocab.reach(vocab.FINISHED, "min"), sub, MODE.MINIMIZE),
+        risk=rm.check(vocab.total(vocab.RISK, "max"), sub, MODE.MAXIMIZE),
+        energy=rm.check(vocab.total(vocab.ENERGY, "max"), sub, MODE.MAXIMIZE),
+        energy_per_robot=[rm.check(vocab.total(n, "max"), sub, MODE.MAXIMIZE) for n in names],
+        energy_per_run=[rm.point.check(vocab.total(n, "max"), runs) for n in names],
+    )
+
+
+def robust_policy_values(rm: RobustModels, components: list[tuple[float, np.ndarray]]) -> tuple[Values, list[Values]]:
+    """Robust values of a mix of policies drawn once at the start (each component's choice
+    probabilities over the point model's choices): each component's worst case over nature
+    (over its support, for a randomised component), and their weighted mean."""
+    each = [robust_worst_case(rm, probs > vocab.NEGLIGIBLE) for _, probs in components]
+    w = np.array([c[0] for c in components], dtype=float)
+    n = rm.domain.robots
+    mix = Values(
+        finished=float(w @ [v.finished for v in each]),
+        risk=float(w @ [v.risk for v in each]),
+        energy=float(w @ [v.energy for v in each]),
+        energy_per_robot=[float(w @ [v.energy_per_robot[i] for v in each]) for i in range(n)],
+        energy_per_run=[max(v.energy_per_run[i] for v, wk in zip(each, w) if wk > 0) for i in range(n)],
+    )
+    return mix, each
+
+
+def best_robust(rm: RobustModels) -> dict:
+    """The best robust value of each bounded quantity alone, over every scheduler (nature
+    against it): what an infeasible robust problem can reach at best."""
+    m = rm.interval.model
+    return {
+        "finished_max": rm.check(vocab.reach(vocab.FINISHED, "max"), m, MODE.ROBUST),
+        "risk_min": rm.check(vocab.total(vocab.RISK, "min"), m, MODE.ROBUST),
+    }
+
+
+@dataclass
+class RobustStage2:
+    """Robust stage 2 (see the module docstring).
+
+    Attributes:
+        models: The point model and interval MDP.
+        nominal: Stage 2 on the nominal AMDP (None when not asked for).
+        stage2: The last synthesis on the point model.
+        policy: Robust values of the delivered policy.
+        mask: Robust worst case of the delivered mask.
+        bounds: The bounds the last round synthesised for (C3 tightened).
+        rounds: Synthesis rounds run.
+        best: Best robust values alone (when infeasible).
+        timings: Seconds per step.
+    """
+
+    models: RobustModels
+    nominal: Stage2 | None
+    stage2: Stage2 | None = None
+    policy: Values | None = None
+    mask: Values | None = None
+    bounds: dict = field(default_factory=dict)
+    rounds: int = 0
+    best: dict | None = None
+    failing: list[str] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def domain(self) -> Domain:
+        """The domain with its own bounds."""
+        return self.models.domain
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the delivered policy and mask meet C1 to C3 robustly."""
+        return (
+            self.policy is not None
+            and self.mask is not None
+            and all(self.policy.meets(self.domain).values())
+            and all(self.mask.meets(self.domain).values())
+        )
+
+    @property
+    def guarantee(self) -> dict | None:
+        """The mask's robust worst case and C1 to C3."""
+        return guarantee(self.mask.as_dict(), self.mask.meets(self.domain)) if self.mask else None
+
+    def files(self) -> dict:
+        """The point model's stage-2 files, with the mask's guarantee made robust."""
+        if not self.feasible:
+            return {}
+        out = self.stage2.files()
+        out["mask.json"] = {**out["mask.json"], "guarantee": {**self.guarantee, "robust": self.calibration_ref()}}
+        return out
+
+    def calibration_ref(self) -> dict:
+        """Which calibration the guarantee is robust for."""
+        cal = self.models.calibration
+        return {"calibration": cal.source, "confidence": cal.confidence, "episodes": cal.data.get("episodes")}
+
+    def price(self) -> dict | None:
+        """The price of robustness in battery: the robust policy's expected battery on the
+        nominal AMDP against the nominal policy's, and its worst case over the intervals."""
+        if self.nominal is None or not self.nominal.feasible or self.stage2 is None or not self.stage2.feasible:
+            return None
+        from assured_marl.synthesis.policy_files import verify_components
+
+        comps = [(c.weight, c.probs) for c in self.stage2.synthesis.components]
+        on_nominal = verify_components(self.nominal.amdp, comps)[0]
+        nominal = self.nominal.synthesis.verified.energy
+        return {
+            "nominal_policy_energy": nominal,
+            "robust_policy_energy_on_nominal_model": on_nominal.energy,
+            "robust_policy_energy_worst_case": self.policy.energy if self.policy else None,
+            "price_energy": on_nominal.energy - nominal,
+        }
+
+    def report(self) -> dict:
+        """``report.json``: nominal beside robust, the price of robustness, rounds and timings."""
+        d = self.domain
+        c = d.constraints
+        rep = {
+            "domain": d.name,
+            "robust": True,
+            "calibration": self.calibration_ref(),
+            "bounds": {
+                "c1_finished": c.c1_finished,
+                "c2_battery": c.c2_battery,
+                "c3_risk": c.c3_risk,
+                "energy_budget": d.energy_budget,
+            },
+            "synthesised_for": self.bounds,
+            "rounds": self.rounds,
+            "status": "optimal" if self.feasible else "infeasible",
+            "model": self.models.point.summary(),
+            "interval_model": self.models.interval.summary(),
+            "nominal": None,
+            "robust_values": {
+                "policy": self.policy.as_dict() if self.policy else None,
+                "policy_meets": self.policy.meets(d) if self.policy else None,
+                "mask_worst_case": self.mask.as_dict() if self.mask else None,
+                "mask_meets": self.mask.meets(d) if self.mask else None,
+            },
+            "price_of_robustness": self.price(),
+            "timings": self.timings,
+        }
+        if self.nominal is not None:
+            n = self.nominal
+            rep["nominal"] = {
+                "status": n.synthesis.status,
+                "policy": n.synthesis.verified.as_dict() if n.synthesis.verified else None,
+                "mask_worst_case": n.mask.worst.as_dict() if n.mask else None,
+            }
+        if self.stage2 is not None:
+            rep["point_model"] = self.stage2.report()
+        if not self.feasible:
+            rep["infeasibility"] = {"failing": self.failing, "best_robust": self.best}
+        return rep
+
+
+def robust_stage2(
+    domain: Domain,
+    cal: Calibration,
+    config: SynthesisConfig | None = None,
+    *,
+    mask_mode: str = DEFAULT_MODE,
+    with_nominal: bool = True,
+    max_states: int | None = DEFAULT_MAX_STATES,
+    models: RobustModels | None = None,
+) -> RobustStage2:
+    """Robust synthesis: nominal synthesis on the point model, robust verification of the
+    policy and the mask on the interval MDP, C3 tightened until both hold (module docstring)."""
+    timings: dict = {}
+    nominal = None
+    if with_nominal:
+        t = time.perf_counter()
+        amdp = build_amdp(domain, max_states=max_states)
+        timings["nominal_build"] = time.perf_counter() - t
+        nominal = run_stage2(amdp, domain, config, mask_mode=mask_mode, compare_with_storm=False)
+        timings["nominal_stage2"] = nominal.seconds
+    t = time.perf_counter()
+    rm = models or robust_models(domain, cal, max_states=max_states)
+    timings["robust_build"] = time.perf_counter() - t
+    out = RobustStage2(rm, nominal)
+    t0 = time.perf_counter()
+    c = domain.constraints
+    c1, c3 = c.c1_finished, c.c3_risk
+    for k in range(1, MAX_ROUNDS + 1):
+        out.rounds = k
+        out.bounds = {"c1_finished": c1, "c3_risk": c3}
+        try:
+            target = rm.point.domain.with_constraints(c1, None, c3)
+        except ValueError:
+            break  # a tightened bound left [0, 1]: nothing meets it
+        st = run_stage2(rm.point, target, config, mask_mode=mask_mode, compare_with_storm=False)
+        out.stage2 = st
+        if not st.feasible or st.mask is None:
+            out.policy = out.mask = None
+            break
+        out.policy = robust_policy_values(rm, [(x.weight, x.probs) for x in st.synthesis.components])[0]
+        out.mask = robust_worst_case(rm, st.mask.allowed)
+        if out.feasible:
+            break
+        excess_risk = max(out.policy.risk, out.mask.risk) - c.c3_risk
+        short_p = c.c1_finished - min(out.policy.finished, out.mask.finished)
+        if excess_risk <= vocab.TOLERANCE and short_p <= vocab.TOLERANCE:
+            break  # C2 fails robustly: tightening C1 or C3 cannot help
+        if excess_risk > vocab.TOLERANCE:
+            c3 = c3 - excess_risk - MARGIN
+        if short_p > vocab.TOLERANCE:
+            c1 = c1 + short_p + MARGIN
+    timings["robust_stage2"] = time.perf_counter() - t0
+    if nominal is not None:
+        timings["robust_over_nominal"] = timings["robust_stage2"] / max(nominal.seconds, 1e-9)
+    if not out.feasible:
+        out.failing = _failing(out)
+        out.best = best_robust(rm)
+    out.timings = timings
+    return out
+
+
+def _failing(out: RobustStage2) -> list[str]:
+    """The bounds the robust result breaks (or, when synthesis found nothing, those the point
+    model's diagnosis names)."""
+    d = out.domain
+    if out.policy is not None and out.mask is not None:
+        meets = {**out.policy.meets(d)}
+        for k, ok in out.mask.meets(d).items():
+            meets[k] = meets.get(k, True) and ok
+        return [k for k, ok in meets.items() if not ok]
+    info = (out.stage2.synthesis.infeasibility or {}) if out.stage2 is not None else {}
+    return list(info.get("failing", [])) or ["C1", "C3"]
