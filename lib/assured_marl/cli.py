@@ -15,6 +15,7 @@ from pathlib import Path
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError, load_domain
+from assured_marl.learning.calibration import CalibrationConfig
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
@@ -75,6 +76,10 @@ def cmd_abstract(args: argparse.Namespace) -> int:
     from assured_marl.atomic import write_text
     from assured_marl.vocabulary import prism_properties_file
 
+    if args.intervals:
+        from assured_marl.robust_commands import abstract_intervals
+
+        return abstract_intervals(args, _domain(args))
     amdp = build_amdp(_domain(args), max_states=args.max_states)
     out = write_prism(amdp, args.output)
     write_text(Path(out).with_suffix(".props"), prism_properties_file(amdp.domain))
@@ -84,6 +89,13 @@ def cmd_abstract(args: argparse.Namespace) -> int:
         f"states {s['states']:,}  transitions {s['transitions']:,}  choices {s['choices']:,}  build {s['build_seconds']:.2f} s"
     )
     return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``assured-marl calibrate``: simulator runs, counted, into a calibration file."""
+    from assured_marl.robust_commands import calibrate_command
+
+    return calibrate_command(args, _domain(args))
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -177,6 +189,10 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
     _finite("--makespan-weight", args.makespan_weight, minimum=0.0, maximum=1.0)
     check_output_directory(args.output, force=args.force)  # before any work, not after it
     with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
+        if args.robust:
+            from assured_marl.robust_commands import synthesise_robust
+
+            return synthesise_robust(args, d)
         if args.compositional or needs_composition(d, args.max_states):
             return cmd_compose(args, d)
         return _synthesise_joint(args, d)
@@ -229,7 +245,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
     mask = _read_mask(args.mask) if args.mask else None
-    if mask is not None and mask.get("mode") == "composition":
+    if args.robust:
+        from assured_marl.robust_commands import verify_robust
+
+        checks = verify_robust(args, d, mask)
+    elif mask is not None and mask.get("mode") == "composition":
         if args.policy:
             raise UsageError(
                 "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
@@ -511,6 +531,18 @@ def parser() -> argparse.ArgumentParser:
     p = _domain_command(sub, "abstract", "stage 1: export the AMDP as PRISM text and print its size", cmd_abstract)
     p.add_argument("-o", "--output", default="build/model.prism")
 
+    p.add_argument(
+        "--intervals", metavar="CAL.json", help="write the interval MDP of this calibration (Storm's interval models)"
+    )
+
+    p = _domain_command(
+        sub, "calibrate", "run the simulator and give confidence intervals for the AMDP's probabilities", cmd_calibrate
+    )
+    p.add_argument("-o", "--output", required=True, help="the calibration file to write (CAL.json)")
+    add_arguments(p, CalibrationConfig, {"episodes": "--episodes", "confidence": "--confidence", "seed": "--seed"})
+    p.add_argument("--mask", help="log inside this mask.json (default: every physical move, uniformly at random)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
+
     p = _domain_command(sub, "check", "model-check PCTL properties on the AMDP with Storm", cmd_check)
     p.add_argument("property", nargs="+")
 
@@ -550,12 +582,18 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also ask Storm's numerical multi(...) for the optimum, as a cross-check of the relaxation",
     )
+    p.add_argument(
+        "--robust",
+        metavar="CAL.json",
+        help="guarantee for every model in this calibration's intervals (joint path; report gives nominal beside robust)",
+    )
 
     p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")
     p.add_argument("--mask", help="check the worst case of this mask.json instead")
     p.add_argument("--sound", action="store_true", help="Storm's sound solvers")
     p.add_argument("--exact", action="store_true", help="exact arithmetic")
+    p.add_argument("--robust", metavar="CAL.json", help="worst case over this calibration's intervals as well")
 
     p = _domain_command(sub, "learn", "stage 3: independent Q-learning, constrained and unconstrained", cmd_learn)
     add_arguments(p, QConfig, {"episodes": "--episodes"})
@@ -615,6 +653,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point: run one command; errors are one line and an exit code, never a traceback."""
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
+    from assured_marl.learning.calibration import CalibrationError
     from assured_marl.synthesis.column_generation import SynthesisError
     from assured_marl.synthesis.masks import MaskError
     from assured_marl.synthesis.policy_files import PolicyError
@@ -626,7 +665,16 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (DomainError, CheckError, PolicyError, MaskError, SynthesisError, OutputError, UsageError) as exc:
+    except (
+        DomainError,
+        CheckError,
+        PolicyError,
+        MaskError,
+        SynthesisError,
+        OutputError,
+        UsageError,
+        CalibrationError,
+    ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -36,9 +36,9 @@ generated from integer ids and validated hallway names, never from free text.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
-from collections.abc import Callable
 from typing import NamedTuple
 
 from assured_marl import vocabulary as vocab

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from assured_marl.atomic import write_json
 from assured_marl.domain import Domain, Move
@@ -162,6 +161,8 @@ def run_logging_episodes(env: RecordingEnv, episodes: int, seed: int, *, progres
 def clopper_pearson(k: int, n: int, alpha: float) -> tuple[float, float]:
     """Two-sided Clopper-Pearson interval of a binomial probability at level ``1 - alpha``
     (``[0, 1]`` when nothing was seen)."""
+    from scipy import stats
+
     lo = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
     hi = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
     return lo, hi
@@ -170,6 +171,8 @@ def clopper_pearson(k: int, n: int, alpha: float) -> tuple[float, float]:
 def mean_upper(total: float, squares: float, n: int, alpha: float) -> float | None:
     """One-sided Student-t upper bound at level ``1 - alpha/2`` of a mean from its sum and sum of
     squares (None below :data:`MIN_PASSES_FOR_RISK` samples)."""
+    from scipy import stats
+
     if n < MIN_PASSES_FOR_RISK:
         return None
     mean = total / n
