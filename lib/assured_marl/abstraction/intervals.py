@@ -55,7 +55,7 @@ from fractions import Fraction
 import stormpy
 
 from assured_marl.abstraction.prism import Command, _frac, to_prism
-from assured_marl.domain import Domain, Exposure, Move
+from assured_marl.domain import Domain, Exposure, Move, exact
 from assured_marl.learning.calibration import Calibration, CalibrationError
 
 FEATURES = (
@@ -101,12 +101,17 @@ then 1e-12 instead of 0, which changes a robust risk or battery value by under 1
 value per move: far below :data:`~assured_marl.vocabulary.TOLERANCE`."""
 
 
+def _decimal(x) -> Fraction:
+    """A float as the decimal it prints as (``0.02`` is 1/50, not the nearest binary fraction)."""
+    return x if isinstance(x, Fraction) else exact(x)
+
+
 def _down(x) -> Fraction:
-    return Fraction(math.floor(Fraction(x) * DENOMINATOR), DENOMINATOR)
+    return Fraction(math.floor(_decimal(x) * DENOMINATOR), DENOMINATOR)
 
 
 def _up(x) -> Fraction:
-    return Fraction(math.ceil(Fraction(x) * DENOMINATOR), DENOMINATOR)
+    return Fraction(math.ceil(_decimal(x) * DENOMINATOR), DENOMINATOR)
 
 
 def _upper_risks(domain: Domain, cal: Calibration) -> tuple[Exposure, ...]:

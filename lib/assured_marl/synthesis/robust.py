@@ -100,8 +100,12 @@ def robust_models(domain: Domain, cal: Calibration, *, max_states: int | None = 
     return RobustModels(domain, point, interval, cal)
 
 
-def robust_worst_case(rm: RobustModels, allowed: np.ndarray) -> Values:
-    """Worst case over every scheduler inside ``allowed`` and over nature inside the intervals."""
+def robust_worst_case(rm: RobustModels, allowed: np.ndarray, energy_per_run: list[float] | None = None) -> Values:
+    """Worst case over every scheduler inside ``allowed`` and over nature inside the intervals.
+
+    ``energy_per_run``, when given, is the point model's largest battery use of each robot on
+    any run inside ``allowed`` (already checked by Storm: it does not depend on the
+    probabilities, so it is not computed again)."""
     opts = stormpy.transformations.SubsystemBuilderOptions()
     res = stormpy.transformations.build_submodel(
         rm.interval.model,
@@ -112,22 +116,28 @@ def robust_worst_case(rm: RobustModels, allowed: np.ndarray) -> Values:
     )
     sub = res.model
     names = vocab.energy_rewards(rm.domain.robots)
-    point_sub, _, _ = restrict(rm.point, allowed)
-    runs = worst_run_mdp(point_sub, names)
+    if energy_per_run is None:
+        point_sub, _, _ = restrict(rm.point, allowed)
+        runs = worst_run_mdp(point_sub, names)
+        energy_per_run = [rm.point.check(vocab.total(n, "max"), runs) for n in names]
     return Values(
         finished=rm.check(vocab.reach(vocab.FINISHED, "min"), sub, MODE.MINIMIZE),
         risk=rm.check(vocab.total(vocab.RISK, "max"), sub, MODE.MAXIMIZE),
         energy=rm.check(vocab.total(vocab.ENERGY, "max"), sub, MODE.MAXIMIZE),
         energy_per_robot=[rm.check(vocab.total(n, "max"), sub, MODE.MAXIMIZE) for n in names],
-        energy_per_run=[rm.point.check(vocab.total(n, "max"), runs) for n in names],
+        energy_per_run=list(energy_per_run),
     )
 
 
-def robust_policy_values(rm: RobustModels, components: list[tuple[float, np.ndarray]]) -> tuple[Values, list[Values]]:
+def robust_policy_values(
+    rm: RobustModels, components: list[tuple[float, np.ndarray]], per_run: list[list[float]] | None = None
+) -> tuple[Values, list[Values]]:
     """Robust values of a mix of policies drawn once at the start (each component's choice
     probabilities over the point model's choices): each component's worst case over nature
-    (over its support, for a randomised component), and their weighted mean."""
-    each = [robust_worst_case(rm, probs > vocab.NEGLIGIBLE) for _, probs in components]
+    (over its support, for a randomised component), and their weighted mean. ``per_run``: each
+    component's battery on every run, when Storm has already checked it."""
+    runs = per_run or [None] * len(components)
+    each = [robust_worst_case(rm, probs > vocab.NEGLIGIBLE, r) for (_, probs), r in zip(components, runs)]
     w = np.array([c[0] for c in components], dtype=float)
     n = rm.domain.robots
     mix = Values(
@@ -309,12 +319,18 @@ def robust_stage2(
         if not st.feasible or st.mask is None:
             out.policy = out.mask = None
             break
-        out.policy = robust_policy_values(rm, [(x.weight, x.probs) for x in st.synthesis.components])[0]
-        out.mask = robust_worst_case(rm, st.mask.allowed)
+        comps = st.synthesis.components
+        out.policy = robust_policy_values(
+            rm, [(x.weight, x.probs) for x in comps], [x.values.energy_per_run for x in comps]
+        )[0]
+        # the mask is checked once the policy holds: a round that must tighten C3 anyway skips it
+        policy_ok = all(out.policy.meets(domain).values())
+        out.mask = robust_worst_case(rm, st.mask.allowed, st.mask.worst.energy_per_run) if policy_ok else None
         if out.feasible:
             break
-        excess_risk = max(out.policy.risk, out.mask.risk) - c.c3_risk
-        short_p = c.c1_finished - min(out.policy.finished, out.mask.finished)
+        checked = [v for v in (out.policy, out.mask) if v is not None]
+        excess_risk = max(v.risk for v in checked) - c.c3_risk
+        short_p = c.c1_finished - min(v.finished for v in checked)
         if excess_risk <= vocab.TOLERANCE and short_p <= vocab.TOLERANCE:
             break  # C2 fails robustly: tightening C1 or C3 cannot help
         if excess_risk > vocab.TOLERANCE:
@@ -335,10 +351,12 @@ def _failing(out: RobustStage2) -> list[str]:
     """The bounds the robust result breaks (or, when synthesis found nothing, those the point
     model's diagnosis names)."""
     d = out.domain
-    if out.policy is not None and out.mask is not None:
-        meets = {**out.policy.meets(d)}
-        for k, ok in out.mask.meets(d).items():
-            meets[k] = meets.get(k, True) and ok
+    checked = [v for v in (out.policy, out.mask) if v is not None]
+    if checked:
+        meets: dict[str, bool] = {}
+        for v in checked:
+            for k, ok in v.meets(d).items():
+                meets[k] = meets.get(k, True) and ok
         return [k for k, ok in meets.items() if not ok]
     info = (out.stage2.synthesis.infeasibility or {}) if out.stage2 is not None else {}
     return list(info.get("failing", [])) or ["C1", "C3"]
