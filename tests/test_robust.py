@@ -12,7 +12,6 @@ from assured_marl.abstraction.model import build_amdp
 from assured_marl.domain import load_domain
 from assured_marl.learning.calibration import (
     CalibrationConfig,
-    CalibrationError,
     calibrate,
     clopper_pearson,
     read_calibration,
@@ -26,6 +25,7 @@ from assured_marl.synthesis.robust import (
     robust_policy_values,
     robust_stage2,
     robust_worst_case,
+    transfer,
 )
 from assured_marl.synthesis.verification import worst_case
 
@@ -99,7 +99,7 @@ def test_cli_robust_infeasible_names_the_bound(tmp_path):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda c: c.update(domain="nuclear_plant"), "domain: calibrated for \"nuclear_plant\""),
+        (lambda c: c.update(domain="nuclear_plant"), 'domain: calibrated for "nuclear_plant"'),
         (lambda c: c["moves"][0].update(fault_interval=[0.3, 0.1]), "moves[0].fault_interval"),
         (lambda c: c["passes"][0].update(risk_upper=-1), "passes[0].risk_upper"),
         (lambda c: c.update(format="x"), "format: expected"),
@@ -160,10 +160,12 @@ def test_robust_is_at_most_nominal_on_every_small_domain(name, tmp_path):
     st = run_stage2(amdp, d, compare_with_storm=False)
     if st.feasible:
         mask = derive_mask(amdp, plan_choices(st.synthesis.deterministic.probs), domain=d)
-        robust, nominal = robust_worst_case(rm, mask.allowed), mask.worst
+        # indices differ where a failure branch appears (a move with no faults in the model)
+        robust = robust_worst_case(rm, transfer(amdp, rm.point, mask.allowed))
+        nominal = mask.worst
         assert robust.finished <= nominal.finished + 1e-9
         assert robust.energy_per_run == pytest.approx(nominal.energy_per_run)
-        comps = [(c.weight, c.probs) for c in st.synthesis.components]
+        comps = [(c.weight, transfer(amdp, rm.point, c.probs)) for c in st.synthesis.components]
         assert robust_policy_values(rm, comps)[0].finished <= st.synthesis.verified.finished + 1e-9
     # the pessimistic point model is the interval MDP's worst model for P(finished)
     point = build_amdp(pessimistic_domain(d, cal))

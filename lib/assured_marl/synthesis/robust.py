@@ -100,12 +100,52 @@ def robust_models(domain: Domain, cal: Calibration, *, max_states: int | None = 
     return RobustModels(domain, point, interval, cal)
 
 
+def transfer(src: AMDP, dst: AMDP, values: np.ndarray) -> np.ndarray:
+    """A per-choice vector of ``src`` carried over to ``dst`` by (state valuation, action label).
+
+    The nominal AMDP and the point model differ in their choices where a nominal probability is
+    0 and its interval's upper end is not (a failure branch appears), so indices do not carry
+    over; valuations and labels do. A variable Storm dropped from ``src`` (constant there, such
+    as ``failed`` when nothing can fail) is matched at its initial value. Choices ``dst`` has
+    and ``src`` lacks get 0."""
+    common = [v for v in dst.variables if v in src.variables]
+    if len(common) != len(src.variables):
+        raise CheckError("the two models have different state variables")
+    s0 = dst.initial_state
+    fixed = np.ones(dst.model.nr_states, dtype=bool)
+    for v, col in dst.variables.items():
+        if v not in src.variables:
+            fixed &= col == col[s0]
+    keys = list(zip(*(dst.variables[v].tolist() for v in common)))
+    state_of = {k: t for t, k in enumerate(keys) if fixed[t]}
+    labels = dst.choice_labels
+    index = {(int(s), labels[c]): c for c, s in enumerate(dst.choice_state)}
+    out = np.zeros(dst.model.nr_choices, dtype=np.asarray(values).dtype)
+    src_labels = src.choice_labels
+    cols = [src.variables[v] for v in common]
+    for c in np.flatnonzero(values):
+        s = int(src.choice_state[c])
+        t = state_of.get(tuple(int(col[s]) for col in cols))
+        k = index.get((t, src_labels[c])) if t is not None else None
+        if k is not None:
+            out[k] = values[c]
+    return out
+
+
 def robust_worst_case(rm: RobustModels, allowed: np.ndarray, energy_per_run: list[float] | None = None) -> Values:
     """Worst case over every scheduler inside ``allowed`` and over nature inside the intervals.
 
     ``energy_per_run``, when given, is the point model's largest battery use of each robot on
     any run inside ``allowed`` (already checked by Storm: it does not depend on the
     probabilities, so it is not computed again)."""
+    if len(allowed) != rm.interval.model.nr_choices:
+        raise ValueError(f"allowed: {len(allowed)} choices for the interval MDP's {rm.interval.model.nr_choices}")
+    # a state with no allowed choice is unrestricted, as a state a mask file does not list
+    groups = rm.point.row_groups
+    allowed = np.asarray(allowed, dtype=bool).copy()
+    empty = np.flatnonzero(np.add.reduceat(allowed.astype(np.int64), groups[:-1]) == 0)
+    for s in empty:
+        allowed[groups[s] : groups[s + 1]] = True
     opts = stormpy.transformations.SubsystemBuilderOptions()
     res = stormpy.transformations.build_submodel(
         rm.interval.model,
@@ -227,8 +267,9 @@ class RobustStage2:
             return None
         from assured_marl.synthesis.policy_files import verify_components
 
-        comps = [(c.weight, c.probs) for c in self.stage2.synthesis.components]
-        on_nominal = verify_components(self.nominal.amdp, comps)[0]
+        point, nominal_amdp = self.models.point, self.nominal.amdp
+        comps = [(c.weight, transfer(point, nominal_amdp, c.probs)) for c in self.stage2.synthesis.components]
+        on_nominal = verify_components(nominal_amdp, comps)[0]
         nominal = self.nominal.synthesis.verified.energy
         return {
             "nominal_policy_energy": nominal,
