@@ -284,12 +284,24 @@ def bench_full_learning() -> list[dict]:
     ]
 
 
+def bench_robust(quick: bool = False) -> tuple[list[dict], pd.DataFrame]:
+    """Robust stage 2 against nominal stage 2 in the same run (cost), and the fidelity of the
+    robust mask's guarantee in the simulator (20 seeds x 200 greedy episodes of constrained
+    learned policies; calibrated from 2,000 simulator episodes)."""
+    from assured_marl.domain import load_domain
+    from assured_marl.robust_fidelity import FidelityConfig, fidelity
+
+    cfg = FidelityConfig(seeds=2, episodes=20, greedy_episodes=20) if quick else FidelityConfig()
+    out = fidelity(load_domain(PAPER_DOMAIN), cfg)
+    return [out["summary"]], out["table"]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
     ap.add_argument(
-        "--only", default="stage2,scaling,stage3,learning_run", help="which tables to measure, comma-separated"
+        "--only", default="stage2,scaling,stage3,learning_run,robust", help="which tables to measure, comma-separated"
     )
     args = ap.parse_args(argv)
     only = set(args.only.split(","))
@@ -321,6 +333,11 @@ def main(argv=None) -> int:
         print("stage 3 ...", file=sys.stderr)
         tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
         tables["team_learning"] = pd.DataFrame(bench_team_learning(50 if args.quick else 200))
+    if "robust" in only:
+        print("robust ...", file=sys.stderr)
+        summary, per_seed = bench_robust(args.quick)
+        tables["robust"] = pd.DataFrame(summary)
+        tables["robust_per_seed"] = per_seed
     if "learning_run" in only and not args.quick:
         tables["learning_run"] = pd.DataFrame(bench_full_learning())
     for name, df in tables.items():

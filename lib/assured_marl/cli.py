@@ -317,7 +317,13 @@ def cmd_learn(args: argparse.Namespace) -> int:
         if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
+    calibration = None
+    if args.monitor:
+        from assured_marl.learning.calibration import read_calibration
+
+        calibration = read_calibration(args.monitor, d).data
     cfg = ExperimentConfig(
+        calibration=calibration,
         conditions=conditions,
         seeds=args.seeds,
         root_seed=args.seed,
@@ -353,6 +359,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
         columns["greedy_finished"] = ("greedy_finished", "mean")
     summary = learning.groupby("condition").agg(**columns)
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
+    if calibration is not None:
+        from assured_marl.learning.conformance import drift_line
+
+        print(drift_line(learning, args.monitor))
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
 
@@ -602,6 +612,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
     add_arguments(p, QConfig, {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon"})
     add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})
+    p.add_argument(
+        "--monitor",
+        metavar="CAL.json",
+        help="compare the run's outcome counts with this calibration's intervals (results column `conforms`)",
+    )
     p.add_argument("--force", action="store_true", help="replace an output file this command did not write")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")

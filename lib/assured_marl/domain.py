@@ -128,6 +128,8 @@ class Simulator:
         energy_sigma: Log-normal sigma of that fraction; draws are capped at the worst case.
         exposure_sigma: Log-normal sigma of the exposure time around Table 1's time.
         time_limit: Simulated seconds after which an episode is cut off.
+        fault_factor: Navigation faults happen at this multiple of the model's rate (1: the
+            model's; another value is a drifted world, for the conformance monitor).
     """
 
     speed: float = 0.5
@@ -136,6 +138,7 @@ class Simulator:
     energy_sigma: float = 0.08
     exposure_sigma: float = 0.2
     time_limit: float = 3600.0
+    fault_factor: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -134,7 +134,8 @@ class PatrolEnv(ParallelEnv):
         self._exposure = {(e.room, self._hall[e.entry], e.exit): e for e in domain.exposures}
         self._order = vocab.state_variables(domain.robots, domain.room_ids, bool(domain.radioactive))
         self._max_energy = max(m.energy for m in self.moves)
-        self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
+        drift = domain.simulator.fault_factor
+        self._fault = {m: min(1.0, drift * float(domain.fault_probability(m))) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._rng = np.random.default_rng()
         self._obs_space = spaces.Dict(

@@ -39,6 +39,9 @@ class ExperimentConfig:
         evaluation_episodes: Greedy episodes per condition after learning, spread over the seeds.
         greedy_rollouts: Greedy rollouts of the joint policy after every learning episode (with
             seeds of their own), which give ``greedy_finished`` and ``greedy_return``.
+        calibration: A calibration file's content; when given, every episode's row says in
+            ``conforms`` whether the run's outcome counts so far still fit its intervals
+            (:mod:`~assured_marl.learning.conformance`).
     """
 
     conditions: tuple[str, ...] = CONDITIONS
@@ -48,6 +51,7 @@ class ExperimentConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     evaluation_episodes: int = 1000
     greedy_rollouts: int = 10
+    calibration: dict | None = None
 
 
 def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
@@ -56,7 +60,7 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
     # tasks in one process would give a different stream than a pool does.
     seq = np.random.SeedSequence(cfg.root_seed, spawn_key=(seed_index,))
     table = MaskTable(domain, mask) if (condition == "constrained" and mask is not None) else None
-    env = PatrolEnv(domain, table, cfg.reward)
+    env, monitor = _monitored_env(domain, table, cfg)
     learn_seq, eval_seq, env_seq, greedy_seq = seq.spawn(4)
     learners = [QLearner(env.n_actions, cfg.q, np.random.default_rng(s)) for s in learn_seq.spawn(domain.robots)]
     env_seeds = env_seq.generate_state(cfg.q.episodes + 1, dtype=np.uint32)
@@ -66,6 +70,8 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
     rows = []
     for ep in range(cfg.q.episodes):
         row = run_episode(env, learners, seed=int(env_seeds[ep]))
+        if monitor is not None:
+            row["conforms"] = monitor.check(env.counts)
         if k > 0:
             row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
         rows.append({"condition": condition, "seed": seed_index, "episode": ep, **row})
@@ -79,6 +85,18 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
         row = run_episode(env, learners, seed=int(eval_seeds[k]), learn=False)
         evals.append({"condition": condition, "seed": seed_index, "episode": k, **row})
     return rows, evals, [lr.q for lr in learners]
+
+
+def _monitored_env(domain: Domain, table, cfg: ExperimentConfig):
+    """The simulator, counting outcomes for a conformance monitor when a calibration is given."""
+    if cfg.calibration is None:
+        return PatrolEnv(domain, table, cfg.reward), None
+    from assured_marl.learning.calibration import Counts, RecordingEnv
+    from assured_marl.learning.conformance import ConformanceMonitor
+
+    env = RecordingEnv(domain, table, cfg.reward)
+    env.counts = Counts.empty(domain)
+    return env, ConformanceMonitor(cfg.calibration)
 
 
 def _check_conditions(conditions) -> tuple[str, ...]:
