@@ -170,3 +170,15 @@ def test_robust_is_at_most_nominal_on_every_small_domain(name, tmp_path):
     # the pessimistic point model is the interval MDP's worst model for P(finished)
     point = build_amdp(pessimistic_domain(d, cal))
     assert best_robust(rm)["finished_max"] == pytest.approx(point.check('Pmax=? [F "finished"]'), abs=1e-9)
+
+
+@pytest.mark.slow
+def test_robust_is_at_most_nominal_on_the_paper_plant(paper_domain, paper_amdp, paper_stage2, tmp_path):
+    """The paper's plant, calibrated from 2,000 episodes: robust P(finished) <= nominal, for the
+    best scheduler and inside the nominal mask; the battery bound on every run is unchanged."""
+    cal = calibrate(paper_domain, CalibrationConfig(episodes=2000))
+    rm = robust_models(paper_domain, read_calibration(write_calibration(tmp_path / "cal.json", cal), paper_domain))
+    assert best_robust(rm)["finished_max"] <= paper_amdp.check('Pmax=? [F "finished"]')
+    robust = robust_worst_case(rm, transfer(paper_amdp, rm.point, paper_stage2.mask.allowed))
+    assert robust.finished <= paper_stage2.mask.worst.finished
+    assert robust.energy_per_run == pytest.approx(paper_stage2.mask.worst.energy_per_run)
