@@ -130,6 +130,7 @@ def plot_robust(summary: dict, table: pd.DataFrame, folder=None):
     """``figure_robust``: nominal guarantee, robust guarantee and the simulator's per-seed
     values of P(finished) and mean risk, side by side."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for ax, key, label in ((axes[0], "finished", "P(finished)"), (axes[1], "risk", "mean joint risk")):
@@ -146,8 +147,9 @@ def plot_robust(summary: dict, table: pd.DataFrame, folder=None):
         ax.axhline(summary[f"nominal_{key}"], color="tab:blue", ls="--", label="nominal guarantee (AMDP)")
         ax.axhline(summary[f"robust_{key}"], color="tab:red", label="robust guarantee (intervals)")
         ax.set_xlabel("learning seed")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel(label)
-    axes[0].legend(loc="lower left", fontsize=7)
+    axes[0].legend(loc="center left", fontsize=7)
     fig.suptitle(
         f"Guarantees of the robust mask against the simulator (calibrated from {summary['calibration_episodes']} "
         f"episodes, confidence {summary['confidence']:g})",
