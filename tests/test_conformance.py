@@ -5,14 +5,15 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import pandas as pd
 import pytest
 from assured_marl.domain import load_domain
-from assured_marl.learning.calibration import CalibrationConfig, calibrate
+from assured_marl.learning.calibration import CalibrationConfig, calibrate, write_calibration
 from assured_marl.learning.conformance import ConformanceMonitor, _log_tail
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 
-from tests.conftest import EXAMPLES
+from tests.conftest import EXAMPLES, run_cli
 
 DRIFT = EXAMPLES / "drift_corridor.yaml"
 
@@ -66,3 +67,17 @@ def test_monitor_counts_fewer_failures_than_the_intervals_allow(calibrated):
     assert not rows.conforms.iloc[-1]
     m = ConformanceMonitor(cal)
     assert m.alpha == 0.05 and m.left_at is None
+
+
+def test_learn_says_in_one_line_when_the_simulator_leaves_the_intervals(calibrated, tmp_path):
+    d, cal = calibrated
+    write_calibration(tmp_path / "cal.json", cal)
+    drifted = tmp_path / "drifted.yaml"
+    drifted.write_text(DRIFT.read_text() + "simulator: {fault_factor: 3.0}\n")
+    out = tmp_path / "results.csv"
+    args = ("learn", drifted, "--conditions", "unconstrained", "--episodes", 50, "--seeds", 2, "--quiet")
+    r = run_cli(*args, "--evaluate", 0, "--greedy-rollouts", 0, "--monitor", tmp_path / "cal.json", "-o", out)
+    assert r.returncode == 0, r.stderr
+    lines = [x for x in r.stdout.splitlines() if x.startswith("conformance:")]
+    assert len(lines) == 1 and "left the intervals" in lines[0] and "in 2 of 2 runs" in lines[0], r.stdout
+    assert "conforms" in pd.read_csv(out).columns
