@@ -192,7 +192,9 @@ def robust_policy_values(
 
 def best_robust(rm: RobustModels) -> dict:
     """The best robust value of each bounded quantity alone, over every scheduler (nature
-    against it): what an infeasible robust problem can reach at best."""
+    against it): what an infeasible robust problem can reach at best. As the nominal path's
+    "best alone", each ignores the other bounds: the least risk alone may be 0 where a
+    scheduler can wander until a fault ends the mission without entering a radioactive room."""
     m = rm.interval.model
     return {
         "finished_max": rm.check(vocab.reach(vocab.FINISHED, "max"), m, MODE.ROBUST),
