@@ -16,7 +16,7 @@ from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
-from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, QConfig
+from assured_marl.learning.configs import CONDITIONS, CalibrationConfig, ExperimentConfig, QConfig
 from assured_marl.synthesis.config import METHODS, SynthesisConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 
@@ -80,6 +80,10 @@ def cmd_abstract(args: argparse.Namespace) -> int:
     out, props = Path(args.output), Path(args.output).with_suffix(".props")
     for path, marker in ((out, PRISM_MARKER), (props, PROPS_MARKER)):
         _check_overwrite(path, marker, args.force, domain=args.domain)
+    if args.intervals:
+        from assured_marl.robust_commands import abstract_intervals
+
+        return abstract_intervals(args, d)
     amdp = build_amdp(d, max_states=args.max_states)
     out = write_prism(amdp, out)
     write_text(props, prism_properties_file(amdp.domain))
@@ -125,6 +129,13 @@ def _check_overwrite(path: Path, marker: str, force: bool, *, domain: str | None
         )
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``assured-marl calibrate``: simulator runs, counted, into a calibration file."""
+    from assured_marl.robust_commands import calibrate_command
+
+    return calibrate_command(args, _domain(args))
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """``assured-marl check``: build the domain's model and print Storm's value of each PCTL property given."""
     from assured_marl.abstraction.model import build_amdp
@@ -150,6 +161,10 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
         )
     check_output_directory(args.output, force=args.force)  # before any work, not after it
     with output_lock(args.output):  # a second synthesise into the same folder fails now, not at the end
+        if args.robust:
+            from assured_marl.robust_commands import synthesise_robust
+
+            return synthesise_robust(args, d)
         result = stage2_for(
             d,
             compositional=True if args.compositional else None,
@@ -181,6 +196,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
     mask = _read_mask(args.mask, d) if args.mask else None
+    if args.robust:
+        from assured_marl.robust_commands import verify_robust
+
+        return _print_checks(verify_robust(args, d, mask))
     if mask is not None and args.policy and mask.get("mode") == "composition":
         raise UsageError(
             "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
@@ -208,9 +227,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 meets,
             )
         )
-    ok = True
+    return _print_checks(checks)
+
+
+def _print_checks(checks: list[tuple[str, dict, dict]]) -> int:
+    """Print each check's values and which bounds pass; exit 0 only when every bound of every check passes."""
+    ok = bool(checks)
     for what, values, meets in checks:
-        ok &= all(meets.values())
+        ok &= bool(meets) and all(meets.values())
         print(what)
         for k, v in values.items():
             print(f"  {k}: {v}")
@@ -256,7 +280,13 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         if mask is None:
             print("error: no verified mask for the constrained condition (stage 2 is infeasible)", file=sys.stderr)
             return EXIT_INFEASIBLE
+    calibration = None
+    if args.monitor:
+        from assured_marl.learning.calibration import read_calibration
+
+        calibration = read_calibration(args.monitor, d).data
     cfg = ExperimentConfig(
+        calibration=calibration,
         conditions=conditions,
         seeds=args.seeds,
         root_seed=args.seed,
@@ -293,6 +323,10 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         columns["greedy_finished"] = ("greedy_finished", "mean")
     summary = learning.groupby("condition").agg(**columns)
     print(summary.to_string(float_format=lambda x: f"{x:.3f}"))
+    if calibration is not None:
+        from assured_marl.learning.conformance import drift_line
+
+        print(drift_line(learning, args.monitor))
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
 
@@ -521,6 +555,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="build/model.prism")
     p.add_argument("--force", action="store_true", help="replace a file this command did not write")
 
+    p.add_argument(
+        "--intervals", metavar="CAL.json", help="write the interval MDP of this calibration (Storm's interval models)"
+    )
+
+    p = _domain_command(
+        sub, "calibrate", "run the simulator and give confidence intervals for the AMDP's probabilities", cmd_calibrate
+    )
+    p.add_argument("-o", "--output", required=True, help="the calibration file to write (CAL.json)")
+    add_arguments(p, CalibrationConfig, {"episodes": "--episodes", "confidence": "--confidence", "seed": "--seed"})
+    p.add_argument("--mask", help="log inside this mask.json (default: every physical move, uniformly at random)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
+
     p = _domain_command(sub, "check", "model-check PCTL properties on the AMDP with Storm", cmd_check)
     p.add_argument("property", nargs="+")
 
@@ -558,12 +604,18 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also ask Storm's numerical multi(...) for the optimum, as a cross-check of the relaxation",
     )
+    p.add_argument(
+        "--robust",
+        metavar="CAL.json",
+        help="guarantee for every model in this calibration's intervals (joint path; report gives nominal beside robust)",
+    )
 
     p = _domain_command(sub, "verify", "re-check a saved policy (or a mask's worst case) with Storm", cmd_verify)
     p.add_argument("policy", nargs="?")
     p.add_argument("--mask", help="check the worst case of this mask.json instead")
     p.add_argument("--sound", action="store_true", help="Storm's sound solvers")
     p.add_argument("--exact", action="store_true", help="exact arithmetic")
+    p.add_argument("--robust", metavar="CAL.json", help="worst case over this calibration's intervals as well")
 
     p = _domain_command(sub, "learn", "stage 3: independent Q-learning, constrained and unconstrained", cmd_learn)
     add_arguments(p, QConfig, {"episodes": "--episodes"})
@@ -572,6 +624,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
     add_arguments(p, QConfig, {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon"})
     add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})
+    p.add_argument(
+        "--monitor",
+        metavar="CAL.json",
+        help="compare the run's outcome counts with this calibration's intervals (results column `conforms`)",
+    )
     p.add_argument("--force", action="store_true", help="replace an output file this command did not write")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
@@ -641,6 +698,7 @@ def _run(args: argparse.Namespace) -> int:
     (Storm's among them) are imported only now, after the arguments: ``--help`` stays fast."""
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
+    from assured_marl.learning.configs import CalibrationError
     from assured_marl.synthesis.column_generation import SynthesisError
     from assured_marl.synthesis.mask_checks import MaskFileError
     from assured_marl.synthesis.masks import MaskError
@@ -657,6 +715,7 @@ def _run(args: argparse.Namespace) -> int:
         SynthesisError,
         OutputError,
         UsageError,
+        CalibrationError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

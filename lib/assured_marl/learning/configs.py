@@ -54,3 +54,22 @@ class ExperimentConfig:
         help="Greedy rollouts of the joint policy after every learning episode (with seeds of their own), "
         "which give ``greedy_finished`` and ``greedy_return``.",
     )
+    calibration: dict | None = option(
+        None,
+        help="A calibration file's content; when given, every episode's row says in ``conforms`` whether the run's "
+        "outcome counts so far still fit its intervals (:mod:`~assured_marl.learning.conformance`).",
+    )
+
+
+class CalibrationError(ValueError):
+    """A calibration file that is malformed or does not fit the domain (one line)."""
+
+
+@documented
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """How a domain is calibrated (:mod:`~assured_marl.learning.calibration`)."""
+
+    episodes: int = option(2000, help="Simulator episodes to run.")
+    confidence: float = option(0.99, help="Simultaneous confidence of all the intervals (Bonferroni over them).")
+    seed: int = option(2021, help="Root of the ``SeedSequence`` every draw comes from.")
