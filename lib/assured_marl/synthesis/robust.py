@@ -262,8 +262,16 @@ class RobustStage2:
         """The point model's stage-2 files, with the mask's guarantee made robust."""
         if not self.feasible:
             return {}
+        from assured_marl.synthesis.mask_checks import model_fingerprint
+
         out = self.stage2.files()
-        out["mask.json"] = {**out["mask.json"], "guarantee": {**self.guarantee, "robust": self.calibration_ref()}}
+        # the mask was synthesised on the pessimistic point model, but it is a mask of this
+        # domain, robustly checked on it: it names this domain's model, or verify would refuse it
+        out["mask.json"] = {
+            **out["mask.json"],
+            "domain_sha256": model_fingerprint(self.domain),
+            "guarantee": {**self.guarantee, "robust": self.calibration_ref()},
+        }
         return out
 
     def calibration_ref(self) -> dict:
