@@ -287,10 +287,28 @@ def cmd_learn(args: argparse.Namespace) -> int:
     d = _domain(args)
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
     _check_learn_arguments(args, conditions)
+    if args.baselines:
+        from assured_marl.learning.baselines import BASELINES
+
+        conditions += tuple(b for b in BASELINES if b not in conditions)
     mask = args.mask
     if mask is not None:
         mask = _checked_mask(d, mask, args.max_states)
-    if "constrained" in conditions and mask is None:
+    plan = None
+    if "plan" in conditions:
+        from assured_marl.learning.baselines import plan_mask_json
+        from assured_marl.synthesis.pipeline import needs_composition, stage2_for
+
+        if needs_composition(d, args.max_states):
+            print("note: no plan baseline on the compositional path (its plans are per robot)", file=sys.stderr)
+            conditions = tuple(c for c in conditions if c != "plan")
+        else:
+            st = stage2_for(d, compositional=False)
+            plan = plan_mask_json(st)
+            if mask is None and st.feasible:
+                mask = st.mask_json()
+    needs_mask = any(c == "constrained" or c.endswith("_constrained") or c == "plan" for c in conditions)
+    if needs_mask and mask is None:
         from assured_marl.synthesis.pipeline import mask_for_learning
 
         mask = mask_for_learning(d, max_states=args.max_states)
@@ -307,7 +325,13 @@ def cmd_learn(args: argparse.Namespace) -> int:
     )
     try:
         learning, evaluation, tables = run_experiment(
-            d, cfg, mask, workers=args.workers, progress=not (args.quiet or quiet_by_default()), keep_tables=True
+            d,
+            cfg,
+            mask,
+            plan=plan,
+            workers=args.workers,
+            progress=not (args.quiet or quiet_by_default()),
+            keep_tables=True,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -355,6 +379,8 @@ def _save_policies(d, tables: dict, mask: dict | None, results: str) -> Path | N
             write_json(
                 tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None)
             )
+            if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
+                write_json(tmp / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
     return folder
 
 
@@ -379,7 +405,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
     """Every argument of ``learn``, checked before any output is opened."""
-    from assured_marl.learning.experiments import CONDITIONS
+    from assured_marl.learning.experiments import ALL_CONDITIONS as CONDITIONS
 
     _at_least("--episodes", args.episodes, 1)
     _at_least("--seeds", args.seeds, 1)
@@ -561,6 +587,11 @@ def parser() -> argparse.ArgumentParser:
     add_arguments(p, QConfig, {"episodes": "--episodes"})
     add_arguments(p, ExperimentConfig, {"seeds": "--seeds", "root_seed": "--seed"})
     p.add_argument("--conditions", default=",".join(sorted(CONDITIONS)), help="comma-separated")
+    p.add_argument(
+        "--baselines",
+        action="store_true",
+        help="also run the policies that do not learn (random, the synthesised plan, a hand rule) on the same seeds",
+    )
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
     add_arguments(p, QConfig, {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon"})
     add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})

@@ -128,6 +128,17 @@ class Simulator:
         energy_sigma: Log-normal sigma of that fraction; draws are capped at the worst case.
         exposure_sigma: Log-normal sigma of the exposure time around Table 1's time.
         time_limit: Simulated seconds after which an episode is cut off.
+        hallway_delay: Seconds added to every traversal of a hallway, ``(hallway, seconds)``
+            pairs (file: a mapping): a door to open, a lift to wait for, a checkpoint. Time only.
+        hallway_speed: Speed in m/s in a hallway, replacing ``speed`` there, ``(hallway, m/s)``
+            pairs: a cluttered or slow corridor, short in battery but long in time. Time only.
+        inspection: Seconds a robot spends inspecting a room on an arrival that serves one of
+            its visits, ``(room, seconds)`` pairs. Refused for a radioactive room, whose time
+            inside is Table 1's exposure time (a longer stay would be more exposure).
+        single_file: Hallways that take one robot at a time (a narrow corridor, a single door):
+            a robot about to enter one while another is in it waits in its room until the
+            hallway is free, first come first served. A robot leaving a radioactive room never
+            waits (it has right of way, so waiting never adds exposure). Time only.
     """
 
     speed: float = 0.5
@@ -136,6 +147,23 @@ class Simulator:
     energy_sigma: float = 0.08
     exposure_sigma: float = 0.2
     time_limit: float = 3600.0
+    hallway_delay: tuple[tuple[str, float], ...] = ()
+    hallway_speed: tuple[tuple[str, float], ...] = ()
+    inspection: tuple[tuple[int, float], ...] = ()
+    single_file: tuple[str, ...] = ()
+
+    def traversal_seconds(self, via: str, length: float) -> float:
+        """Nominal time of one traversal of hallway ``via`` of ``length`` metres (before noise
+        and delay): ``length / speed``, at the hallway's own speed where it has one."""
+        return length / dict(self.hallway_speed).get(via, self.speed)
+
+    def delay(self, via: str) -> float:
+        """Fixed seconds added to a traversal of ``via`` (0 without a ``hallway_delay``)."""
+        return dict(self.hallway_delay).get(via, 0.0)
+
+    def inspection_seconds(self, room: int) -> float:
+        """Seconds of inspection on an arrival at ``room`` that serves a visit."""
+        return dict(self.inspection).get(room, 0.0)
 
 
 @dataclass(frozen=True)
@@ -459,6 +487,61 @@ def _check_keys(src: str, raw: dict) -> None:
                     known(e, "exposure", f"rooms[{i}].exposure[{j}]")
 
 
+_SIM_MAPPINGS = ("hallway_delay", "hallway_speed", "inspection", "single_file")
+"""The ``simulator`` fields that name hallways or rooms (the others are numbers)."""
+
+
+def _simulator(src: str, sim_raw: dict, routes: list[Route], rooms: list[Room]) -> Simulator:
+    """The ``simulator`` section: numbers, and the per-hallway and per-room time parameters."""
+    kwargs: dict[str, Any] = {}
+    for key in Simulator.__dataclass_fields__:
+        if key in sim_raw and key not in _SIM_MAPPINGS:
+            kwargs[key] = _number(src, f"simulator.{key}", sim_raw[key], nonneg=True)
+    for key in ("speed", "time_limit"):
+        if key in kwargs and kwargs[key] <= 0:
+            _fail(src, f"simulator.{key}", "must be > 0", kwargs[key])
+    halls = {rt.via for rt in routes}
+    room_ids = {r.id for r in rooms}
+    rad = {r.id for r in rooms if r.radioactive}
+    for key in ("hallway_delay", "hallway_speed", "inspection"):
+        given = sim_raw.get(key)
+        if given is None:
+            continue
+        if not isinstance(given, dict):
+            _fail(src, f"simulator.{key}", "expected a mapping", given)
+        pairs = []
+        for name, value in given.items():
+            fld = f"simulator.{key}.{name}"
+            if key == "inspection":
+                if isinstance(name, bool) or not isinstance(name, int) or name not in room_ids:
+                    _fail(src, fld, "unknown room", name)
+                if name in rad:
+                    _fail(
+                        src,
+                        fld,
+                        "a radioactive room's time inside is its exposure time, so it has no inspection",
+                        value,
+                    )
+            elif str(name) not in halls:
+                _fail(src, fld, "unknown hallway", name)
+            pairs.append(
+                (
+                    name if key == "inspection" else str(name),
+                    _number(src, fld, value, nonneg=True, positive=key == "hallway_speed"),
+                )
+            )
+        kwargs[key] = tuple(sorted(pairs))
+    single = sim_raw.get("single_file")
+    if single is not None:
+        if not isinstance(single, list):
+            _fail(src, "simulator.single_file", "expected a list of hallways", single)
+        for j, h in enumerate(single):
+            if str(h) not in halls:
+                _fail(src, f"simulator.single_file[{j}]", "unknown hallway", h)
+        kwargs["single_file"] = tuple(sorted({str(h) for h in single}))
+    return Simulator(**kwargs)
+
+
 def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
     """Validate a domain given as plain data (what ``yaml.safe_load`` returns)."""
     if not isinstance(raw, dict):
@@ -568,15 +651,7 @@ def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
         _probability(src, "constraints.c3_risk", _get(src, c, "c3_risk", "constraints")),
     )
 
-    sim_raw = raw.get("simulator", {}) or {}
-    sim_kwargs = {}
-    for key in Simulator.__dataclass_fields__:
-        if key in sim_raw:
-            sim_kwargs[key] = _number(src, f"simulator.{key}", sim_raw[key], nonneg=True)
-    for key in ("speed", "time_limit"):
-        if key in sim_kwargs and sim_kwargs[key] <= 0:
-            _fail(src, f"simulator.{key}", "must be > 0", sim_kwargs[key])
-    simulator = Simulator(**sim_kwargs)
+    simulator = _simulator(src, raw.get("simulator", {}) or {}, routes, rooms)
 
     domain = Domain(
         name=name,

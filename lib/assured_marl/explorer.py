@@ -141,10 +141,9 @@ class Explorer:
             learning, _ = run_experiment(self.last_stage2.domain, cfg, mask, workers=self.workers)
             self.last_learning = learning
             d = self.last_stage2.domain
-            fig = plt.figure(figsize=(10, 3))
-            axes = [fig.add_subplot(1, 3, k + 1) for k in range(3)]
-            plots.figure_3_battery(learning, d, axes=axes[:2])
-            plots.figure_4_risk(learning, d, ax=axes[2])
+            fig, axes = plt.subplots(2, d.robots + 1, figsize=(3.4 * (d.robots + 1), 5), squeeze=False)
+            plots.figure_3_battery(learning, d, axes=axes[:, : d.robots])
+            plots.figure_4_risk(learning, d, axes=axes[:, d.robots])
             fig.tight_layout()
             plt.show()
             print(

@@ -54,26 +54,38 @@ def _mean_band(g: pd.DataFrame, column: str):
     return stats.index.to_numpy(), stats["mean"].to_numpy(), half.to_numpy()
 
 
-def _c1_episodes(g: pd.DataFrame, bound: float) -> np.ndarray:
-    """Episodes in which the share of seeds that finished the mission meets C1's bound."""
-    rate = g.groupby("episode")["c1_ok"].mean()
-    return rate.index[rate.to_numpy() >= bound].to_numpy()
+def _met_episodes(g: pd.DataFrame, share: float = 0.8) -> np.ndarray:
+    """Episodes in which the greedy policies of at least ``share`` of the seeds meet all of
+    C1-C3 (``greedy_meets_c1_c3``)."""
+    if "greedy_meets_c1_c3" not in g:
+        return np.array([], dtype=int)
+    rate = g.groupby("episode")["greedy_meets_c1_c3"].mean()
+    return rate.index[rate.to_numpy() >= share].to_numpy()
 
 
-def _series(ax, learning: pd.DataFrame, column: str, domain: Domain, greedy: str | None = None):
-    """Each condition's behaviour curve (solid, triangles where C1's share of seeds finished) and,
-    where the table has it, its greedy curve (dashed: the greedy policy after each episode)."""
-    for cond, g in learning.groupby("condition", sort=False):
+def _learners(learning: pd.DataFrame) -> pd.DataFrame:
+    """The learners' rows (the baselines that do not learn have no greedy curves)."""
+    return learning[learning.condition.isin(tuple(COLOURS)[:2])]
+
+
+def _series(ax, learning: pd.DataFrame, column: str, *, triangles: bool = False, smooth: int = 1):
+    """Each learner condition's curve of ``column`` (mean over seeds, 95 % band); with
+    ``triangles``, a triangle marks each episode in which the greedy policies of at least 0.8 of
+    the seeds meet all of C1-C3; ``smooth`` > 1 draws the running mean over that many episodes."""
+    for cond, g in _learners(learning).groupby("condition", sort=False):
+        if column not in g:
+            continue
         x, m, h = _mean_band(g, column)
+        if smooth > 1:
+            m = pd.Series(m).rolling(smooth, min_periods=1).mean().to_numpy()
+            h = pd.Series(h).rolling(smooth, min_periods=1).mean().to_numpy()
         colour = COLOURS.get(cond)
-        ax.plot(x, m, color=colour, label=cond)
+        ax.plot(x, m, color=colour, label=cond, linewidth=1)
         ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
-        marks = _c1_episodes(g, domain.constraints.c1_finished)
-        idx = np.searchsorted(x, marks)
-        ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=2.5, color=colour)
-        if greedy is not None and greedy in g:
-            x, m, h = _mean_band(g, greedy)
-            ax.plot(x, m, color=colour, linestyle="--", linewidth=1, label=f"{cond}, greedy")
+        if triangles:
+            marks = _met_episodes(g)
+            idx = np.searchsorted(x, marks)
+            ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=3, color=colour)
 
 
 def _bound(ax, value: float, label: str, *, vertical: bool = False, linestyle: str = ":") -> None:
@@ -82,103 +94,151 @@ def _bound(ax, value: float, label: str, *, vertical: bool = False, linestyle: s
 
 
 def figure_3_battery(learning: pd.DataFrame, domain: Domain, axes=None):
-    """Battery left per robot per episode, constrained against unconstrained: mean over seeds with
-    a 95 % band (solid: the learning episode; dashed: the greedy policy after it); a triangle marks
-    episodes where the share of seeds that finished the mission reaches C1's bound; the dotted
-    line is C2's bound."""
+    """Battery left per robot per episode, constrained against unconstrained (mean over seeds, 95 %
+    band): the top row is the learning episode itself (epsilon-greedy), the bottom row the greedy
+    policy after it. A triangle marks an episode in which the greedy policies of at least 0.8 of
+    the seeds meet all of C1-C3; the dotted line is C2's bound."""
+    n = domain.robots
     if axes is None:
-        _, axes = plt.subplots(1, domain.robots, sharey=True, figsize=(3.5 * domain.robots, 3.4), squeeze=False)
-        axes = axes[0]
-    for i, ax in enumerate(axes, start=1):
-        _series(ax, learning, f"battery_robot_{i}", domain, greedy=f"greedy_battery_robot_{i}")
-        _bound(ax, domain.constraints.c2_battery, f"C2 bound {domain.constraints.c2_battery:g}")
-        ax.set_title(f"Robot {i}")
-        ax.set_xlabel("episode")
-        ax.set_ylim(0, 1.1)
-    axes[0].set_ylabel("battery left (fraction of capacity)")
-    axes[-1].legend(loc="lower right", ncol=2, fontsize=6)
-    axes[0].figure.suptitle("Figure 3: battery conservation (dashed: greedy; triangles: C1 met)", y=1.02)
+        _, axes = plt.subplots(2, n, sharey=True, sharex=True, figsize=(3.5 * n, 5.4), squeeze=False)
+    for i in range(n):
+        for row, (column, what) in enumerate(
+            ((f"battery_robot_{i + 1}", "learning episode"), (f"greedy_battery_robot_{i + 1}", "greedy policy"))
+        ):
+            ax = axes[row][i]
+            _series(ax, learning, column, triangles=row == 1)
+            _bound(ax, domain.constraints.c2_battery, f"C2 bound {domain.constraints.c2_battery:g}")
+            ax.set_title(f"Robot {i + 1}: {what}")
+            ax.set_ylim(0, 1.05)
+        axes[1][i].set_xlabel("episode")
+    axes[0][0].set_ylabel("battery left (fraction)")
+    axes[1][0].set_ylabel("battery left (fraction)")
+    axes[0][-1].legend(loc="lower right", fontsize=6)
+    fig = axes[0][0].figure
+    fig.suptitle("Figure 3: battery conservation (triangles: greedy policies of >= 0.8 of seeds meet C1-C3)", y=1.0)
     return axes
 
 
-def figure_4_risk(learning: pd.DataFrame, domain: Domain, ax=None):
-    """Joint risk (both robots) per episode with C3's bound; curves and triangles as in Figure 3."""
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.4))
-    _series(ax, learning, "joint_risk", domain, greedy="greedy_joint_risk")
-    _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}")
-    ax.set_xlabel("episode")
-    ax.set_ylabel("joint risk")
-    ax.set_ylim(bottom=0)
-    ax.legend(loc="upper right", ncol=2, fontsize=7)
-    ax.set_title("Figure 4: accumulated risk (dashed: greedy; triangles: C1 met)")
-    return ax
-
-
-def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None):
-    """What the learners learn: after every episode, the share of greedy rollouts that finish the
-    mission (C1's bound dotted) and their mean summed reward, per condition, with 95 % bands
-    over seeds."""
+def figure_4_risk(learning: pd.DataFrame, domain: Domain, axes=None):
+    """Joint risk per episode with C3's bound: the learning episode (left) and the greedy policy
+    after it (right); bands and triangles as in Figure 3."""
     if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(8, 3.2))
-    for cond, g in learning.groupby("condition", sort=False):
-        colour = COLOURS.get(cond)
-        for ax, column in zip(axes, ("greedy_finished", "greedy_return")):
-            x, m, h = _mean_band(g, column)
-            ax.plot(x, m, color=colour, label=cond)
-            ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
-    axes[0].axhline(
-        domain.constraints.c1_finished,
-        color="k",
-        linestyle=":",
-        linewidth=1,
-        label=f"C1 bound {domain.constraints.c1_finished:g}",
+        _, axes = plt.subplots(1, 2, sharey=True, figsize=(8, 3.4))
+    for ax, (column, what) in zip(axes, (("joint_risk", "learning episode"), ("greedy_joint_risk", "greedy policy"))):
+        _series(ax, learning, column, triangles=column.startswith("greedy"))
+        _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}")
+        ax.set_xlabel("episode")
+        ax.set_title(what)
+        ax.set_ylim(bottom=0)
+    axes[0].set_ylabel("joint risk")
+    axes[0].legend(loc="upper right", fontsize=7)
+    axes[0].figure.suptitle(
+        "Figure 4: accumulated risk (triangles: greedy policies of >= 0.8 of seeds meet C1-C3)", y=1.02
     )
-    axes[0].set_ylim(0, 1.05)
-    axes[0].set_ylabel("greedy policy: share that finishes")
-    axes[1].set_ylabel("greedy policy: summed reward")
-    for ax in axes:
-        ax.set_xlabel("episode")
-    # above the panels: inside, any corner can hold a curve (the unconstrained one rises into the lower right)
-    fig = axes[0].figure
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", bbox_to_anchor=(0.5, 0.98), ncol=3)
-    fig.suptitle("Learning: the greedy joint policy after each episode", y=1.1)
     return axes
 
 
-def figure_certificates(certificates: pd.DataFrame, domain: Domain, ax=None):
-    """Each learned policy's certificate: Storm's worst-case P(finished) against its worst-case
-    risk on the AMDP, per condition, with C1's and C3's bounds; hollow markers break C2."""
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.6))
-    for cond, g in certificates.groupby("condition", sort=False):
-        colour = COLOURS.get(cond)
+BASELINE_COLOURS = {
+    "random_constrained": "#8c8c8c",
+    "plan": "#e69f00",
+    "hand_rule_constrained": "#2ca02c",
+    "random_unconstrained": "#c5b0d5",
+    "hand_rule_unconstrained": "#9467bd",
+}
+"""Bands of the baselines that do not learn, in ``figure_learning``."""
+
+
+def _baseline_band(ax, learning: pd.DataFrame, column: str) -> None:
+    """Each baseline's mean over its episodes, with a 95 % interval over seeds, as a band."""
+    for cond, colour in BASELINE_COLOURS.items():
+        g = learning[learning.condition == cond]
+        if g.empty or column not in g:
+            continue
+        per_seed = g.groupby("seed")[column].mean().dropna()
+        if per_seed.empty:
+            continue
+        m = per_seed.mean()
+        h = 1.96 * per_seed.std(ddof=1) / np.sqrt(len(per_seed)) if len(per_seed) > 1 else 0.0
+        ax.axhspan(m - h, m + h, color=colour, alpha=0.25, linewidth=0)
+        ax.axhline(m, color=colour, linewidth=0.8, linestyle="--", label=cond.replace("_", " "))
+
+
+def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None, smooth: int = 10):
+    """What the learners learn, against the baselines that do not learn: after every episode, the
+    greedy joint policy's share of rollouts that finish, its mission time (finished rollouts),
+    its average and its worst idleness, per learner condition with 95 % bands over seeds (running
+    mean over ``smooth`` episodes); each baseline is a horizontal band (its mean over all its
+    episodes, 95 % interval over seeds)."""
+    if axes is None:
+        _, axes = plt.subplots(2, 2, figsize=(9, 6.2), sharex=True)
+    axes = np.asarray(axes).ravel()
+    panels = (
+        ("greedy_finished", "c1_ok", "share that finishes"),
+        ("greedy_mission_time", "mission_time", "mission time (s)"),
+        ("greedy_avg_idleness", "avg_idleness", "average idleness (s)"),
+        ("greedy_worst_idleness", "worst_idleness", "worst idleness (s)"),
+    )
+    for ax, (greedy, base, label) in zip(axes, panels):
+        _baseline_band(ax, learning, base)
+        _series(ax, learning, greedy, smooth=smooth)
+        ax.set_ylabel(f"greedy policy: {label}")
+    axes[0].axhline(domain.constraints.c1_finished, color="k", linestyle=":", linewidth=1, label="C1 bound")
+    axes[0].set_ylim(0, 1.05)
+    for ax in axes[2:]:
+        ax.set_xlabel("episode")
+    fig = axes[0].figure
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.965), ncol=4, fontsize=7)
+    fig.suptitle("Learning against policies that do not learn (bands: baselines)", y=1.05)
+    return axes
+
+
+CERT_COLOURS = {"constrained": "#1f77b4", "unconstrained": "#d62728", "shielded": "#2ca02c"}
+
+
+def figure_certificates(certificates: pd.DataFrame, domain: Domain, axes=None):
+    """Learn inside the mask, learn freely, or learn freely and shield afterwards: per learned
+    policy, Storm's worst-case P(finished) against its worst-case risk on the AMDP (left; hollow
+    markers break C2), and the share of the decisions it can reach whose observations its
+    learners met (right)."""
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(9, 3.6), gridspec_kw={"width_ratios": [1.4, 1]})
+    ax = axes[0]
+    conds = [c for c in CERT_COLOURS if c in set(certificates.condition)]
+    for cond in conds:
+        g = certificates[certificates.condition == cond]
+        colour = CERT_COLOURS[cond]
         risk = np.minimum(g["risk"].to_numpy(dtype=float), 1.0)  # a larger worst case is drawn at 1
         ok = g["C2"].to_numpy(dtype=bool)
         p = g["P(finished)"].to_numpy(dtype=float)
+        label = f"{cond}: {int(g.certified.sum())} of {len(g)} certified"
         if ok.any():
-            ax.scatter(
-                risk[ok], p[ok], color=colour, s=22, label=f"{cond}: {int(g.certified.sum())} of {len(g)} certified"
-            )
+            ax.scatter(risk[ok], p[ok], color=colour, s=22, label=label)
+            label = None
         if (~ok).any():
-            ax.scatter(
-                risk[~ok],
-                p[~ok],
-                facecolor="none",
-                edgecolor=colour,
-                s=40,
-                label=f"{cond}: {int((~ok).sum())} break C2"
-                + ("" if ok.any() else f", {int(g.certified.sum())} of {len(g)} certified"),
-            )
+            ax.scatter(risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=label)
     _bound(ax, domain.constraints.c1_finished, f"C1 bound {domain.constraints.c1_finished:g}")
     _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}", vertical=True, linestyle="--")
-    ax.set_xlabel("worst-case joint risk (Storm; values over 1 drawn at 1)")
+    ax.set_xlabel("worst-case joint risk (Storm; over 1 drawn at 1)")
     ax.set_ylabel("worst-case P(finished) (Storm)")
     ax.set_xlim(0, 1.05)
     ax.set_ylim(-0.03, 1.03)
     ax.legend(fontsize=6, loc="center right")
-    ax.set_title("Certificates of the learned greedy policies")
-    return ax
+    ax.set_title("worst case on the AMDP (hollow: breaks C2)")
+    ax = axes[1]
+    if "coverage" in certificates:
+        for k, cond in enumerate(conds):
+            g = certificates[certificates.condition == cond]
+            y = g["coverage"].to_numpy(dtype=float)
+            x = k + np.linspace(-0.15, 0.15, len(y)) if len(y) > 1 else np.array([k])
+            ax.scatter(x, y, color=CERT_COLOURS[cond], s=14)
+            ax.plot([k - 0.25, k + 0.25], [np.nanmean(y)] * 2, color="k", linewidth=1)
+        ax.set_xticks(range(len(conds)), conds)
+        ax.set_ylim(0, 1.03)
+        ax.set_ylabel("coverage: decisions with every observation seen")
+        ax.set_title("what the learners met (bar: mean)")
+    axes[0].figure.suptitle("Certificates: learn inside the mask, learn freely, or shield afterwards", y=1.03)
+    return axes
 
 
 def figure_1_map(domain: Domain, ax=None):

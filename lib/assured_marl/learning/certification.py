@@ -75,10 +75,18 @@ def _greedy_set(q: dict, obs: tuple, allowed: np.ndarray) -> set[int]:
     return set(int(a) for a in allowed[v == v.max()])
 
 
-def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dict:
+def greedy_mask(
+    amdp: AMDP, tables: list[dict], mask: dict | None = None, *, shield: bool = False, coverage: dict | None = None
+) -> dict:
     """The mask of a greedy joint policy: one Q-table per robot (observation -> values per
     action), inside ``mask`` if the learners were constrained. Lists every state the policy can
-    reach in the AMDP, in the ``mask.json`` format."""
+    reach in the AMDP, in the ``mask.json`` format.
+
+    With ``shield``, the tables are an unconstrained learner's and ``mask`` is the post-shield
+    (:func:`~assured_marl.learning.shield.shield_choice`). ``coverage``, if given, gathers the
+    counts of :func:`~assured_marl.learning.shield.coverage_share`."""
+    from assured_marl.learning.shield import shield_choice
+
     d = amdp.domain
     env = PatrolEnv(d, MaskTable(d, mask) if mask is not None else None)
     table = env.mask
@@ -106,7 +114,18 @@ def greedy_mask(amdp: AMDP, tables: list[dict], mask: dict | None = None) -> dic
                 candidates = np.array(env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64)
             if candidates.size == 0:
                 continue
-            chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in observations(d, val, i)))
+            seen_here = observations(d, val, i)
+            if coverage is not None:
+                met = sum(o in tables[i] for o in seen_here)
+                coverage["decisions"] = coverage.get("decisions", 0) + 1
+                coverage["covered"] = coverage.get("covered", 0) + (met == len(seen_here))
+                coverage["observations"] = coverage.get("observations", 0) + len(seen_here)
+                coverage["seen"] = coverage.get("seen", 0) + met
+            if shield:
+                physical = np.array(env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64)
+                chosen = set().union(*(shield_choice(tables[i], o, candidates, physical) for o in seen_here))
+            else:
+                chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in seen_here))
             allowed_labels += [vocab.action_label(env.moves[a - 1].stem, i + 1) for a in sorted(chosen)]
         here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in set(allowed_labels)]
         rows.append({"state": amdp.prism_valuation(s), "allowed": [labels[c] for c in here]})
@@ -152,20 +171,29 @@ def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
 def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None) -> pd.DataFrame:
     """Certificates of learned Q-tables straight from :func:`~assured_marl.learning.experiments.run_experiment`
     (``keep_tables=True``), without files: one row per condition and seed, as in
-    :func:`certify_results`."""
+    :func:`certify_results`, with each policy's coverage, and, for each unconstrained policy when
+    there is a mask, a ``shielded`` row: the same tables behind the mask as a post-shield."""
+    from assured_marl.learning.shield import coverage_share
+
     rows = []
     for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
-        data = greedy_mask(amdp, q, mask if condition == "constrained" else None)
-        mc = monte_carlo(evaluation, condition, seed) if evaluation is not None else {}
-        rows.append(
-            {
-                "condition": condition,
-                "seed": seed,
-                "states": len(data["states"]),
-                **certify_mask(amdp, data, f"{condition}_seed{seed}"),
-                **mc,
-            }
-        )
+        runs = [(condition, False)] + ([("shielded", True)] if condition == "unconstrained" and mask else [])
+        for name, shield in runs:
+            counts: dict = {}
+            data = greedy_mask(
+                amdp, q, mask if condition == "constrained" or shield else None, shield=shield, coverage=counts
+            )
+            mc = monte_carlo(evaluation, name, seed) if evaluation is not None else {}
+            rows.append(
+                {
+                    "condition": name,
+                    "seed": seed,
+                    "states": len(data["states"]),
+                    **coverage_share(counts),
+                    **certify_mask(amdp, data, f"{name}_seed{seed}"),
+                    **mc,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -197,7 +225,7 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
                 **monte_carlo(evaluation, condition, int(seed)),
             }
         )
-    order = {"constrained": 0, "unconstrained": 1}
+    order = {"constrained": 0, "unconstrained": 1, "shielded": 2}
     return (
         pd.DataFrame(rows)
         .sort_values(["condition", "seed"], key=lambda c: c.map(order) if c.name == "condition" else c)

@@ -89,10 +89,13 @@ def draw_move(
     """One traversal of ``m`` in the simulator: ``(duration, energy, exposure, risk, failure)``.
 
     ``exposure_row`` is the Table-1 row of the pass when ``m`` leaves a radioactive room;
-    ``fault`` the move's fault probability, if already known.
+    ``fault`` the move's fault probability, if already known. ``duration`` is the time inside
+    the radioactive room (``exposure``) plus the noisy travel time at the hallway's speed; the
+    fixed delays, queues and inspections are added by the simulator, and no draw depends on
+    them (module docstring, "Time only").
     """
     sim = domain.simulator
-    duration = m.length / sim.speed * _lognormal(rng, sim.travel_sigma)
+    duration = sim.traversal_seconds(m.via, m.length) * _lognormal(rng, sim.travel_sigma)
     energy = m.energy * min(1.0, sim.energy_mean_fraction * _lognormal(rng, sim.energy_sigma))
     exposure = risk = p_damage = 0.0
     if exposure_row is not None:
@@ -136,7 +139,9 @@ class PatrolEnv(ParallelEnv):
         self._max_energy = max(m.energy for m in self.moves)
         self._fault = {m: float(domain.fault_probability(m)) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
-        self._rng = np.random.default_rng()
+        self._rngs = [np.random.default_rng() for _ in range(domain.robots)]
+        sim = domain.simulator
+        self._single_file = set(sim.single_file)
         self._obs_space = spaces.Dict(
             {
                 "observation": spaces.MultiDiscrete(
@@ -160,7 +165,10 @@ class PatrolEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode; every draw comes from ``seed``."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            # one stream per robot: a robot's draws depend on its own moves only, never on timing
+            self._rngs = [
+                np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(self.possible_agents))
+            ]
             for i in range(len(self.possible_agents)):
                 self._act_space.seed(seed + i)
         d = self.domain
@@ -180,6 +188,9 @@ class PatrolEnv(ParallelEnv):
         self.abstract_visits = {r: 0 for r in self._rooms}
         self.own_visits = [{r: 0 for r in self._rooms} for _ in range(n)]  # committed, per robot
         self.last_visit = {r: 0.0 for r in self._rooms}
+        self.visit_times = {r: [0.0] for r in self._rooms}  # the start counts as a visit of every room
+        self.queued = [0.0] * n  # seconds each robot waited for a single-file hallway
+        self._hall_free = {h: 0.0 for h in self._single_file}
         self.decisions = 0
         self.failure: str | None = None
         self.success = False
@@ -273,8 +284,9 @@ class PatrolEnv(ParallelEnv):
 
     def _commit(self, i: int, m: Move) -> None:
         duration, energy, exposure, risk, failure = draw_move(
-            self._rng, self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m]
+            self._rngs[i], self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m]
         )
+        duration += self._queue_and_delay(i, m, exposure, duration - exposure)
         self._ready[i] = False
         self.travelling[i] = True
         self.current[i] = (m, energy, exposure, risk, failure)
@@ -285,6 +297,24 @@ class PatrolEnv(ParallelEnv):
         self.own_visits[i][m.dst] += 1
         self._changed(abstract=True)
         heapq.heappush(self._events, (self.time + duration, i))
+
+    def _queue_and_delay(self, i: int, m: Move, inside: float, travel: float) -> float:
+        """Seconds a move takes beyond its drawn duration: the hallway's fixed delay, and the wait
+        for a single-file hallway another robot is in. Deterministic, so it draws nothing.
+
+        The robot spends ``inside`` seconds in its room first (its exposure, when it leaves a
+        radioactive room), then ``travel`` seconds in the hallway. A robot leaving a radioactive
+        room never waits; it still holds the hallway while it is in it.
+        """
+        sim = self.domain.simulator
+        delay = sim.delay(m.via)
+        if m.via not in self._single_file:
+            return delay
+        enter = self.time + inside
+        wait = 0.0 if m.src in self._rad else max(0.0, self._hall_free[m.via] - enter)
+        self.queued[i] += wait
+        self._hall_free[m.via] = max(self._hall_free[m.via], enter + wait + travel + delay)
+        return wait + delay
 
     def _wait(self, i: int) -> None:
         """An action outside the mask: the robot stays put for ``WAIT_SECONDS`` (no battery)."""
@@ -300,6 +330,11 @@ class PatrolEnv(ParallelEnv):
         self._changed()
         if self.current[i] is None:  # the end of a wait
             self._ready[i] = True
+            return
+        if self.current[i][0] == "inspect":  # the end of an inspection: the visit is made now
+            _, m, energy = self.current[i]
+            self.current[i] = None
+            self._visit(i, m, energy, t)
             return
         m, energy, exposure, risk, failure = self.current[i]
         self.travelling[i] = False
@@ -320,6 +355,18 @@ class PatrolEnv(ParallelEnv):
                 self.failure = "battery"
             return
         self.room[i] = m.dst
+        dwell = self.domain.simulator.inspection_seconds(m.dst)
+        if dwell > 0 and self.visits[m.dst] < self.domain.visits:
+            # the robot inspects before the visit counts; it decides again when it is done
+            self.current[i] = ("inspect", m, energy)
+            heapq.heappush(self._events, (t + dwell, i))
+            return
+        self._visit(i, m, energy, t)
+
+    def _visit(self, i: int, m: Move, energy: float, t: float) -> None:
+        """Robot ``i`` has made a visit of ``m.dst`` at time ``t``: its reward, and the mission's
+        progress."""
+        cfg = self.reward_config
         used = cfg.battery_bonus * energy / self._max_energy
         if self.visits[m.dst] < self.domain.visits:
             most = max(t - self.last_visit[r] for r in self._rooms)
@@ -330,6 +377,7 @@ class PatrolEnv(ParallelEnv):
             self._pending[i] -= used
         self.visits[m.dst] += 1
         self.last_visit[m.dst] = t
+        self.visit_times[m.dst].append(t)
         self._ready[i] = True
         if all(v >= self.domain.visits for v in self.visits.values()) and not any(r in self._rad for r in self.room):
             self.success = True

@@ -19,11 +19,15 @@ import pandas as pd
 
 from assured_marl.atomic import write_json, write_text
 from assured_marl.domain import Domain, load_domain
+from assured_marl.learning.baselines import BASELINES, baseline_uses_mask, make_policies
 from assured_marl.learning.env import PatrolEnv, RewardConfig
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QConfig, QLearner, greedy_rollouts, run_episode
+from assured_marl.learning.shield import ShieldedPolicy
 
 CONDITIONS = ("unconstrained", "constrained")
+"""The learners' conditions; the baselines that do not learn are :data:`~.baselines.BASELINES`."""
+ALL_CONDITIONS = CONDITIONS + BASELINES
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,8 @@ class ExperimentConfig:
     """What to run.
 
     Attributes:
-        conditions: ``unconstrained`` and/or ``constrained`` (inside the stage-2 mask).
+        conditions: ``unconstrained`` and/or ``constrained`` (inside the stage-2 mask), and any
+            of the baselines that do not learn (:data:`~.baselines.BASELINES`).
         seeds: Independent runs per condition.
         root_seed: Root of the ``SeedSequence`` every draw comes from.
         q: Q-learning hyperparameters (episodes included).
@@ -39,6 +44,8 @@ class ExperimentConfig:
         evaluation_episodes: Greedy episodes per condition after learning, spread over the seeds.
         greedy_rollouts: Greedy rollouts of the joint policy after every learning episode (with
             seeds of their own), which give ``greedy_finished`` and ``greedy_return``.
+        shield: Also evaluate each unconstrained learned policy behind the verified mask, as a
+            post-shield (condition ``shielded`` of the evaluation; needs a mask).
     """
 
     conditions: tuple[str, ...] = CONDITIONS
@@ -48,18 +55,26 @@ class ExperimentConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     evaluation_episodes: int = 1000
     greedy_rollouts: int = 10
+    shield: bool = True
 
 
-def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig):
-    """Learning then greedy evaluation for one (condition, seed). Runs in a worker process."""
+def _run_one(
+    domain: Domain, mask: dict | None, condition: str, seed_index: int, cfg: ExperimentConfig, plan: dict | None = None
+):
+    """Learning then greedy evaluation for one (condition, seed). Runs in a worker process.
+
+    A baseline runs the same episodes (same environment seeds) without learning, and is
+    evaluated on the same evaluation seeds; so is the shielded unconstrained policy."""
     # A fresh SeedSequence per task: spawn() counts its children, so sharing one object across
     # tasks in one process would give a different stream than a pool does.
     seq = np.random.SeedSequence(cfg.root_seed, spawn_key=(seed_index,))
+    learn_seq, eval_seq, env_seq, greedy_seq = seq.spawn(4)
+    env_seeds = env_seq.generate_state(cfg.q.episodes + 1, dtype=np.uint32)
+    if condition in BASELINES:
+        return _run_baseline(domain, mask, plan, condition, seed_index, cfg, learn_seq, eval_seq, env_seeds)
     table = MaskTable(domain, mask) if (condition == "constrained" and mask is not None) else None
     env = PatrolEnv(domain, table, cfg.reward)
-    learn_seq, eval_seq, env_seq, greedy_seq = seq.spawn(4)
     learners = [QLearner(env.n_actions, cfg.q, np.random.default_rng(s)) for s in learn_seq.spawn(domain.robots)]
-    env_seeds = env_seq.generate_state(cfg.q.episodes + 1, dtype=np.uint32)
     k = cfg.greedy_rollouts
     greedy_seeds = greedy_seq.generate_state(max(cfg.q.episodes * k, 1), dtype=np.uint32).reshape(-1, max(k, 1))
     greedy_rng = np.random.default_rng(greedy_seq.spawn(1)[0])
@@ -69,22 +84,69 @@ def _run_one(domain: Domain, mask: dict | None, condition: str, seed_index: int,
         if k > 0:
             row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
         rows.append({"condition": condition, "seed": seed_index, "episode": ep, **row})
-    n_eval = cfg.evaluation_episodes // cfg.seeds + (1 if seed_index < cfg.evaluation_episodes % cfg.seeds else 0)
     eval_rng = np.random.default_rng(eval_seq)
     for lr in learners:
         lr.rng = eval_rng
-    evals = []
-    eval_seeds = eval_seq.generate_state(max(n_eval, 1), dtype=np.uint32)
-    for k in range(n_eval):
-        row = run_episode(env, learners, seed=int(eval_seeds[k]), learn=False)
-        evals.append({"condition": condition, "seed": seed_index, "episode": k, **row})
+    evals = _evaluate(env, learners, condition, seed_index, cfg, eval_seq)
+    if condition == "unconstrained" and mask is not None and cfg.shield:
+        shielded_env = PatrolEnv(domain, MaskTable(domain, mask), cfg.reward)
+        shield_rng = np.random.default_rng(eval_seq.spawn(1)[0])
+        shields = [ShieldedPolicy(lr, shielded_env, shield_rng) for lr in learners]
+        evals += _evaluate(shielded_env, shields, "shielded", seed_index, cfg, eval_seq)
+        overridden = sum(s.overridden for s in shields) / max(sum(s.decisions for s in shields), 1)
+        for r in evals[-_n_eval(cfg, seed_index) :] if _n_eval(cfg, seed_index) else []:
+            r["shield_override_share"] = overridden
     return rows, evals, [lr.q for lr in learners]
 
 
+def _n_eval(cfg: ExperimentConfig, seed_index: int) -> int:
+    """Evaluation episodes of seed ``seed_index``: ``evaluation_episodes`` spread over the seeds."""
+    return cfg.evaluation_episodes // cfg.seeds + (1 if seed_index < cfg.evaluation_episodes % cfg.seeds else 0)
+
+
+def _evaluate(env, policies, condition: str, seed_index: int, cfg: ExperimentConfig, eval_seq) -> list[dict]:
+    """The greedy evaluation episodes of one (condition, seed), on the seed's evaluation seeds."""
+    n_eval = _n_eval(cfg, seed_index)
+    eval_seeds = eval_seq.generate_state(max(n_eval, 1), dtype=np.uint32)
+    return [
+        {
+            "condition": condition,
+            "seed": seed_index,
+            "episode": k,
+            **run_episode(env, policies, seed=int(eval_seeds[k]), learn=False),
+        }
+        for k in range(n_eval)
+    ]
+
+
+def _run_baseline(domain, mask, plan, condition, seed_index, cfg, learn_seq, eval_seq, env_seeds):
+    """A baseline that does not learn: the learning episodes' seeds, then the evaluation's."""
+    which = baseline_uses_mask(condition)
+    data = {"mask": mask, "plan": plan, None: None}[which]
+    if which is not None and data is None:
+        raise ValueError(
+            f"conditions: {condition} needs a {'stage-2 mask' if which == 'mask' else 'synthesised plan'} (got None)"
+        )
+    env = PatrolEnv(domain, MaskTable(domain, data) if data is not None else None, cfg.reward)
+    policies = make_policies(condition, env, [np.random.default_rng(s) for s in learn_seq.spawn(domain.robots)])
+    rows = [
+        {
+            "condition": condition,
+            "seed": seed_index,
+            "episode": ep,
+            **run_episode(env, policies, seed=int(env_seeds[ep]), learn=False),
+        }
+        for ep in range(cfg.q.episodes)
+    ]
+    for p in policies:
+        p.rng = np.random.default_rng(eval_seq)
+    return rows, _evaluate(env, policies, condition, seed_index, cfg, eval_seq), None
+
+
 def _check_conditions(conditions) -> tuple[str, ...]:
-    bad = [c for c in conditions if c not in CONDITIONS]
+    bad = [c for c in conditions if c not in ALL_CONDITIONS]
     if bad:
-        raise ValueError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(CONDITIONS)})")
+        raise ValueError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(ALL_CONDITIONS)})")
     return tuple(conditions)
 
 
@@ -93,6 +155,7 @@ def run_experiment(
     cfg: ExperimentConfig,
     mask: dict | str | Path | None = None,
     *,
+    plan: dict | None = None,
     executor: Executor | None = None,
     workers: int | None = None,
     progress: bool = False,
@@ -104,11 +167,13 @@ def run_experiment(
         domain: The domain (or its YAML path).
         cfg: What to run.
         mask: The stage-2 mask (``mask.json`` path or its dict); required for ``constrained``.
+        plan: The synthesised plan as a mask (:func:`~.baselines.plan_mask_json`); required for
+            the ``plan`` baseline.
         executor: A ``concurrent.futures`` executor (a Dask client's executor works too);
             default: a local process pool of ``workers`` processes.
         progress: Show a tqdm bar.
         keep_tables: Also return the learners' Q-tables at the end of learning, as a third
-            value: ``{(condition, seed): [one table per robot]}``.
+            value: ``{(condition, seed): [one table per robot]}`` (learners only).
     """
     d = domain if isinstance(domain, Domain) else load_domain(domain)
     conditions = _check_conditions(cfg.conditions)
@@ -118,7 +183,9 @@ def run_experiment(
         raise ValueError("mask: the constrained condition needs a stage-2 mask (got None)")
     if mask is not None:
         MaskTable(d, mask)  # validate once, in this process, for a clear error
-    tasks = [(d, mask, c, k, cfg) for c in conditions for k in range(cfg.seeds)]
+    if "plan" in conditions and plan is None:
+        raise ValueError("plan: the plan baseline needs the synthesised plan (got None)")
+    tasks = [(d, mask, c, k, cfg, plan) for c in conditions for k in range(cfg.seeds)]
     own = executor is None
     if own:
         n = workers or min(len(tasks), os.cpu_count() or 1)
@@ -139,7 +206,7 @@ def run_experiment(
     learning = pd.DataFrame([r for rows, _, _ in results for r in rows])
     evaluation = pd.DataFrame([r for _, evs, _ in results for r in evs])
     if keep_tables:
-        tables = {(c, k): q for (_, _, c, k, _), (_, _, q) in zip(tasks, results)}
+        tables = {(c, k): q for (_, _, c, k, _, _), (_, _, q) in zip(tasks, results) if q is not None}
         return learning, evaluation, tables
     return learning, evaluation
 

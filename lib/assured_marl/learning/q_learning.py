@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from assured_marl import vocabulary as vocab
+from assured_marl.learning.patrol_measures import patrol_measures
 
 
 @dataclass(frozen=True)
@@ -136,8 +137,11 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
     Ties are broken with ``rng``, so the rollouts leave the learners' own random streams as
     they were. Returns ``greedy_finished`` (share of rollouts that finish the mission),
     ``greedy_finished_c2`` (share that finish with every battery within C2: the paper's
-    "intelligent" policy), ``greedy_return`` (their mean summed learner reward), and the
-    rollouts' mean ``greedy_joint_risk`` and ``greedy_battery_robot_i``.
+    "intelligent" policy), ``greedy_c2_kept`` (share that keep C2), ``greedy_meets_c1_c3``
+    (this seed's rollouts meet all of C1-C3: finished share at least C1's, every rollout within
+    C2, mean risk within C3), ``greedy_return`` (their mean summed learner reward), the rollouts'
+    mean ``greedy_joint_risk`` and ``greedy_battery_robot_i``, and ``greedy_mission_time``
+    (over the rollouts that finished), ``greedy_avg_idleness`` and ``greedy_worst_idleness``.
     """
     own = [lr.rng for lr in learners]
     for lr in learners:
@@ -147,8 +151,17 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
     finally:
         for lr, r in zip(learners, own):
             lr.rng = r
+    c = env.domain.constraints
+    finished = float(np.mean([r["c1_ok"] for r in rows]))
+    kept = float(np.mean([r["c2_ok"] for r in rows]))
+    risk = float(np.mean([r["joint_risk"] for r in rows]))
     return {
-        "greedy_finished": float(np.mean([r["c1_ok"] for r in rows])),
+        "greedy_finished": finished,
+        "greedy_c2_kept": kept,
+        "greedy_meets_c1_c3": bool(
+            vocab.at_least(finished, c.c1_finished) and kept == 1.0 and vocab.at_most(risk, c.c3_risk)
+        ),
+        **{f"greedy_{k}": _nanmean([r[k] for r in rows]) for k in ("mission_time", "avg_idleness", "worst_idleness")},
         "greedy_finished_c2": float(np.mean([r["c1_ok"] and r["c2_ok"] for r in rows])),
         "greedy_return": float(np.mean([r["return"] for r in rows])),
         "greedy_joint_risk": float(np.mean([r["joint_risk"] for r in rows])),
@@ -157,6 +170,12 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
             for i in range(1, len(learners) + 1)
         },
     }
+
+
+def _nanmean(x) -> float:
+    """The mean of the values that are not NaN (NaN if none is)."""
+    x = np.asarray(x, dtype=float)
+    return float(x[~np.isnan(x)].mean()) if (~np.isnan(x)).any() else float("nan")
 
 
 def episode_summary(env, steps: int) -> dict:
@@ -170,7 +189,11 @@ def episode_summary(env, steps: int) -> dict:
     :func:`assured_marl.learning.analysis.claims`), ``robots_out`` (batteries that ran empty),
     ``failure`` (``none``, ``fault``, ``damage``, ``battery``, ``deadlock`` or ``time``),
     ``decisions``, ``steps``, ``sim_time`` (seconds), ``idleness_mean`` and ``idleness_max``
-    (seconds since each room's last visit, at the end).
+    (seconds since each room's last visit, at the end), and the patrolling measures of
+    :func:`~assured_marl.learning.patrol_measures.patrol_measures`: ``mission_time`` (seconds
+    until the mission finished; NaN when it did not), ``avg_idleness`` and ``worst_idleness``
+    (Portugal and Rocha's, sampled at visits), ``queue_seconds`` (waiting for single-file
+    hallways).
     """
     d = env.domain
     c = d.constraints
@@ -192,4 +215,5 @@ def episode_summary(env, steps: int) -> dict:
     idle = [env.time - t for t in env.last_visit.values()]
     row["idleness_mean"] = float(np.mean(idle))
     row["idleness_max"] = float(np.max(idle))
+    row.update(patrol_measures(env))
     return row
