@@ -78,3 +78,19 @@ simulator:             # the lower-level world of stage 3; each line is a differ
   energy_sigma: 0.08         # log-normal noise on that fraction, capped at the worst case
   exposure_sigma: 0.2        # log-normal noise on exposure time around Table 1's time
   time_limit: 3600.0         # seconds
+  # What the abstraction leaves out: each changes the time a move or a visit takes, never its
+  # battery, faults or exposure, so the verified bounds stay sound (learning/env.py, "Time only").
+  # choice, every value below; chosen so that orders the mask allows differ in time.
+  hallway_delay:             # seconds added to every traversal
+    C: 20                    # the control room's security door: badge in, wait for it to close
+    W: 45                    # "travelling west" between control and turbine floors takes a lift
+  hallway_speed:             # m/s, replacing speed in that hallway
+    G: 0.15                  # the storage corridor is cluttered: short and cheap, but slow
+    H: 1.2                   # the service road round the reactor is open and straight: long but fast
+  inspection:                # seconds of inspection on an arrival that serves a visit
+    0: 10                    # entrance: a glance at the gate log
+    1: 40                    # control: read every panel
+    2: 20                    # storage: count the drums
+    3: 30                    # turbine: listen to the bearings
+    5: 30                    # cooling: check the pumps (the reactor's time inside is Table 1's)
+  single_file: [F, E]        # the turbine hall and the store each have a single narrow door

@@ -65,3 +65,7 @@ robots: {count: 2, start: 0, battery: 100.1}
 mission: {visits: 3}
 faults: {navigation_per_metre: 0.0002, damage_per_risk: 0.5}
 constraints: {c1_finished: 0.8, c2_battery: 0.35, c3_risk: 0.2}
+simulator:
+  # choice: every room that is not radioactive takes 20 s to inspect on a visit that counts
+  # (time only: learning/env.py, "Time only")
+  inspection: {0: 20, 1: 20, 2: 20, 4: 20, 5: 20, 6: 20, 8: 20, 9: 20}

@@ -59,3 +59,7 @@ robots: {count: 4, start: 0, battery: 28.6}
 mission: {visits: 3}
 faults: {navigation_per_metre: 0.0002, damage_per_risk: 0.5}
 constraints: {c1_finished: 0.8, c2_battery: 0.35, c3_risk: 0.15}
+simulator:
+  # choice: every room that is not radioactive takes 20 s to inspect on a visit that counts
+  # (time only: learning/env.py, "Time only")
+  inspection: {0: 20, 1: 20, 2: 20, 3: 20, 4: 20, 5: 20, 7: 20, 8: 20, 9: 20, 10: 20, 11: 20}

@@ -93,6 +93,8 @@ def generate_plant(
         "mission": {"visits": 3},
         "faults": {"navigation_per_metre": 0.0002, "damage_per_risk": 0.5},
         "constraints": {"c1_finished": c1, "c2_battery": c2, "c3_risk": c3},
+        # time only (learning/env.py): a room that is not radioactive takes 20 s to inspect
+        "simulator": {"inspection": {k: 20.0 for k in range(rooms) if k not in rad}},
     }
 
 

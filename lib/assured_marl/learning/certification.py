@@ -102,7 +102,8 @@ def greedy_mask(
         if done[s]:
             continue
         val = amdp.valuation(s)
-        key = tuple(val[k] for k in env._order) if table is not None else None
+        # Storm drops ``failed`` where nothing can fail; the mask table keys it as 0
+        key = tuple(val.get(k, 0) for k in env._order) if table is not None else None
         allowed_labels = []
         for i in range(d.robots):
             if table is not None:

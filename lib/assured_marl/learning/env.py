@@ -1,18 +1,53 @@
 """Stage 3's lower-level world: the patrol simulator as a PettingZoo ``ParallelEnv``.
 
+=================== =====================================================================
+Import              ``from assured_marl.learning.env import make_env``
+Actions             Discrete
+Parallel API        yes
+Manual control      no
+Agents              ``agents = ["robot_1", ..., "robot_n"]`` (the domain's ``robots.count``)
+Action shape        ``Discrete(1 + len(domain.moves))``
+Action values       0: wait; ``k``: take ``domain.moves[k - 1]`` (from the robot's room)
+Observation shape   ``{"observation": MultiDiscrete(3 + rooms), "action_mask": MultiBinary(actions)}``
+Observation values  see "Observation" below
+Reward              the paper's, to the robot that arrives (see "Reward")
+Arguments           ``make_env(domain_path, mask=None, reward=RewardConfig())``
+=================== =====================================================================
+
 It is built from the same domain file as the AMDP and is richer in every way the file's
 ``simulator`` section documents:
 
-* travel time is log-normal around ``length / speed``;
+* travel time is log-normal around ``length / speed`` (the hallway's own speed where
+  ``hallway_speed`` gives one);
 * a move drains ``energy x f`` battery, where ``f`` is log-normal around
   ``energy_mean_fraction`` and capped at 1: the AMDP charges the worst case ``energy``;
 * a pass through a radioactive room exposes the robot for a log-normal time around Table 1's
   time for its (entry, exit) pair; damage is a hazard on that exposure,
   ``P(damage) = damage_per_risk x risk x T / time``, so its expectation is the AMDP's, and the
   pass's risk is ``risk x T / time``, whose expectation is Table 1's risk;
+* what the abstraction leaves out, in time: a fixed delay per hallway (``hallway_delay``: a
+  door, a lift), an inspection of ``inspection[room]`` seconds on an arrival that serves a
+  visit (the visit counts, and the robot decides again, when it is done), and hallways that take
+  one robot at a time (``single_file``: a robot waits in its room, first come first served,
+  while another is in it; a robot leaving a radioactive room never waits);
 * decisions are asynchronous: a robot chooses its next move when it reaches a patrol point (a
-  room), while the others are still travelling;
-* each room's idleness (seconds since its last visit) is tracked.
+  room) and has inspected it, while the others are still travelling;
+* each room's idleness (seconds since its last visit) is tracked, with every visit's time
+  (:mod:`.patrol_measures`).
+
+**Time only.** The delays, speeds, inspections and queues change *when* things happen, never
+battery, faults, damage or exposure, so the AMDP, which has no time, and every bound Storm
+verified on it stay sound. Each robot draws from its own random stream (spawned from the
+episode's seed), and a move's draws (travel-time noise, battery fraction, exposure, fault,
+damage) are made when it is committed, from that stream, with distributions that depend on the
+move and the entry hallway only. The new parameters add deterministic seconds (a delay, a
+queue's wait, an inspection) and draw nothing, so a robot's sequence of battery uses,
+exposures, risks and failures is a function of its own sequence of moves. Timing can change
+which robot decides first, and so which sequence of committed moves happens, but every such
+sequence is a run of the AMDP's interleaving semantics, and Storm's worst case is over every
+scheduler inside the mask, every interleaving included. No parameter lengthens a stay inside a
+radioactive room: a radioactive room takes no inspection (the domain loader refuses one, as
+Table 1's time is the stay) and a robot never queues there.
 
 **Actions.** Agent ``robot_i`` has ``Discrete(1 + len(domain.moves))``: 0 is *wait* and ``k``
 is ``domain.moves[k - 1]``. A robot that is travelling may only wait; a deciding robot given an
@@ -25,19 +60,36 @@ after every *committed* move (a travelling robot counts as at its destination). 
 from stage 2 is looked up there and becomes each robot's ``action_mask``; with no mask, every
 physically possible move is allowed, including moves into rooms whose visits are done.
 
-**Observation.** Each agent sees ``[room, entry hallway, needs visits of room 0, ...]``: its own
-room, the hallway it entered a radioactive room by (0 outside one), and one flag per room that
-is 1 while the room still needs visits. The full visit counts are in ``infos``; the flags keep a
-learner's table small (about 230 states instead of 1,100 after 200 episodes).
+**Observation.** Each agent sees ``[room, entry hallway, needs visits of room 0, ..., most
+idle room]``, each a quantity a patrol robot has on board or from its team's shared log:
+
+============================ =================================================================
+field                        where a real patrol robot gets it
+============================ =================================================================
+``room``                     its own localisation (the room it last reached; 0 once its
+                             battery is empty); a robot on its way reports the room it left
+``entry hallway``            its own route log: the hallway (index + 1 in ``domain.hallways``)
+                             it entered the radioactive room it is in by; 0 outside one or
+                             while travelling
+``needs visits of room k``   the team's shared inspection log: 1 while room ``k`` has had
+                             fewer than ``mission.visits`` inspections
+``most idle room``           the same log's visit times: 1 + the id of the room that needs
+                             visits and was visited longest ago (ties: lowest id); 0 if none
+============================ =================================================================
+
+Nothing in it names the answer: not the mask, the plan, the AMDP state, the other robots'
+positions or batteries, nor any time or cost; the ``action_mask`` is the verified mask's row
+(or every physically possible move). The full visit counts, idleness, battery and the
+abstract state are in ``infos``, for measurement only; the flags keep a learner's table small.
 
 **Episodes end** on success (every room has its visits and no robot is in a radioactive room),
 a navigation fault, radiation damage, every robot's battery running empty, a deadlock, or the
 time limit (truncation). A robot whose battery runs empty during a move stops there, short of
 the room, and is out for the rest of the episode (a C2 violation); the others carry on.
 
-**Reward** (the paper's, with its free numbers fixed here), to the robot that arrives. At a room
-that still needs visits: the room's idleness relative to the most idle room's (1 for the most
-neglected room; relative, so that wasting time never raises it) plus
+**Reward** (the paper's, with its free numbers fixed here), to the robot that makes a visit. At
+a room that still needs visits: the room's idleness relative to the most idle room's (1 for the
+most neglected room; relative, so that wasting time never raises it) plus
 ``battery_bonus x (1 - used / worst_case_energy_of_the_dearest_move)``, more for a cheaper move.
 A move that serves no visit earns only the battery part without the bonus,
 ``-battery_bonus x used / worst_case_energy_of_the_dearest_move``, so wandering never pays. A
