@@ -86,6 +86,11 @@ def test_03_assured_learning(tmp_path):
     assert all(r["choice share"] > 0 for r in s["freedom"])
     assert (out / "results.csv").exists() and (out / "results.config.json").exists()
     assert s["certified"]["constrained"] == s["seeds"]  # every constrained learned policy is certified
+    assert s["certified"]["shielded"] == s["seeds"]  # and so is every shielded one
+    final = {r["condition"]: r for r in s["final"]}
+    assert set(final) >= {"constrained", "unconstrained", "shielded", "random_constrained", "plan"}
+    assert final["shielded"]["breaks C2"] == 0.0 and final["random_constrained"]["breaks C2"] == 0.0
+    assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
     for name in ("figure_3_battery", "figure_4_risk", "figure_learning", "figure_certificates"):
         assert (figs / f"{name}.png").exists() and (figs / f"{name}.pdf").exists()
 

@@ -9,7 +9,9 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.learning.analysis import claims, mask_freedom_in_simulator
-from assured_marl.learning.experiments import ExperimentConfig, run_experiment
+from assured_marl.learning.baselines import BASELINES, plan_mask_json
+from assured_marl.learning.comparison import final_policies, improvements
+from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 
 CLAIM_COLUMNS = ("(a/b) breaks C2", "(a/b) mean joint risk", "(d) gain", "(d) gain, 95% low", "(d) gain, 95% high")
@@ -25,12 +27,15 @@ def headline(
     amdp: AMDP | None = None,
     stage2: Stage2 | None = None,
     learning: pd.DataFrame | None = None,
+    evaluation: pd.DataFrame | None = None,
     freedom: pd.DataFrame | None = None,
 ) -> dict:
     """The headline numbers of one calibration on the joint model; what is given is reused.
 
     Pmax(F finished), the plans' P(finished), the mask's worst case, each robot's choice share in
-    the simulator, and claims (a) to (d) for both conditions.
+    the simulator, claims (a) to (d) for both conditions, and, when ``cfg`` runs baselines, the
+    constrained final policies' improvement over each on mission time and average idleness
+    (:func:`~assured_marl.learning.comparison.improvement`).
     """
     amdp = amdp or build_amdp(domain)
     stage2 = stage2 or run_stage2(amdp, domain, compare_with_storm=False)
@@ -41,8 +46,9 @@ def headline(
     if freedom is None:
         freedom = mask_freedom_in_simulator(domain, mask, episodes=freedom_episodes, seed=seed)
     if learning is None:
-        learning = run_experiment(domain, cfg, mask, workers=workers)[0]
-    c = claims(learning, domain).set_index("condition")
+        plan = plan_mask_json(stage2) if "plan" in cfg.conditions else None
+        learning, evaluation = run_experiment(domain, cfg, mask, plan=plan, workers=workers)
+    c = claims(learning[learning.condition.isin(CONDITIONS)], domain).set_index("condition")
     row["plans' P(finished)"] = [round(x.values.finished, 4) for x in stage2.synthesis.components]
     row["mask worst P(finished)"] = stage2.mask.worst.finished
     row["mask worst risk"] = stage2.mask.worst.risk
@@ -51,4 +57,14 @@ def headline(
     for cond in c.index:
         for k in (*CLAIM_COLUMNS[:2], first, *CLAIM_COLUMNS[2:]):
             row[f"{cond}: {k}"] = c.loc[cond, k]
+    if evaluation is not None and len(evaluation):
+        final = final_policies(evaluation, domain).set_index("condition")
+        for cond in [k for k in ("constrained", "shielded", "unconstrained") if k in final.index]:
+            for k in ("breaks C2", "mean risk", "mean risk, 95% high", "finished", "mission_time", "avg_idleness"):
+                row[f"{cond} final: {k}"] = final.loc[cond, k]
+        for r in improvements(evaluation, "constrained", BASELINES).to_dict("records"):
+            name = f"constrained vs {r['baseline']}: {r['measure']}"
+            row[f"{name} improvement"] = r.get("improvement")
+            row[f"{name} 95% low"] = r.get("improvement, 95% low")
+            row[f"{name} 95% high"] = r.get("improvement, 95% high")
     return row
