@@ -111,7 +111,10 @@ def test_cli_learn(tmp_path):
 def test_cli_learn_bad_condition(tmp_path):
     r = run_cli("learn", "data/nuclear_plant.yaml", "--conditions", "safe", "--quiet", "-o", str(tmp_path / "r.csv"))
     assert r.returncode == 1
-    assert r.stderr.strip() == "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained)"
+    assert r.stderr.strip() == (
+        "error: conditions: unknown condition (got 'safe'; use unconstrained, constrained, random_constrained,"
+        " random_unconstrained, plan, hand_rule_constrained, hand_rule_unconstrained)"
+    )
     assert not (tmp_path / "r.csv").exists()
 
 
