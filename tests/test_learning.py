@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from assured_marl.learning.analysis import abstraction_gap, claims
+from assured_marl.learning.baselines import BASELINES
 from assured_marl.learning.env import make_env
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment, save_results
 from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
@@ -82,10 +83,15 @@ def test_claims_and_gap_tables(paper_mask_json, paper_domain, paper_stage2):
 
 def test_cli_learn(tmp_path):
     out = tmp_path / "results.csv"
-    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 2, "-o", out)
+    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 2, "--baselines", "-o", out)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
-    assert len(df) == 2 * 2 * 3
+    assert len(df) == 7 * 2 * 3  # two learner conditions and five baselines, 2 seeds x 3 episodes
+    assert set(df.condition) == {"constrained", "unconstrained", *BASELINES}
+    ev = pd.read_csv(out.with_name("results_evaluation.csv"))
+    assert "shielded" in set(ev.condition)
+    # the baselines inside the mask keep C2, as the mask guarantees
+    assert not df[df.condition.str.endswith("_constrained")].c2_ok.eq(False).any()
     expected = {
         "condition",
         "seed",
@@ -104,6 +110,10 @@ def test_cli_learn(tmp_path):
         "sim_time",
         "idleness_mean",
         "idleness_max",
+        "mission_time",
+        "avg_idleness",
+        "worst_idleness",
+        "queue_seconds",
     }
     assert expected <= set(df.columns)
 
