@@ -79,6 +79,8 @@ def test_cli_learn_then_certify(tmp_path):
     assert files == [
         "constrained_seed0.json",
         "constrained_seed1.json",
+        "shielded_seed0.json",
+        "shielded_seed1.json",
         "unconstrained_seed0.json",
         "unconstrained_seed1.json",
     ]
@@ -90,7 +92,7 @@ def test_cli_learn_then_certify(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     table = pd.read_csv(certificates_path(out))
-    assert len(table) == 4 and table[table.condition == "constrained"].certified.all()
+    assert len(table) == 6 and table[table.condition.isin(["constrained", "shielded"])].certified.all()
     # verify --mask takes the same files unchanged
     r = run_cli(
         "verify", str(DATA / "nuclear_plant.yaml"), "--mask", str(policies_folder(out) / "constrained_seed0.json")
