@@ -126,6 +126,17 @@ class Simulator:
         time_limit: Simulated seconds after which an episode is cut off.
         fault_factor: Navigation faults happen at this multiple of the model's rate (1: the
             model's; another value is a drifted world, for the conformance monitor).
+        hallway_delay: Seconds added to every traversal of a hallway, ``(hallway, seconds)``
+            pairs (file: a mapping): a door to open, a lift to wait for, a checkpoint. Time only.
+        hallway_speed: Speed in m/s in a hallway, replacing ``speed`` there, ``(hallway, m/s)``
+            pairs: a cluttered or slow corridor, short in battery but long in time. Time only.
+        inspection: Seconds a robot spends inspecting a room on an arrival that serves one of
+            its visits, ``(room, seconds)`` pairs. Refused for a radioactive room, whose time
+            inside is Table 1's exposure time (a longer stay would be more exposure).
+        single_file: Hallways that take one robot at a time (a narrow corridor, a single door):
+            a robot about to enter one while another is in it waits in its room until the
+            hallway is free, first come first served. A robot leaving a radioactive room never
+            waits (it has right of way, so waiting never adds exposure). Time only.
     """
 
     speed: float = 0.5
@@ -135,6 +146,23 @@ class Simulator:
     exposure_sigma: float = 0.2
     time_limit: float = 3600.0
     fault_factor: float = 1.0
+    hallway_delay: tuple[tuple[str, float], ...] = ()
+    hallway_speed: tuple[tuple[str, float], ...] = ()
+    inspection: tuple[tuple[int, float], ...] = ()
+    single_file: tuple[str, ...] = ()
+
+    def traversal_seconds(self, via: str, length: float) -> float:
+        """Nominal time of one traversal of hallway ``via`` of ``length`` metres (before noise
+        and delay): ``length / speed``, at the hallway's own speed where it has one."""
+        return length / dict(self.hallway_speed).get(via, self.speed)
+
+    def delay(self, via: str) -> float:
+        """Fixed seconds added to a traversal of ``via`` (0 without a ``hallway_delay``)."""
+        return dict(self.hallway_delay).get(via, 0.0)
+
+    def inspection_seconds(self, room: int) -> float:
+        """Seconds of inspection on an arrival at ``room`` that serves a visit."""
+        return dict(self.inspection).get(room, 0.0)
 
 
 @dataclass(frozen=True)

@@ -194,6 +194,61 @@ def _check_keys(src: str, raw: dict) -> None:
                     known(e, "exposure", f"rooms[{i}].exposure[{j}]")
 
 
+_SIM_MAPPINGS = ("hallway_delay", "hallway_speed", "inspection", "single_file")
+"""The ``simulator`` fields that name hallways or rooms (the others are numbers)."""
+
+
+def _simulator(src: str, sim_raw: dict, routes: list[Route], rooms: list[Room]) -> Simulator:
+    """The ``simulator`` section: numbers, and the per-hallway and per-room time parameters."""
+    kwargs: dict[str, Any] = {}
+    for key in Simulator.__dataclass_fields__:
+        if key in sim_raw and key not in _SIM_MAPPINGS:
+            kwargs[key] = _number(src, f"simulator.{key}", sim_raw[key], nonneg=True)
+    for key in ("speed", "time_limit"):
+        if key in kwargs and kwargs[key] <= 0:
+            _fail(src, f"simulator.{key}", "must be > 0", kwargs[key])
+    halls = {rt.via for rt in routes}
+    room_ids = {r.id for r in rooms}
+    rad = {r.id for r in rooms if r.radioactive}
+    for key in ("hallway_delay", "hallway_speed", "inspection"):
+        given = sim_raw.get(key)
+        if given is None:
+            continue
+        if not isinstance(given, dict):
+            _fail(src, f"simulator.{key}", "expected a mapping", given)
+        pairs = []
+        for name, value in given.items():
+            fld = f"simulator.{key}.{name}"
+            if key == "inspection":
+                if isinstance(name, bool) or not isinstance(name, int) or name not in room_ids:
+                    _fail(src, fld, "unknown room", name)
+                if name in rad:
+                    _fail(
+                        src,
+                        fld,
+                        "a radioactive room's time inside is its exposure time, so it has no inspection",
+                        value,
+                    )
+            elif str(name) not in halls:
+                _fail(src, fld, "unknown hallway", name)
+            pairs.append(
+                (
+                    name if key == "inspection" else str(name),
+                    _number(src, fld, value, nonneg=True, positive=key == "hallway_speed"),
+                )
+            )
+        kwargs[key] = tuple(sorted(pairs))
+    single = sim_raw.get("single_file")
+    if single is not None:
+        if not isinstance(single, list):
+            _fail(src, "simulator.single_file", "expected a list of hallways", single)
+        for j, h in enumerate(single):
+            if str(h) not in halls:
+                _fail(src, f"simulator.single_file[{j}]", "unknown hallway", h)
+        kwargs["single_file"] = tuple(sorted({str(h) for h in single}))
+    return Simulator(**kwargs)
+
+
 def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
     """Validate a domain given as plain data (what ``yaml.safe_load`` returns)."""
     if not isinstance(raw, dict):
@@ -303,15 +358,7 @@ def parse_domain(raw: Any, src: str = "<domain>") -> Domain:
         _probability(src, "constraints.c3_risk", _get(src, c, "c3_risk", "constraints")),
     )
 
-    sim_raw = raw.get("simulator", {}) or {}
-    sim_kwargs = {}
-    for key in Simulator.__dataclass_fields__:
-        if key in sim_raw:
-            sim_kwargs[key] = _number(src, f"simulator.{key}", sim_raw[key], nonneg=True)
-    for key in ("speed", "time_limit"):
-        if key in sim_kwargs and sim_kwargs[key] <= 0:
-            _fail(src, f"simulator.{key}", "must be > 0", sim_kwargs[key])
-    simulator = Simulator(**sim_kwargs)
+    simulator = _simulator(src, raw.get("simulator", {}) or {}, routes, rooms)
 
     domain = Domain(
         name=name,

@@ -42,7 +42,9 @@ class ExperimentConfig:
     """What to run."""
 
     conditions: tuple[str, ...] = option(
-        CONDITIONS, help="``unconstrained`` and/or ``constrained`` (inside the stage-2 mask)."
+        CONDITIONS,
+        help="``unconstrained`` and/or ``constrained`` (inside the stage-2 mask), and any of the baselines that do "
+        "not learn (:data:`~assured_marl.learning.baselines.BASELINES`).",
     )
     seeds: int = option(20, help="Independent runs per condition.")
     root_seed: int = option(2021, help="Root of the ``SeedSequence`` every draw comes from.")
@@ -53,6 +55,11 @@ class ExperimentConfig:
         10,
         help="Greedy rollouts of the joint policy after every learning episode (with seeds of their own), "
         "which give ``greedy_finished`` and ``greedy_return``.",
+    )
+    shield: bool = option(
+        True,
+        help="Also evaluate each unconstrained learned policy behind the verified mask, as a post-shield "
+        "(condition ``shielded`` of the evaluation; needs a mask).",
     )
     calibration: dict | None = option(
         None,

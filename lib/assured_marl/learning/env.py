@@ -1,18 +1,53 @@
 """Stage 3's lower-level world: the patrol simulator as a PettingZoo ``ParallelEnv``.
 
+=================== =====================================================================
+Import              ``from assured_marl.learning.env import make_env``
+Actions             Discrete
+Parallel API        yes
+Manual control      no
+Agents              ``agents = ["robot_1", ..., "robot_n"]`` (the domain's ``robots.count``)
+Action shape        ``Discrete(1 + len(domain.moves))``
+Action values       0: wait; ``k``: take ``domain.moves[k - 1]`` (from the robot's room)
+Observation shape   ``{"observation": MultiDiscrete(3 + rooms), "action_mask": MultiBinary(actions)}``
+Observation values  see "Observation" below
+Reward              the paper's, to the robot that arrives (see "Reward")
+Arguments           ``make_env(domain_path, mask=None, reward=RewardConfig())``
+=================== =====================================================================
+
 It is built from the same domain file as the AMDP and is richer in every way the file's
 ``simulator`` section documents:
 
-* travel time is log-normal around ``length / speed``;
+* travel time is log-normal around ``length / speed`` (the hallway's own speed where
+  ``hallway_speed`` gives one);
 * a move drains ``energy x f`` battery, where ``f`` is log-normal around
   ``energy_mean_fraction`` and capped at 1: the AMDP charges the worst case ``energy``;
 * a pass through a radioactive room exposes the robot for a log-normal time around Table 1's
   time for its (entry, exit) pair; damage is a hazard on that exposure,
   ``P(damage) = damage_per_risk x risk x T / time``, so its expectation is the AMDP's, and the
   pass's risk is ``risk x T / time``, whose expectation is Table 1's risk;
+* what the abstraction leaves out, in time: a fixed delay per hallway (``hallway_delay``: a
+  door, a lift), an inspection of ``inspection[room]`` seconds on an arrival that serves a
+  visit (the visit counts, and the robot decides again, when it is done), and hallways that take
+  one robot at a time (``single_file``: a robot waits in its room, first come first served,
+  while another is in it; a robot leaving a radioactive room never waits);
 * decisions are asynchronous: a robot chooses its next move when it reaches a patrol point (a
-  room), while the others are still travelling;
-* each room's idleness (seconds since its last visit) is tracked.
+  room) and has inspected it, while the others are still travelling;
+* each room's idleness (seconds since its last visit) is tracked, with every visit's time
+  (:mod:`.patrol_measures`).
+
+**Time only.** The delays, speeds, inspections and queues change *when* things happen, never
+battery, faults, damage or exposure, so the AMDP, which has no time, and every bound Storm
+verified on it stay sound. Each robot draws from its own random stream (spawned from the
+episode's seed), and a move's draws (travel-time noise, battery fraction, exposure, fault,
+damage) are made when it is committed, from that stream, with distributions that depend on the
+move and the entry hallway only. The new parameters add deterministic seconds (a delay, a
+queue's wait, an inspection) and draw nothing, so a robot's sequence of battery uses,
+exposures, risks and failures is a function of its own sequence of moves. Timing can change
+which robot decides first, and so which sequence of committed moves happens, but every such
+sequence is a run of the AMDP's interleaving semantics, and Storm's worst case is over every
+scheduler inside the mask, every interleaving included. No parameter lengthens a stay inside a
+radioactive room: a radioactive room takes no inspection (the domain loader refuses one, as
+Table 1's time is the stay) and a robot never queues there.
 
 **Actions.** Agent ``robot_i`` has ``Discrete(1 + len(domain.moves))``: 0 is *wait* and ``k``
 is ``domain.moves[k - 1]``. A robot that is travelling may only wait; a deciding robot given an
@@ -25,19 +60,36 @@ after every *committed* move (a travelling robot counts as at its destination). 
 from stage 2 is looked up there and becomes each robot's ``action_mask``; with no mask, every
 physically possible move is allowed, including moves into rooms whose visits are done.
 
-**Observation.** Each agent sees ``[room, entry hallway, needs visits of room 0, ...]``: its own
-room, the hallway it entered a radioactive room by (0 outside one), and one flag per room that
-is 1 while the room still needs visits. The full visit counts are in ``infos``; the flags keep a
-learner's table small (about 230 states instead of 1,100 after 200 episodes).
+**Observation.** Each agent sees ``[room, entry hallway, needs visits of room 0, ..., most
+idle room]``, each a quantity a patrol robot has on board or from its team's shared log:
+
+============================ =================================================================
+field                        where a real patrol robot gets it
+============================ =================================================================
+``room``                     its own localisation (the room it last reached; 0 once its
+                             battery is empty); a robot on its way reports the room it left
+``entry hallway``            its own route log: the hallway (index + 1 in ``domain.hallways``)
+                             it entered the radioactive room it is in by; 0 outside one or
+                             while travelling
+``needs visits of room k``   the team's shared inspection log: 1 while room ``k`` has had
+                             fewer than ``mission.visits`` inspections
+``most idle room``           the same log's visit times: 1 + the id of the room that needs
+                             visits and was visited longest ago (ties: lowest id); 0 if none
+============================ =================================================================
+
+Nothing in it names the answer: not the mask, the plan, the AMDP state, the other robots'
+positions or batteries, nor any time or cost; the ``action_mask`` is the verified mask's row
+(or every physically possible move). The full visit counts, idleness, battery and the
+abstract state are in ``infos``, for measurement only; the flags keep a learner's table small.
 
 **Episodes end** on success (every room has its visits and no robot is in a radioactive room),
 a navigation fault, radiation damage, every robot's battery running empty, a deadlock, or the
 time limit (truncation). A robot whose battery runs empty during a move stops there, short of
 the room, and is out for the rest of the episode (a C2 violation); the others carry on.
 
-**Reward** (the paper's, with its free numbers fixed here), to the robot that arrives. At a room
-that still needs visits: the room's idleness relative to the most idle room's (1 for the most
-neglected room; relative, so that wasting time never raises it) plus
+**Reward** (the paper's, with its free numbers fixed here), to the robot that makes a visit. At
+a room that still needs visits: the room's idleness relative to the most idle room's (1 for the
+most neglected room; relative, so that wasting time never raises it) plus
 ``battery_bonus x (1 - used / worst_case_energy_of_the_dearest_move)``, more for a cheaper move.
 A move that serves no visit earns only the battery part without the bonus,
 ``-battery_bonus x used / worst_case_energy_of_the_dearest_move``, so wandering never pays. A
@@ -90,10 +142,13 @@ def draw_move(
     """One traversal of ``m`` in the simulator: ``(duration, energy, exposure, risk, failure)``.
 
     ``exposure_row`` is the Table-1 row of the pass when ``m`` leaves a radioactive room;
-    ``fault`` the move's fault probability, if already known.
+    ``fault`` the move's fault probability, if already known. ``duration`` is the time inside
+    the radioactive room (``exposure``) plus the noisy travel time at the hallway's speed; the
+    fixed delays, queues and inspections are added by the simulator, and no draw depends on
+    them (module docstring, "Time only").
     """
     sim = domain.simulator
-    duration = m.length / sim.speed * _lognormal(rng, sim.travel_sigma)
+    duration = sim.traversal_seconds(m.via, m.length) * _lognormal(rng, sim.travel_sigma)
     energy = m.energy * min(1.0, sim.energy_mean_fraction * _lognormal(rng, sim.energy_sigma))
     exposure = risk = p_damage = 0.0
     if exposure_row is not None:
@@ -138,7 +193,9 @@ class PatrolEnv(ParallelEnv):
         drift = domain.simulator.fault_factor
         self._fault = {m: min(1.0, drift * float(domain.fault_probability(m))) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
-        self._rng = np.random.default_rng()
+        self._rngs = [np.random.default_rng() for _ in range(domain.robots)]
+        sim = domain.simulator
+        self._single_file = set(sim.single_file)
         self._obs_space = spaces.Dict(
             {
                 "observation": spaces.MultiDiscrete(
@@ -162,7 +219,10 @@ class PatrolEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode; every draw comes from ``seed``."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            # one stream per robot: a robot's draws depend on its own moves only, never on timing
+            self._rngs = [
+                np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(self.possible_agents))
+            ]
             for i in range(len(self.possible_agents)):
                 self._act_space.seed(seed + i)
         d = self.domain
@@ -182,6 +242,9 @@ class PatrolEnv(ParallelEnv):
         self.abstract_visits = {r: 0 for r in self._rooms}
         self.own_visits = [{r: 0 for r in self._rooms} for _ in range(n)]  # committed, per robot
         self.last_visit = {r: 0.0 for r in self._rooms}
+        self.visit_times = {r: [0.0] for r in self._rooms}  # the start counts as a visit of every room
+        self.queued = [0.0] * n  # seconds each robot waited for a single-file hallway
+        self._hall_free = {h: 0.0 for h in self._single_file}
         self.decisions = 0
         self.failure: str | None = None
         self.success = False
@@ -275,8 +338,9 @@ class PatrolEnv(ParallelEnv):
 
     def _commit(self, i: int, m: Move) -> None:
         duration, energy, exposure, risk, failure = draw_move(
-            self._rng, self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m]
+            self._rngs[i], self.domain, m, self._exposure.get((m.src, self.entry[i], m.via)), self._fault[m]
         )
+        duration += self._queue_and_delay(i, m, exposure, duration - exposure)
         self._ready[i] = False
         self.travelling[i] = True
         self.current[i] = (m, energy, exposure, risk, failure)
@@ -287,6 +351,24 @@ class PatrolEnv(ParallelEnv):
         self.own_visits[i][m.dst] += 1
         self._changed(abstract=True)
         heapq.heappush(self._events, (self.time + duration, i))
+
+    def _queue_and_delay(self, i: int, m: Move, inside: float, travel: float) -> float:
+        """Seconds a move takes beyond its drawn duration: the hallway's fixed delay, and the wait
+        for a single-file hallway another robot is in. Deterministic, so it draws nothing.
+
+        The robot spends ``inside`` seconds in its room first (its exposure, when it leaves a
+        radioactive room), then ``travel`` seconds in the hallway. A robot leaving a radioactive
+        room never waits; it still holds the hallway while it is in it.
+        """
+        sim = self.domain.simulator
+        delay = sim.delay(m.via)
+        if m.via not in self._single_file:
+            return delay
+        enter = self.time + inside
+        wait = 0.0 if m.src in self._rad else max(0.0, self._hall_free[m.via] - enter)
+        self.queued[i] += wait
+        self._hall_free[m.via] = max(self._hall_free[m.via], enter + wait + travel + delay)
+        return wait + delay
 
     def _wait(self, i: int) -> None:
         """An action outside the mask: the robot stays put for ``WAIT_SECONDS`` (no battery)."""
@@ -302,6 +384,11 @@ class PatrolEnv(ParallelEnv):
         self._changed()
         if self.current[i] is None:  # the end of a wait
             self._ready[i] = True
+            return
+        if self.current[i][0] == "inspect":  # the end of an inspection: the visit is made now
+            _, m, energy = self.current[i]
+            self.current[i] = None
+            self._visit(i, m, energy, t)
             return
         m, energy, exposure, risk, failure = self.current[i]
         self.travelling[i] = False
@@ -322,6 +409,18 @@ class PatrolEnv(ParallelEnv):
                 self.failure = "battery"
             return
         self.room[i] = m.dst
+        dwell = self.domain.simulator.inspection_seconds(m.dst)
+        if dwell > 0 and self.visits[m.dst] < self.domain.visits:
+            # the robot inspects before the visit counts; it decides again when it is done
+            self.current[i] = ("inspect", m, energy)
+            heapq.heappush(self._events, (t + dwell, i))
+            return
+        self._visit(i, m, energy, t)
+
+    def _visit(self, i: int, m: Move, energy: float, t: float) -> None:
+        """Robot ``i`` has made a visit of ``m.dst`` at time ``t``: its reward, and the mission's
+        progress."""
+        cfg = self.reward_config
         used = cfg.battery_bonus * energy / self._max_energy
         if self.visits[m.dst] < self.domain.visits:
             most = max(t - self.last_visit[r] for r in self._rooms)
@@ -332,6 +431,7 @@ class PatrolEnv(ParallelEnv):
             self._pending[i] -= used
         self.visits[m.dst] += 1
         self.last_visit[m.dst] = t
+        self.visit_times[m.dst].append(t)
         self._ready[i] = True
         if all(v >= self.domain.visits for v in self.visits.values()) and not any(r in self._rad for r in self.room):
             self.success = True
