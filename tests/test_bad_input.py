@@ -900,3 +900,52 @@ def test_more_workers_than_cpus_are_capped_with_a_warning(tmp_path):
     _, err = p.communicate(timeout=60)
     assert most <= (os.cpu_count() or 1)
     assert f"--workers: 64 is more than the {os.cpu_count()} CPUs" in err
+
+
+# ------------------------------------------------------------------------- policies and calibrations checked whole
+
+
+def _edited_policy(good_result, tmp_path, edit):
+    data = json.loads((good_result / "policy.json").read_text())
+    rows = data["states"] if "states" in data else data["components"][0]["states"]
+    edit(data, rows)
+    out = tmp_path / "edited_policy.json"
+    out.write_text(json.dumps(data))
+    return out
+
+
+def test_verify_refuses_a_policy_that_lists_a_state_twice(good_result, tmp_path):
+    """Two rows for one state would add their probabilities: Storm then reported P(finished) 1.3."""
+    path = _edited_policy(good_result, tmp_path, lambda data, rows: rows.append(json.loads(json.dumps(rows[-1]))))
+    _one_line_error(_cli("verify", HALLWAYS, path), str(path), "listed twice")
+
+
+def test_verify_refuses_a_policy_that_leaves_out_a_state_it_reaches(good_result, tmp_path):
+    """Keeping only the initial state's row left the rest to Storm's first choice, and passed."""
+    path = _edited_policy(good_result, tmp_path, lambda data, rows: rows.__delitem__(slice(1, None)))
+    _one_line_error(_cli("verify", HALLWAYS, path), str(path), "reaches is not listed")
+
+
+def test_verify_refuses_a_policy_with_both_states_and_components(good_result, tmp_path):
+    def edit(data, rows):
+        data["components"] = [{"weight": 1.0, "states": rows}]
+        data["states"] = rows
+
+    path = _edited_policy(good_result, tmp_path, edit)
+    _one_line_error(_cli("verify", HALLWAYS, path), str(path), "not both")
+
+
+@pytest.mark.parametrize("part", ["moves", "passes"])
+def test_verify_robust_refuses_a_calibration_that_lists_an_entry_twice(tmp_path, part):
+    """The last of two entries had silently won: a harmless copy after a wide interval passed."""
+    example = DATA / "examples" / "interval_reactor.yaml"
+    cal = json.loads((DATA / "examples" / "interval_reactor.cal.json").read_text())
+    cal[part].append(json.loads(json.dumps(cal[part][0])))
+    path = tmp_path / "twice.cal.json"
+    path.write_text(json.dumps(cal))
+    r = _cli("synthesise", example, "-o", tmp_path / "s")
+    assert r.returncode == 0, r.stderr
+    r = _cli("verify", example, "--mask", tmp_path / "s" / "mask.json", "--robust", path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and str(path) in errors[0] and "listed twice" in errors[0], r.stderr

@@ -328,6 +328,8 @@ def read_calibration(path: str | Path, domain: Domain) -> Calibration:
     for j, mv in enumerate(moves):
         if not isinstance(mv, dict) or not isinstance(mv.get("move"), str):
             raise CalibrationError(f"{src}: moves[{j}].move: expected a move name (got {_shown(mv)})")
+        if mv["move"] in fault:  # the last of two entries would silently win
+            raise CalibrationError(f"{src}: moves[{j}].move: move listed twice (got {_shown(mv['move'])})")
         fault[mv["move"]] = _interval(src, f"moves[{j}].fault_interval", mv.get("fault_interval"))
     want = {m.stem for m in domain.moves}
     if set(fault) != want:
@@ -338,6 +340,8 @@ def read_calibration(path: str | Path, domain: Domain) -> Calibration:
         key = tuple(row.get(k) for k in ("room", "entry", "exit")) if isinstance(row, dict) else None
         if key is None or key not in {(e.room, e.entry, e.exit) for e in domain.exposures}:
             raise CalibrationError(f"{src}: passes[{j}]: not a Table-1 row of {domain.name!r} (got {_shown(key)})")
+        if key in damage:
+            raise CalibrationError(f"{src}: passes[{j}]: Table-1 row listed twice (got {_shown(key)})")
         damage[key] = _interval(src, f"passes[{j}].damage_interval", row.get("damage_interval"))
         up = row.get("risk_upper")
         if up is not None and (not isinstance(up, (int, float)) or isinstance(up, bool) or not 0 <= up < math.inf):

@@ -75,6 +75,8 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
             raise PolicyError(
                 f"{f}.state: no such state in the model (got {row.get('state') if isinstance(row, dict) else row!r})"
             )
+        if seen[s]:  # two rows for one state would add their probabilities (a "policy" beyond 1)
+            raise PolicyError(f"{f}.state: state listed twice (got {row.get('state')!r})")
         acts = row.get("actions")
         if not isinstance(acts, dict) or not acts:
             raise PolicyError(f"{f}.actions: expected a non-empty mapping (got {acts!r})")
@@ -90,9 +92,19 @@ def _component_from_json(amdp: AMDP, rows, where: str) -> np.ndarray:
         if abs(total - 1.0) > SUM_SLACK:
             raise PolicyError(f"{f}.actions: probabilities must sum to 1 (got {total!r})")
         seen[s] = True
-    # states the file does not list (unreachable under it, or done) take their first choice
+    # States the file does not list must be unreachable under it, or done: they take their first
+    # choice only to make the vector whole. A reachable one left out would be decided by Storm's
+    # choice order, not by the file, so it is refused rather than verified.
     for s in np.flatnonzero(~seen):
         probs[amdp.row_groups[s]] = 1.0
+    _, reached, _ = restrict(amdp, probs > vocab.NEGLIGIBLE)
+    done = amdp.state_mask(vocab.DONE)
+    missing = [int(s) for s in reached if not seen[s] and not done[s]]
+    if missing:
+        raise PolicyError(
+            f"{where}: a state the policy reaches is not listed (got {amdp.prism_valuation(missing[0])}; "
+            f"{len(missing)} such states): a policy file must give the actions of every state it reaches"
+        )
     return probs
 
 
@@ -104,6 +116,8 @@ def policy_from_json(amdp: AMDP, data, source: str = "<policy>") -> list[tuple[f
         raise PolicyError(
             f"{source}: domain: policy is for another domain (got {data.get('domain')!r}, model is {amdp.domain.name!r})"
         )
+    if "components" in data and "states" in data:
+        raise PolicyError(f"{source}: give either states (one policy) or components (a mix), not both")
     if "components" in data:
         comps = data["components"]
         if not isinstance(comps, list) or not comps:
