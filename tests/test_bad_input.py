@@ -793,7 +793,7 @@ def test_learn_and_certify_run_on_every_shipped_example(tmp_path, example):
     r = _cli("certify", domain, tmp_path / "r.csv")
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     rows = (tmp_path / "r.certificates.csv").read_text().splitlines()
-    assert len(rows) == 3 and {x.split(",")[0] for x in rows[1:]} == {"constrained", "unconstrained"}
+    assert len(rows) == 4 and {x.split(",")[0] for x in rows[1:]} == {"constrained", "unconstrained", "shielded"}
 
 
 def test_abstract_never_overwrites_the_domain_file(tmp_path):

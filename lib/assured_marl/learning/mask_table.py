@@ -106,12 +106,17 @@ class MaskTable:
 
     @classmethod
     def load(cls, domain: Domain, mask) -> "MaskTable | None":
-        """A table from a path, a loaded dict or a table (None stays None)."""
+        """A table from a path, a loaded dict or a table (None stays None).
+
+        A file is read by the one reader and checked whole against the domain. A dict is the
+        caller's own and is only checked to be a mask: the simulator runs whatever it is given
+        (a test's deadlock, a plan's turns), and what may claim C1 to C3 is decided where a mask
+        is verified (``verify``, and ``learn``'s check of ``--mask``), not here."""
         if mask is None or isinstance(mask, MaskTable):
             return mask
         if isinstance(mask, (str, Path)):
             return cls(domain, read_mask(mask, domain), str(mask))
-        return cls(domain, check_mask_data(mask, domain=domain))
+        return cls(domain, check_mask_data(mask))
 
     def __len__(self) -> int:
         return len(self.table)
