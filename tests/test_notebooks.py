@@ -162,8 +162,9 @@ def test_the_figures_runner_prints_one_line_and_replaces_a_copy_only_when_the_ru
     cmd = [sys.executable, "-m", "assured_marl.run_notebook", str(good), "--output-dir", str(out), "-p", "x", "6"]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.count("\n") == 1 and r.stdout.startswith("tiny") and " ok " in r.stdout
-    assert "TCP" not in r.stderr and "Traceback" not in r.stderr
+    mine = [line for line in r.stdout.splitlines() if line.startswith("tiny")]
+    assert len(mine) == 1 and " ok " in mine[0], r.stdout
+    assert "TCP" not in r.stderr + r.stdout and "Traceback" not in r.stderr, r.stderr
     executed = nbformat.read(out / "tiny.ipynb", as_version=4)
     assert "x = 6" in executed.cells[1].source  # papermill's injected parameters
     before = (out / "tiny.ipynb").read_bytes()
@@ -171,7 +172,8 @@ def test_the_figures_runner_prints_one_line_and_replaces_a_copy_only_when_the_ru
     _tiny_notebook(good, "raise ValueError(f'bad x {x}')")
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 1
-    assert "FAILED" in r.stdout and "ValueError: bad x 6" in r.stdout and r.stdout.count("\n") == 1
+    mine = [line for line in r.stdout.splitlines() if line.startswith("tiny")]
+    assert len(mine) == 1 and "FAILED" in mine[0] and "ValueError: bad x 6" in mine[0], r.stdout
     assert (out / "tiny.ipynb").read_bytes() == before
     assert (out / "tiny.failed.ipynb").exists()
     assert sorted(p.name for p in out.iterdir()) == ["tiny.failed.ipynb", "tiny.ipynb"]

@@ -62,6 +62,7 @@ def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
             cwd=str(notebook.parent),
             kernel_name="python3",
             progress_bar=False,
+            start_timeout=300,  # a loaded 2-core machine can take minutes to start a kernel
             kernel_manager_class=_ipc_kernel_manager(),
         )
     except BaseException:
