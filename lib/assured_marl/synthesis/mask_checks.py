@@ -144,7 +144,10 @@ def _robot_variables(domain: Domain, rooms) -> tuple[frozenset[str], frozenset[s
     counters of its own rooms; ``failed`` and its entry hallway where its sub-model has them
     (the model's own check, in :func:`~assured_marl.synthesis.masks.mask_from_json`, decides)."""
     required = frozenset({vocab.robot_var(1), *(vocab.visits_var(k) for k in rooms)})
-    return required, required | {vocab.FAILED, vocab.entry_var(1)}
+    # a robot that may pass through other rooms (maps over 6 rooms) counts its own entries of its
+    # corridor's rooms too, so any room's counter may appear; the sub-model itself decides which
+    corridor = {vocab.visits_var(k) for k in domain.room_ids}
+    return required, required | corridor | {vocab.FAILED, vocab.entry_var(1)}
 
 
 def _check_rows(rows: Any, labels: frozenset[str], variables, source: str, where: str) -> int:
