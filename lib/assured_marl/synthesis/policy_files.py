@@ -21,7 +21,7 @@ import numpy as np
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
 from assured_marl.synthesis.files import Stage2FileError, read_policy_file
-from assured_marl.synthesis.verification import Values, restrict, verify_plan, verify_randomised
+from assured_marl.synthesis.verification import Values, mix_values, restrict, verify_plan, verify_randomised
 
 SUM_SLACK = 1e-6
 """How far a file's probabilities (or weights) may sum from 1: files round what they write."""
@@ -153,14 +153,7 @@ def verify_components(amdp: AMDP, components: list[tuple[float, np.ndarray]]) ->
         each.append(verify_plan(amdp, np.flatnonzero(probs > 0.5)) if det else verify_randomised(amdp, probs))
     w = np.array([c[0] for c in components])
     n = amdp.domain.robots
-    mix = Values(
-        finished=float(w @ [v.finished for v in each]),
-        risk=float(w @ [v.risk for v in each]),
-        energy=float(w @ [v.energy for v in each]),
-        energy_per_robot=[float(w @ [v.energy_per_robot[i] for v in each]) for i in range(n)],
-        energy_per_run=[max(v.energy_per_run[i] for v, wk in zip(each, w) if wk > 0) for i in range(n)],
-    )
-    return mix, each
+    return mix_values(w, each, n), each
 
 
 def rin_rto_lines(amdp: AMDP, probs: np.ndarray) -> list[str]:

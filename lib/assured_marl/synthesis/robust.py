@@ -42,7 +42,7 @@ from assured_marl.synthesis.column_generation import SynthesisConfig
 from assured_marl.synthesis.files import guarantee
 from assured_marl.synthesis.masks import DEFAULT_MODE
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
-from assured_marl.synthesis.verification import Values, bitvector, restrict, worst_run_mdp
+from assured_marl.synthesis.verification import Values, bitvector, mix_values, restrict, worst_run_mdp
 
 MAX_ROUNDS = 5
 """Most synthesis rounds with C3 tightened before robust synthesis reports failure."""
@@ -180,14 +180,7 @@ def robust_policy_values(
     each = [robust_worst_case(rm, probs > vocab.NEGLIGIBLE, r) for (_, probs), r in zip(components, runs)]
     w = np.array([c[0] for c in components], dtype=float)
     n = rm.domain.robots
-    mix = Values(
-        finished=float(w @ [v.finished for v in each]),
-        risk=float(w @ [v.risk for v in each]),
-        energy=float(w @ [v.energy for v in each]),
-        energy_per_robot=[float(w @ [v.energy_per_robot[i] for v in each]) for i in range(n)],
-        energy_per_run=[max(v.energy_per_run[i] for v, wk in zip(each, w) if wk > 0) for i in range(n)],
-    )
-    return mix, each
+    return mix_values(w, each, n), each
 
 
 def best_robust(rm: RobustModels) -> dict:

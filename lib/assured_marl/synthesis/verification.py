@@ -162,3 +162,16 @@ def verify_randomised(amdp: AMDP, probs: sp.csr_matrix | np.ndarray) -> Values:
         energy_per_robot=[amdp.check(vocab.total(n), dtmc) for n in names[2:]],
         energy_per_run=per_run,
     )
+
+
+def mix_values(weights, each: list[Values], robots: int) -> Values:
+    """The values of a mix drawn once at the start of a run: expectations are the weighted mean
+    of its components', and battery on every run the largest of any component that can be drawn."""
+    w = np.asarray(weights, dtype=float)
+    return Values(
+        finished=float(w @ [v.finished for v in each]),
+        risk=float(w @ [v.risk for v in each]),
+        energy=float(w @ [v.energy for v in each]),
+        energy_per_robot=[float(w @ [v.energy_per_robot[i] for v in each]) for i in range(robots)],
+        energy_per_run=[max(v.energy_per_run[i] for v, wk in zip(each, w) if wk > 0) for i in range(robots)],
+    )
