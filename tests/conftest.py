@@ -76,16 +76,17 @@ def domain_from(raw: dict, src: str = "t.yaml"):
     return parse_domain(raw, src)
 
 
-def trained_on_two_routes(episodes: int = 400):
-    """``(domain, env, learner)``: one Q-learner trained on the hand-solved q_two_routes example,
-    whose Q-values and greedy policy the tests work out by hand."""
+def trained_on_two_routes(episodes: int = 400, discount_seconds: float = 0.0, domain=None):
+    """``(domain, env, learner)``: one Q-learner trained on the hand-solved q_two_routes example
+    (or ``domain``), whose Q-values and greedy policy the tests work out by hand. The default
+    discounts once per decision, as the paper states it."""
     import numpy as np
     from assured_marl.learning.env import make_env
     from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
 
-    d = example("q_two_routes")
+    d = domain or example("q_two_routes")
     env = make_env(d)
-    learner = QLearner(env.n_actions, QConfig(), np.random.default_rng(0))
+    learner = QLearner(env.n_actions, QConfig(discount_seconds=discount_seconds), np.random.default_rng(0))
     for ep in range(episodes):
         run_episode(env, [learner], seed=ep)
     return d, env, learner

@@ -182,6 +182,8 @@ def results(tmp_path_factory):
         (["--alpha", "nan"], ["--alpha", "nan"]),
         (["--gamma", "-0.1"], ["--gamma"]),
         (["--epsilon", "2"], ["--epsilon"]),
+        (["--discount-seconds", "-1"], ["--discount-seconds", "-1"]),
+        (["--discount-seconds", "inf"], ["--discount-seconds", "inf"]),
         (["--evaluate", "-3"], ["--evaluate"]),
         (["--greedy-rollouts", "-1"], ["--greedy-rollouts"]),
     ],

@@ -5,6 +5,8 @@ headless."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import papermill as pm
 import pytest
@@ -12,21 +14,25 @@ from assured_marl.paths import NOTEBOOKS, ROOT
 
 pytestmark = pytest.mark.slow  # every notebook end to end: `make test-slow`
 
+NOTEBOOK_TIMEOUT = 1800  # seconds: a hang fails the test instead of blocking the suite
 NAMES = ["01_abstraction", "02_synthesis", "03_assured_learning", "04_explorer", "05_scaling"]
 
 
 def _run(name, tmp_path, **params):
+    """Run notebook ``name`` with quick=True as ``make figures`` runs each notebook: in a process of
+    its own, through :mod:`assured_marl.run_notebook`. (A second papermill run in one process, after
+    notebook 03's, has hung for ever after notebook 04's last cell, the kernel idle and its summary
+    written; run one per process, as ``make figures`` does, it has not.)"""
     out = tmp_path / "out"
     figs = tmp_path / "figs"
+    values = {"quick": True, "output_dir": str(out), "figures_dir": str(figs), **params}
+    cmd = [sys.executable, "-m", "assured_marl.run_notebook", str(NOTEBOOKS / f"{name}.ipynb")]
+    cmd += ["--output-dir", str(tmp_path / "executed")]
+    for key, value in values.items():
+        cmd += ["-p", key, repr(value) if not isinstance(value, str) else value]
     # run from another folder, to show that paths are anchored to the repository root
-    pm.execute_notebook(
-        str(NOTEBOOKS / f"{name}.ipynb"),
-        str(tmp_path / f"{name}.ipynb"),
-        parameters={"quick": True, "output_dir": str(out), "figures_dir": str(figs), **params},
-        cwd=str(tmp_path),
-        kernel_name="python3",
-        progress_bar=False,
-    )
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=NOTEBOOK_TIMEOUT)
+    assert done.returncode == 0, done.stdout + done.stderr
     return out, figs
 
 
@@ -95,11 +101,6 @@ def test_03_assured_learning(tmp_path):
         assert (figs / f"{name}.png").exists() and (figs / f"{name}.pdf").exists()
 
 
-@pytest.mark.skip(
-    reason="papermill never receives the end of notebook 04's last cell: the kernel is idle with the "
-    "cell done (its summary is written) and the client waits on its channels; the explorer's logic "
-    "runs headless in test_explorer_widgets_headless"
-)
 def test_04_explorer(tmp_path):
     out, _ = _run("04_explorer", tmp_path)
     s = _summary(out / "04_explorer_summary.json")
@@ -152,9 +153,6 @@ def test_the_figures_runner_prints_one_line_and_replaces_a_copy_only_when_the_ru
     """``make figures`` runs each notebook through ``assured_marl.run_notebook``: one line with the
     time and no kernel transport warning; a failing notebook leaves the previous executed copy
     byte-identical and keeps its own copy beside it as ``.failed.ipynb``."""
-    import subprocess
-    import sys
-
     import nbformat
 
     out = tmp_path / "executed"

@@ -63,7 +63,14 @@ def test_meets_reads_c2_both_ways_at_the_tolerance(paper_domain):
 
 
 def test_defaults_and_help_come_from_the_dataclasses():
-    assert defaults(QConfig) == {"alpha": 0.3, "gamma": 0.7, "epsilon": 0.5, "epsilon_decay": 1.0, "episodes": 200}
+    assert defaults(QConfig) == {
+        "alpha": 0.3,
+        "gamma": 0.7,
+        "discount_seconds": 60.0,
+        "epsilon": 0.5,
+        "epsilon_decay": 1.0,
+        "episodes": 200,
+    }
     assert help_text(QConfig)["alpha"] == "Learning rate (paper: 0.3)."
     assert "SeedSequence" in help_text(ExperimentConfig)["root_seed"]
     assert given(QConfig, alpha=None, gamma=0.9) == QConfig(gamma=0.9)

@@ -308,7 +308,13 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         conditions=conditions,
         seeds=args.seeds,
         root_seed=args.seed,
-        q=QConfig(alpha=args.alpha, gamma=args.gamma, epsilon=args.epsilon, episodes=args.episodes),
+        q=QConfig(
+            alpha=args.alpha,
+            gamma=args.gamma,
+            epsilon=args.epsilon,
+            episodes=args.episodes,
+            discount_seconds=args.discount_seconds,
+        ),
         evaluation_episodes=args.evaluate,
         greedy_rollouts=args.greedy_rollouts,
     )
@@ -455,6 +461,7 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     _finite("--alpha", args.alpha, above=0.0, maximum=1.0)
     _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
     _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
+    _finite("--discount-seconds", args.discount_seconds, minimum=0.0)
     if not conditions:
         raise UsageError(
             f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})"
@@ -655,7 +662,11 @@ def parser() -> argparse.ArgumentParser:
         help="also run the policies that do not learn (random, the synthesised plan, a hand rule) on the same seeds",
     )
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
-    add_arguments(p, QConfig, {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon"})
+    add_arguments(
+        p,
+        QConfig,
+        {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon", "discount_seconds": "--discount-seconds"},
+    )
     add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})
     p.add_argument(
         "--monitor",

@@ -43,20 +43,22 @@ class FixedPolicy:
     def __init__(self, rng: np.random.Generator):
         self.rng = rng
 
-    def collect(self, reward: float) -> None:
+    def collect(self, reward: float, now: float = 0.0) -> None:
         """Rewards are ignored: nothing learns."""
 
     def end_episode(self, learn: bool = True) -> None:
         """Nothing to update."""
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:  # pragma: no cover
+    def decide(
+        self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0
+    ) -> int:  # pragma: no cover
         raise NotImplementedError
 
 
 class RandomAllowed(FixedPolicy):
     """A uniformly random allowed action."""
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0) -> int:
         """One of ``allowed``, uniformly."""
         return int(allowed[self.rng.integers(len(allowed))])
 
@@ -101,7 +103,7 @@ class HandRule(FixedPolicy):
                     dist[a][b] = min(dist[a][b], dist[a][k] + dist[k][b])
         self.dist = dist
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0) -> int:
         """The allowed move towards the most idle room needing visits, quickest first."""
         env = self.env
         moves = [int(a) for a in allowed if a > 0]

@@ -18,7 +18,14 @@ class QConfig:
     """Q-learning hyperparameters; the defaults are the paper's."""
 
     alpha: float = option(0.3, help="Learning rate (paper: 0.3).")
-    gamma: float = option(0.7, help="Discount per decision (paper: 0.7).")
+    gamma: float = option(
+        0.7, help="Discount per ``discount_seconds`` of simulated time, or per decision when that is 0 (paper: 0.7)."
+    )
+    discount_seconds: float = option(
+        60.0,
+        help="Simulated seconds over which gamma discounts once (semi-Markov Q-learning): gamma per minute. 0: once "
+        "per decision, as the paper states it, however long the decision took, which leaves time unpriced.",
+    )
     epsilon: float = option(0.5, help="Probability of a uniformly random allowed action (paper: 0.5).")
     epsilon_decay: float = option(
         1.0, help="Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon)."

@@ -1,11 +1,17 @@
 """Independent tabular Q-learning, one table per robot, inside the action mask.
 
-Each robot learns on its own decisions (a semi-Markov update): when it decides again, or when
-the episode ends, the action it took last is updated with the reward it collected since::
+Each robot learns on its own decisions (a semi-Markov update, Bradtke and Duff 1995, as
+Santana et al. 2004 use it for patrolling): when it decides again, or when the episode ends, the
+action it took last is updated with the reward it collected since::
 
-    Q(s, a) += alpha * (R + gamma * max_{a' allowed in s'} Q(s', a') - Q(s, a))
+    Q(s, a) += alpha * (R + gamma ** (dt / T) * max_{a' allowed in s'} Q(s', a') - Q(s, a))
 
-with no bootstrap at the end of an episode. Exploration and exploitation both choose among the
+where ``dt`` is the simulated time the action took, ``T`` is ``QConfig.discount_seconds``, and
+each reward in ``R`` is discounted the same way by how long after the decision it came. The paper
+discounts once per decision (``T = 0`` here): then a slow route and a fast one to the same room
+are worth the same, and the learner has no reason to prefer the fast one, while the paper's
+reward (relative idleness and battery saved) never mentions time either. Discounting in time is
+what makes a minute saved worth something. There is no bootstrap at the end of an episode. Exploration and exploitation both choose among the
 allowed actions only (the observation's ``action_mask``), so a masked learner never takes an
 action outside the mask. Ties between equal Q-values are broken at random.
 """
@@ -30,6 +36,7 @@ class QLearner:
         self.epsilon = config.epsilon
         self._last: tuple[tuple, int] | None = None
         self._reward = 0.0
+        self._decided_at = 0.0
 
     def values(self, state: tuple) -> np.ndarray:
         """Q-values of ``state`` (zeros the first time it is seen)."""
@@ -50,19 +57,25 @@ class QLearner:
             return int(allowed[self.rng.integers(len(allowed))])
         return self.greedy(state, allowed)
 
-    def collect(self, reward: float) -> None:
-        """Add a reward earned since the robot's last decision."""
-        self._reward += reward
+    def discount(self, now: float) -> float:
+        """The discount of something ``now``, seen from the last decision."""
+        if self.cfg.discount_seconds <= 0:
+            return self.cfg.gamma
+        return self.cfg.gamma ** ((now - self._decided_at) / self.cfg.discount_seconds)
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+    def collect(self, reward: float, now: float = 0.0) -> None:
+        """Add a reward earned at simulated time ``now`` since the robot's last decision."""
+        self._reward += reward if self.cfg.discount_seconds <= 0 else reward * self.discount(now)
+
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0) -> int:
         """Update the previous decision with what followed, then choose the next action."""
         if self._last is not None and explore:
             s, a = self._last
-            target = self._reward + self.cfg.gamma * float(self.values(state)[allowed].max())
+            target = self._reward + self.discount(now) * float(self.values(state)[allowed].max())
             q = self.values(s)
             q[a] += self.cfg.alpha * (target - q[a])
         a = self.act(state, allowed, explore)
-        self._last, self._reward = (state, a), 0.0
+        self._last, self._reward, self._decided_at = (state, a), 0.0, now
         return a
 
     def end_episode(self, learn: bool = True) -> None:
@@ -71,7 +84,7 @@ class QLearner:
             s, a = self._last
             q = self.values(s)
             q[a] += self.cfg.alpha * (self._reward - q[a])
-        self._last, self._reward = None, 0.0
+        self._last, self._reward, self._decided_at = None, 0.0, 0.0
         if learn:
             self.epsilon *= self.cfg.epsilon_decay
 
@@ -93,13 +106,13 @@ def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn
                 allowed = np.flatnonzero(o["action_mask"])
                 decisions[i] += 1
                 choices[i] += len(allowed) >= 2
-                actions[a] = learners[i].decide(tuple(o["observation"]), allowed, explore=learn)
+                actions[a] = learners[i].decide(tuple(o["observation"]), allowed, explore=learn, now=env.time)
             else:
                 actions[a] = 0
         obs, rewards, _terms, _truncs, infos = env.step(actions)
         steps += 1
         for i, a in enumerate(agents):
-            learners[i].collect(rewards[a])
+            learners[i].collect(rewards[a], env.time)
             total += rewards[a]
     for lr in learners:
         lr.end_episode(learn)

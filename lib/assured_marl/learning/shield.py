@@ -55,7 +55,7 @@ class ShieldedPolicy(FixedPolicy):
         self.overridden = 0
         self.decisions = 0
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0) -> int:
         """The learner's greedy action if the mask allows it, else the best allowed one."""
         physical = self.physical.get(int(state[0]))
         self.decisions += 1
