@@ -317,6 +317,7 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         ),
         evaluation_episodes=args.evaluate,
         greedy_rollouts=args.greedy_rollouts,
+        adapt=CalibrationConfig(seed=args.seed) if args.adapt else None,
     )
     try:
         learning, evaluation, tables = run_experiment(
@@ -357,8 +358,25 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         from assured_marl.learning.conformance import drift_line
 
         print(drift_line(learning, args.monitor))
+    if cfg.adapt is not None and "adaptations" in learning and (learning.adaptations > 0).any():
+        _report_adaptation(d, cfg, learning, args.output)
     print(f"wrote {out} ({len(learning)} episodes)")
     return 0
+
+
+def _report_adaptation(d, cfg, learning, results) -> None:
+    """One line on what the runs adapted to, and the new robust mask written beside the results."""
+    from assured_marl.atomic import write_json
+    from assured_marl.learning.adaptation import adapt
+
+    adapted = adapt(d, cfg.adapt)  # the same seed as the runs': the same calibration and mask
+    first = learning[learning.adaptations > 0].groupby("seed").episode.min()
+    runs = learning[learning.condition == "constrained"].seed.nunique()
+    print(f"{adapted.line(int(first.min()) - 1)} ({len(first)} of {runs} constrained runs adapted)")
+    if adapted.mask is not None:
+        cal = write_json(_adapted_path(results, "cal"), adapted.calibration)
+        path = write_json(_adapted_path(results), adapted.mask)
+        print(f"wrote {path} and {cal} (check: assured-marl verify {d.source} --mask {path} --robust {cal})")
 
 
 RUN_FILE = "run.json"
@@ -367,6 +385,11 @@ RUN_FILE = "run.json"
 
 def _evaluation_path(results) -> Path:
     return Path(results).with_name(Path(results).stem + "_evaluation.csv")
+
+
+def _adapted_path(results, what: str = "mask") -> Path:
+    """Where ``learn --adapt`` writes the robust mask it adapted to, and its calibration (``cal``)."""
+    return Path(results).with_name(Path(results).stem + f".adapted_{what}.json")
 
 
 def _save_policies(d, tables: dict, mask: dict | None, results: str, digest: str, *, force: bool) -> Path | None:
@@ -462,6 +485,8 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
     _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
     _finite("--discount-seconds", args.discount_seconds, minimum=0.0)
+    if args.adapt and not args.monitor:
+        raise UsageError("--adapt: a run adapts to what its monitor sees: give --monitor CAL.json too")
     if not conditions:
         raise UsageError(
             f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})"
@@ -479,7 +504,13 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     if not out.exists() and not args.force:  # a new results file: nothing beside it may be the user's
         from assured_marl.learning.certification import policies_folder
 
-        for other in (out.with_suffix(".config.json"), _evaluation_path(out), policies_folder(out)):
+        for other in (
+            out.with_suffix(".config.json"),
+            _evaluation_path(out),
+            policies_folder(out),
+            _adapted_path(out),
+            _adapted_path(out, "cal"),
+        ):
             if other.exists():
                 raise UsageError(
                     f"{other}: -o: exists beside a new results file {out.name}, and this command would replace it (use another -o, or --force)"
@@ -672,6 +703,12 @@ def parser() -> argparse.ArgumentParser:
         "--monitor",
         metavar="CAL.json",
         help="compare the run's outcome counts with this calibration's intervals (results column `conforms`)",
+    )
+    p.add_argument(
+        "--adapt",
+        action="store_true",
+        help="with --monitor: a constrained run whose world leaves the intervals recalibrates (2,000 logging episodes "
+        "of that world, seed --seed), re-synthesises a robust mask and goes on learning inside it",
     )
     p.add_argument("--force", action="store_true", help="replace an output file this command did not write")
     p.add_argument("--workers", type=int, default=None)

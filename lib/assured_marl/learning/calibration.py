@@ -311,6 +311,12 @@ def read_calibration(path: str | Path, domain: Domain) -> Calibration:
         raise CalibrationError(f"{src}: no such file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CalibrationError(f"{src}: not a JSON calibration file ({str(exc).splitlines()[0][:120]})") from None
+    return check_calibration(data, domain, src)
+
+
+def check_calibration(data, domain: Domain, src: str) -> Calibration:
+    """A calibration's content (read from ``src``, or made in this process) checked whole
+    against ``domain``, as :func:`read_calibration` checks a file."""
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         got = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise CalibrationError(f"{src}: format: expected {FORMAT!r} (got {_shown(got)})")

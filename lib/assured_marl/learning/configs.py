@@ -73,6 +73,11 @@ class ExperimentConfig:
         help="A calibration file's content; when given, every episode's row says in ``conforms`` whether the run's "
         "outcome counts so far still fit its intervals (:mod:`~assured_marl.learning.conformance`).",
     )
+    adapt: CalibrationConfig | None = option(
+        None,
+        help="With a calibration: a constrained run whose world leaves the intervals recalibrates with this "
+        "config, re-synthesises a robust mask and goes on learning inside it (:mod:`~assured_marl.learning.adaptation`).",
+    )
 
 
 class CalibrationError(ValueError):

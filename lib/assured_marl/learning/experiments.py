@@ -19,6 +19,7 @@ import pandas as pd
 from assured_marl.atomic import write_json, write_text
 from assured_marl.domain import Domain
 from assured_marl.domain_loader import load_domain
+from assured_marl.learning.adaptation import MAX_ADAPTATIONS, adapt_run
 from assured_marl.learning.baselines import BASELINES, baseline_uses_mask, make_policies
 from assured_marl.learning.configs import CONDITIONS, ExperimentConfig
 from assured_marl.learning.env import PatrolEnv
@@ -53,13 +54,21 @@ def _run_one(
     greedy_seeds = greedy_seq.generate_state(max(cfg.q.episodes * k, 1), dtype=np.uint32).reshape(-1, max(k, 1))
     greedy_rng = np.random.default_rng(greedy_seq.spawn(1)[0])
     rows = []
+    masks_used = 0
     for ep in range(cfg.q.episodes):
         row = run_episode(env, learners, seed=int(env_seeds[ep]))
         if monitor is not None:
             row["conforms"] = monitor.check(env.counts)
         if k > 0:
             row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
+        if cfg.adapt is not None and table is not None:
+            row["adaptations"] = masks_used
         rows.append({"condition": condition, "seed": seed_index, "episode": ep, **row})
+        if cfg.adapt is not None and table is not None and not row["conforms"] and masks_used < MAX_ADAPTATIONS:
+            masks_used += 1
+            monitor = adapt_run(env, cfg.adapt)
+            if monitor is None:
+                break  # no robust mask for this world: learning inside the old one guarantees nothing
     eval_rng = np.random.default_rng(eval_seq)
     for lr in learners:
         lr.rng = eval_rng
@@ -171,6 +180,10 @@ def run_experiment(
         raise ValueError("mask: the constrained condition needs a stage-2 mask (got None)")
     if mask is not None:
         MaskTable(d, mask)  # validate once, in this process, for a clear error
+    if cfg.adapt is not None and cfg.calibration is None:
+        raise ValueError(
+            "adapt: a run adapts to what its conformance monitor sees, so it needs a calibration (got None)"
+        )
     if "plan" in conditions and plan is None:
         raise ValueError("plan: the plan baseline needs the synthesised plan (got None)")
     tasks = [(d, mask, c, k, cfg, plan) for c in conditions for k in range(cfg.seeds)]
