@@ -14,19 +14,28 @@ from __future__ import annotations
 import argparse
 import ast
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from .paths import BUILD, anchored
 
 
-def _ipc_kernel_manager():
+def _ipc_kernel_manager(sockets: Path):
+    """A kernel manager whose kernel listens on Unix sockets in ``sockets``, a folder of its own.
+
+    With IPC, jupyter_client names the sockets ``<ip>-<port>`` and picks the first free ports;
+    the default ``ip`` is ``kernel-ipc`` in the current folder, so two notebooks started at once
+    (``make figures`` runs two) can pick the same sockets, and then each kernel receives the
+    other's messages, which it refuses as badly signed, and a client waits for a reply for ever.
+    """
     from jupyter_client.manager import AsyncKernelManager
 
     class IPCKernelManager(AsyncKernelManager):
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
             self.transport = "ipc"
+            self.ip = str(sockets / "kernel")
 
     return IPCKernelManager
 
@@ -54,6 +63,7 @@ def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
 
     output_dir.mkdir(parents=True, exist_ok=True)
     partial = output_dir / f".{notebook.stem}.tmp.ipynb"
+    sockets = tempfile.TemporaryDirectory(prefix="assured-marl-kernel-")
     try:
         papermill.execute_notebook(
             str(notebook),
@@ -63,12 +73,14 @@ def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
             kernel_name="python3",
             progress_bar=False,
             start_timeout=300,  # a loaded 2-core machine can take minutes to start a kernel
-            kernel_manager_class=_ipc_kernel_manager(),
+            kernel_manager_class=_ipc_kernel_manager(Path(sockets.name)),
         )
     except BaseException:
         if partial.exists():
             partial.replace(failed_copy(notebook, output_dir))
         raise
+    finally:
+        sockets.cleanup()
     failed_copy(notebook, output_dir).unlink(missing_ok=True)
     return partial.replace(output_dir / notebook.name)
 
