@@ -150,12 +150,17 @@ def verify_robust(args: argparse.Namespace, d: Domain, mask: dict | None) -> lis
     from assured_marl.synthesis.policy_files import load_policy
     from assured_marl.synthesis.robust import robust_models, robust_policy_values, robust_worst_case
 
-    if mask is not None and mask.get("mode") == "composition":
-        raise UsageError("--robust: checks masks of the joint model; this is a compositional mask")
     cal = read_calibration(args.robust, d)
+    where = f"over every model in {cal.source}'s intervals (confidence {cal.confidence:g})"
+    if mask is not None and mask.get("mode") == "composition":
+        if args.policy:
+            raise UsageError("--robust: a compositional mask is checked on its own, robot by robot (drop the policy)")
+        from assured_marl.synthesis.robust_composition import robust_composition_worst_case
+
+        values, meets = robust_composition_worst_case(d, cal, mask, args.mask, max_states=args.max_states)
+        return [(f"worst case of mask {args.mask}, robot by robot, robust {where}", values, meets)]
     rm = robust_models(d, cal, max_states=args.max_states)
     checks = []
-    where = f"over every model in {cal.source}'s intervals (confidence {cal.confidence:g})"
     if args.policy:
         values = robust_policy_values(rm, load_policy(rm.point, args.policy))[0]
         checks.append((f"policy {args.policy}, robust {where}", values.as_dict(), values.meets(d)))

@@ -135,8 +135,23 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
     compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
     own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
     """
-    check_mask(data, domain, source)  # every robot once, quotas that serve every room, no empty mask
     finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
+    for j, i, sub, states in working_robots(domain, data, source):
+        amdp = build_amdp(sub)
+        allowed = mask_from_json(amdp, {"states": states}, f"{source}: robots[{j}]").allowed
+        check_complete(amdp, allowed, states, source, f"robots[{j}].states")
+        worst = worst_case(amdp, allowed)
+        finished *= worst.finished
+        risk += worst.risk
+        per_run[i - 1] = worst.energy_per_run[0]
+    values = {"finished": finished, "risk": risk, "energy_per_run": per_run}
+    return values, vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
+
+
+def working_robots(domain: Domain, data: dict, source: str):
+    """A compositional ``mask.json`` checked whole (:func:`check_mask`), then each working robot
+    as ``(entry index, robot, its sub-domain, its mask rows)``; idle robots are skipped."""
+    check_mask(data, domain, source)  # every robot once, quotas that serve every room, no empty mask
     for j, robot in enumerate(data["robots"]):
         if not robot.get("quota"):
             continue  # an idle robot: it owns no rooms (and check_mask saw that its mask is empty)
@@ -152,12 +167,4 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
         through = robot.get("pass_through", False)
         if not isinstance(through, bool):
             raise MaskError(f"{source}: robots[{j}].pass_through: must be true or false (got {through!r:.100})")
-        amdp = build_amdp(sub_domain(domain, quota, through))
-        allowed = mask_from_json(amdp, {"states": robot["states"]}, f"{source}: robots[{j}]").allowed
-        check_complete(amdp, allowed, robot["states"], source, f"robots[{j}].states")
-        worst = worst_case(amdp, allowed)
-        finished *= worst.finished
-        risk += worst.risk
-        per_run[i - 1] = worst.energy_per_run[0]
-    values = {"finished": finished, "risk": risk, "energy_per_run": per_run}
-    return values, vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
+        yield j, i, sub_domain(domain, quota, through), robot["states"]
