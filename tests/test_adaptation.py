@@ -61,7 +61,8 @@ def test_a_drifted_run_adapts_and_then_conforms_to_its_new_intervals(nominal):
         assert len(g) == 80, "learning went on after the adaptation"
         flagged = int(g.episode[~g.conforms].min())
         assert flagged < 50
-        assert (g.adaptations[g.episode <= flagged] == 0).all() and (g.adaptations[g.episode > flagged] == 1).all()
+        assert (g.adaptations[g.episode < flagged] == 0).all() and (g.adaptations[g.episode >= flagged] == 1).all()
+        assert not g.stopped.any()
         assert g.conforms[g.episode > flagged].all(), "the drifted world left the intervals it was recalibrated in"
 
 
@@ -89,9 +90,12 @@ def test_with_no_robust_mask_for_the_drifted_world_learning_stops(nominal):
         calibration=cal,
         adapt=ADAPT,
     )
-    rows = run_experiment(_drifted(d3), cfg, rs.files()["mask.json"], workers=1)[0]
+    cfg = dataclasses.replace(cfg, evaluation_episodes=10)
+    rows, evaluation = run_experiment(_drifted(d3), cfg, rs.files()["mask.json"], workers=1)
     for _seed, g in rows.groupby("seed"):
         assert len(g) == int(g.episode[~g.conforms].min()) + 1  # the flagged episode is the last
+        assert g.stopped.iloc[-1] and not g.stopped.iloc[:-1].any() and (g.adaptations == 0).all()
+    assert len(evaluation) == 0  # a stopped run is not evaluated as "constrained"
     assert "no robust mask meets C1" in adapt(_drifted(d3), ADAPT).line()
 
 
@@ -107,8 +111,8 @@ def test_learn_adapt_writes_the_adapted_mask_and_says_so(nominal, tmp_path):
     args = ("learn", world, "--conditions", "constrained", "--episodes", 60, "--seeds", 2, "--quiet", "--workers", 1)
     r = run_cli(*args, "--evaluate", 0, "--monitor", tmp_path / "cal.json", "--adapt", "-o", out)
     assert r.returncode == 0, r.stderr
-    line = [x for x in r.stdout.splitlines() if x.startswith("adapted after episode")]
-    assert len(line) == 1 and "C1-C3 met" in line[0] and "(2 of 2 constrained runs adapted)" in line[0], r.stdout
+    line = [x for x in r.stdout.splitlines() if x.startswith("adapted:")]
+    assert len(line) == 1 and "C1-C3 met" in line[0] and "(2 of 2 constrained runs adapted, at most 1 times)" in line[0]
     adapted, recal = tmp_path / "results.adapted_mask.json", tmp_path / "results.adapted_cal.json"
     v = run_cli("verify", world, "--mask", adapted, "--robust", recal)
     assert v.returncode == 0, v.stdout + v.stderr
@@ -118,3 +122,12 @@ def test_adapt_needs_a_monitor(tmp_path):
     r = run_cli("learn", EXAMPLES / "drift_corridor.yaml", "--adapt", "--quiet", "-o", tmp_path / "r.csv")
     assert r.returncode != 0 and "--adapt" in r.stderr and "--monitor" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_a_run_that_has_adapted_as_often_as_allowed_stops(nominal):
+    from assured_marl.learning.adaptation import MAX_ADAPTATIONS, adapt_run
+    from assured_marl.learning.calibration import RecordingEnv
+
+    d, _, _ = nominal
+    env = RecordingEnv(_drifted(d))
+    assert adapt_run(env, ADAPT, MAX_ADAPTATIONS) == (None, MAX_ADAPTATIONS)

@@ -184,6 +184,7 @@ def results(tmp_path_factory):
         (["--epsilon", "2"], ["--epsilon"]),
         (["--discount-seconds", "-1"], ["--discount-seconds", "-1"]),
         (["--discount-seconds", "inf"], ["--discount-seconds", "inf"]),
+        (["--discount-seconds", "1e-5"], ["--discount-seconds", "1e-05"]),
         (["--evaluate", "-3"], ["--evaluate"]),
         (["--greedy-rollouts", "-1"], ["--greedy-rollouts"]),
     ],

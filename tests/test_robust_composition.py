@@ -70,3 +70,16 @@ def test_verify_robust_checks_a_compositional_mask(faulty):
     assert "robot by robot, robust over every model" in r.stdout and "Traceback" not in r.stderr
     # 800 episodes leave wide intervals: robustly P(finished) falls under C1's 0.9, and verify says so
     assert r.returncode == 2 and "C1: FAIL" in r.stdout, r.stdout + r.stderr
+
+
+def test_verify_robust_refuses_a_mask_that_leaves_a_reachable_state_out(faulty):
+    """Storm would count an unlisted state as unrestricted, but the robot would be stuck there:
+    the nominal whole-mask check runs first, and refuses it."""
+    d, path, mask, cal, tmp = faulty
+    cut = copy.deepcopy(mask)
+    del cut["robots"][0]["states"][2]
+    (tmp / "cut.json").write_text(json.dumps(cut))
+    (tmp / "cal.json").write_text(json.dumps(cal))
+    r = run_cli("verify", path, "--mask", tmp / "cut.json", "--robust", tmp / "cal.json")
+    assert r.returncode == 1 and "not listed" in r.stderr and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

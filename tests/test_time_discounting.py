@@ -71,3 +71,39 @@ def test_one_update_by_hand():
         lr.collect(1.0, now=10.0)
         lr.decide(("s1",), np.array([0, 1]), now=20.0)
         assert lr.q[("s0",)][a] == pytest.approx(0.5 * target)
+
+
+def test_each_reward_comes_with_the_time_it_was_earned(paper_mask_json, paper_domain):
+    """One step can run through several events: each reward's time lies within its step, and the
+    rewards of a step add up to what the step returns."""
+    from assured_marl.learning.env import PatrolEnv
+    from assured_marl.learning.mask_table import MaskTable
+
+    env = PatrolEnv(paper_domain, MaskTable(paper_domain, paper_mask_json))
+    rng = np.random.default_rng(4)
+    for seed in range(3):
+        obs, infos = env.reset(seed=seed)
+        before = env.time
+        while env.agents:
+            acts = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+            obs, rewards, _, _, infos = env.step(acts)
+            for a in env.possible_agents:
+                earned = infos[a]["earned"]
+                assert sum(r for _, r in earned) == pytest.approx(rewards[a])
+                assert all(before <= t <= env.time for t, _ in earned)
+            before = env.time
+
+
+def test_a_learner_refuses_a_time_before_its_last_decision():
+    lr = QLearner(2, QConfig(discount_seconds=10.0), np.random.default_rng(0))
+    lr.decide(("s0",), np.array([1]), now=30.0)
+    with pytest.raises(ValueError, match="before the last decision"):
+        lr.collect(1.0, now=20.0)
+
+
+@pytest.mark.parametrize(
+    "field,value", [("discount_seconds", float("nan")), ("discount_seconds", -5.0), ("gamma", 1.5)]
+)
+def test_qconfig_refuses_values_that_would_silently_misbehave(field, value):
+    with pytest.raises(ValueError, match=f"QConfig.{field}"):
+        QConfig(**{field: value})

@@ -196,10 +196,6 @@ def cmd_verify(args: argparse.Namespace) -> int:
     d = _domain(args)
     checks = []  # both a policy and a mask, when both are given: each is checked on its own
     mask = _read_mask(args.mask, d) if args.mask else None
-    if args.robust:
-        from assured_marl.robust_commands import verify_robust
-
-        return _print_checks(verify_robust(args, d, mask))
     if mask is not None and args.policy and mask.get("mode") == "composition":
         raise UsageError(
             "verify: a compositional mask is checked alone; check its per-robot policy.json with synthesise's report"
@@ -227,6 +223,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 meets,
             )
         )
+    if args.robust:  # after the nominal checks, which refuse what cannot be checked whole
+        from assured_marl.robust_commands import verify_robust
+
+        checks += verify_robust(args, d, mask)
     return _print_checks(checks)
 
 
@@ -274,6 +274,13 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
 
     from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment, save_results
 
+    if args.adapt:
+        from assured_marl.synthesis.pipeline import needs_composition
+
+        if needs_composition(d, args.max_states):
+            raise UsageError(
+                "--adapt: re-synthesises a robust mask on the joint model; this domain takes the compositional path"
+            )
     mask = args.mask
     if mask is not None:
         mask = _checked_mask(d, mask, args.max_states)
@@ -358,25 +365,38 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         from assured_marl.learning.conformance import drift_line
 
         print(drift_line(learning, args.monitor))
-    if cfg.adapt is not None and "adaptations" in learning and (learning.adaptations > 0).any():
-        _report_adaptation(d, cfg, learning, args.output)
+    code = 0
+    if cfg.adapt is not None and "adaptations" in learning:
+        code = _report_adaptation(d, cfg, learning, args.output)
     print(f"wrote {out} ({len(learning)} episodes)")
-    return 0
+    return code
 
 
-def _report_adaptation(d, cfg, learning, results) -> None:
-    """One line on what the runs adapted to, and the new robust mask written beside the results."""
+def _report_adaptation(d, cfg, learning, results) -> int:
+    """What the constrained runs adapted to, in one line each for the runs that went on and the
+    runs that stopped; the last adapted mask and its calibration are written beside the results.
+    Returns the exit code: ``EXIT_INFEASIBLE`` when a run stopped for want of a robust mask."""
     from assured_marl.atomic import write_json
-    from assured_marl.learning.adaptation import adapt
+    from assured_marl.learning.adaptation import adapt, nth
 
-    adapted = adapt(d, cfg.adapt)  # the same seed as the runs': the same calibration and mask
-    first = learning[learning.adaptations > 0].groupby("seed").episode.min()
-    runs = learning[learning.condition == "constrained"].seed.nunique()
-    print(f"{adapted.line(int(first.min()) - 1)} ({len(first)} of {runs} constrained runs adapted)")
-    if adapted.mask is not None:
+    runs = learning[learning.condition == "constrained"].groupby("seed").tail(1)
+    went_on, stopped = runs[(runs.adaptations > 0) & ~runs.stopped], runs[runs.stopped]
+    if len(went_on):
+        k = int(went_on.adaptations.max())
+        adapted = adapt(d, nth(cfg.adapt, k))  # the runs' own seeds: the same calibration and mask
+        print(f"{adapted.line()} ({len(went_on)} of {len(runs)} constrained runs adapted, at most {k} times)")
         cal = write_json(_adapted_path(results, "cal"), adapted.calibration)
         path = write_json(_adapted_path(results), adapted.mask)
         print(f"wrote {path} and {cal} (check: assured-marl verify {d.source} --mask {path} --robust {cal})")
+    if len(stopped):
+        episodes = ", ".join(str(int(e) + 1) for e in stopped.episode)
+        adapted = adapt(d, nth(cfg.adapt, int(stopped.adaptations.max()) + 1))
+        print(
+            f"{adapted.line()} ({len(stopped)} of {len(runs)} constrained runs stopped, at episodes {episodes}; "
+            "they are neither evaluated nor kept as policies)"
+        )
+        return EXIT_INFEASIBLE
+    return 0
 
 
 RUN_FILE = "run.json"
@@ -484,9 +504,13 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     _finite("--alpha", args.alpha, above=0.0, maximum=1.0)
     _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
     _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
-    _finite("--discount-seconds", args.discount_seconds, minimum=0.0)
+    _finite("--discount-seconds", args.discount_seconds, minimum=0.0, maximum=1e9)
+    if args.discount_seconds is not None and 0 < args.discount_seconds < 1e-3:
+        raise UsageError(f"--discount-seconds: 0 (per decision) or at least 0.001 s (got {args.discount_seconds!r})")
     if args.adapt and not args.monitor:
         raise UsageError("--adapt: a run adapts to what its monitor sees: give --monitor CAL.json too")
+    if args.adapt and "constrained" not in conditions:
+        raise UsageError(f"--adapt: adapts the constrained runs, and --conditions has none (got {args.conditions!r})")
     if not conditions:
         raise UsageError(
             f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})"

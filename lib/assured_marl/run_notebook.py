@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import ast
+import os
+import signal
 import sys
 import tempfile
 import time
@@ -63,7 +65,8 @@ def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
 
     output_dir.mkdir(parents=True, exist_ok=True)
     partial = output_dir / f".{notebook.stem}.tmp.ipynb"
-    sockets = tempfile.TemporaryDirectory(prefix="assured-marl-kernel-")
+    # a Unix socket's path holds at most 107 bytes, so the folder is short, whatever TMPDIR is
+    sockets = tempfile.TemporaryDirectory(prefix="am-kernel-", dir="/tmp" if os.path.isdir("/tmp") else None)
     try:
         papermill.execute_notebook(
             str(notebook),
@@ -98,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     import logging
 
     logging.getLogger("papermill").setLevel(logging.ERROR)
+    # SIGTERM (make stopping, a CI timeout) unwinds like an error: the kernel's sockets are removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     start = time.perf_counter()
     try:
         run(notebook, anchored(args.output_dir), {name: _parameter(value) for name, value in args.p})

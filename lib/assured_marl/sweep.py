@@ -62,6 +62,7 @@ class Cell:
     episodes: int
     conditions: tuple[str, ...]
     greedy_rollouts: int = 10
+    discount_seconds: float = _Q.discount_seconds  # in the key: a resumed sweep never mixes two
     path: str = field(default="", compare=False)  # the domain file, resolved against the config's folder
 
     def key(self) -> dict:
@@ -76,6 +77,7 @@ class Cell:
             "episodes": self.episodes,
             "conditions": list(self.conditions),
             "greedy_rollouts": self.greedy_rollouts,
+            "discount_seconds": self.discount_seconds,
         }
 
     @property
@@ -166,7 +168,13 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
         conditions=cell.conditions,
         seeds=1,
         root_seed=cell.seed,
-        q=QConfig(alpha=cell.alpha, gamma=cell.gamma, epsilon=cell.epsilon, episodes=cell.episodes),
+        q=QConfig(
+            alpha=cell.alpha,
+            gamma=cell.gamma,
+            epsilon=cell.epsilon,
+            episodes=cell.episodes,
+            discount_seconds=cell.discount_seconds,
+        ),
         evaluation_episodes=0,
         greedy_rollouts=cell.greedy_rollouts,
     )

@@ -13,14 +13,18 @@ A constrained run with a conformance monitor (``ExperimentConfig.calibration``) 
    policy reuse of Riley's thesis, York 2023), and pairs it forbids are never chosen again. The
    monitor starts again from fresh counts, against the new intervals.
 
-If the drifted world admits no robust mask, the run stops learning at that episode: going on
-would mean learning inside a mask that no longer guarantees anything. The recalibration's seed
-is ``adapt.seed``, the same for every run, so every run that drifts into one world gets the same
-calibration and mask, and a process computes them once.
+If the drifted world admits no robust mask, or the run has adapted ``MAX_ADAPTATIONS`` times
+already, the run stops at that episode (results column ``stopped``), and it is neither evaluated
+nor kept as a policy: going on would mean learning inside a mask that no longer guarantees
+anything. The ``k``-th recalibration's seed is ``adapt.seed + k - 1``, the same for every run,
+so every run that drifts into one world gets the same calibration and mask, and a process
+computes them once. Column ``adaptations`` counts the adaptations made by the end of each episode
+(the episode that was flagged included; on an evaluation row, all of the run's).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from assured_marl.domain import Domain
@@ -81,17 +85,27 @@ def adapt(domain: Domain, config: CalibrationConfig) -> Adapted:
     return _CACHE[key]
 
 
-def adapt_run(env, config: CalibrationConfig):
+def nth(config: CalibrationConfig, k: int) -> CalibrationConfig:
+    """The recalibration of a run's ``k``-th adaptation (from 1): its own seed, so that a world
+    that drifts again is measured afresh rather than read back from the first calibration."""
+    return dataclasses.replace(config, seed=config.seed + k - 1)
+
+
+def adapt_run(env, config: CalibrationConfig, done: int):
     """Adapt a running simulator (a :class:`~assured_marl.learning.calibration.RecordingEnv`)
-    whose world left its intervals: swap in the new robust mask and fresh counts, and return
-    the monitor against the new intervals; None when no robust mask exists (module docstring)."""
+    whose world left its intervals, after ``done`` adaptations: swap in the new robust mask and
+    fresh counts. Returns ``(monitor, done + 1)`` with the monitor against the new intervals, or
+    ``(None, done)`` when no robust mask exists or the run has adapted ``MAX_ADAPTATIONS``
+    times already (module docstring)."""
     from assured_marl.learning.calibration import Counts
     from assured_marl.learning.conformance import ConformanceMonitor
     from assured_marl.learning.mask_table import MaskTable
 
-    adapted = adapt(env.domain, config)
+    if done >= MAX_ADAPTATIONS:
+        return None, done
+    adapted = adapt(env.domain, nth(config, done + 1))
     if adapted.mask is None:
-        return None
+        return None, done
     env.mask = MaskTable(env.domain, adapted.mask)
     env.counts = Counts.empty(env.domain)
-    return ConformanceMonitor(adapted.calibration)
+    return ConformanceMonitor(adapted.calibration), done + 1

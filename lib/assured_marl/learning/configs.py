@@ -15,7 +15,8 @@ if TYPE_CHECKING:
 @documented
 @dataclass(frozen=True)
 class QConfig:
-    """Q-learning hyperparameters; the defaults are the paper's."""
+    """Q-learning hyperparameters; the defaults are the paper's, except that gamma discounts per
+    minute of simulated time rather than per decision (``discount_seconds``)."""
 
     alpha: float = option(0.3, help="Learning rate (paper: 0.3).")
     gamma: float = option(
@@ -31,6 +32,19 @@ class QConfig:
         1.0, help="Factor applied to epsilon after each episode (1.0: the paper's fixed epsilon)."
     )
     episodes: int = option(200, help="Learning episodes per run (paper: 200).")
+
+    def __post_init__(self):
+        for name, lo, hi in (("alpha", 0.0, 1.0), ("gamma", 0.0, 1.0), ("epsilon", 0.0, 1.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and lo <= v <= hi) or (name == "alpha" and v == 0):
+                raise ValueError(
+                    f"QConfig.{name}: must be a number in [{lo:g}, {hi:g}]{' above 0' if name == 'alpha' else ''} (got {v!r})"
+                )
+        t = self.discount_seconds
+        if not (isinstance(t, (int, float)) and (t == 0 or 1e-3 <= t <= 1e9)):
+            raise ValueError(
+                f"QConfig.discount_seconds: must be 0 (per decision) or in [0.001, 1e9] seconds (got {t!r})"
+            )
 
 
 def _default_reward() -> RewardConfig:

@@ -250,6 +250,7 @@ class PatrolEnv(ParallelEnv):
         self.success = False
         self._events: list[tuple[float, int]] = []
         self._pending = [0.0] * n
+        self._earned: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self._ready = [True] * n
         self._changed(abstract=True)
         return self._observations(), self._infos()
@@ -260,6 +261,7 @@ class PatrolEnv(ParallelEnv):
             raise RuntimeError("step() called on a finished episode; call reset()")
         n = self.domain.robots
         self._pending = [0.0] * n
+        self._earned = [[] for _ in range(n)]
         decider = self._decider()
         self.illegal = False
         for i in range(n):
@@ -282,7 +284,8 @@ class PatrolEnv(ParallelEnv):
             self.failure = "time"
         self._changed()
         if self.failure and self.failure != "time":
-            self._pending = [p + self.reward_config.failure_penalty for p in self._pending]
+            for i in range(n):
+                self._earn(i, self.reward_config.failure_penalty)
         obs, infos = self._observations(), self._infos()
         rewards = {a: self._pending[i] for i, a in enumerate(self.possible_agents)}
         ended = self._done() or truncated
@@ -404,7 +407,7 @@ class PatrolEnv(ParallelEnv):
             # it stops short of the room, in the hallway (so never inside a radioactive room)
             self.out[i] = True
             self.room[i] = -1
-            self._pending[i] += cfg.failure_penalty
+            self._earn(i, cfg.failure_penalty)
             if all(self.out):
                 self.failure = "battery"
             return
@@ -417,6 +420,12 @@ class PatrolEnv(ParallelEnv):
             return
         self._visit(i, m, energy, t)
 
+    def _earn(self, i: int, reward: float) -> None:
+        """Robot ``i`` earns ``reward`` now; ``infos`` says when (a learner that discounts in time
+        needs it: one step can run through several events)."""
+        self._pending[i] += reward
+        self._earned[i].append((self.time, reward))
+
     def _visit(self, i: int, m: Move, energy: float, t: float) -> None:
         """Robot ``i`` has made a visit of ``m.dst`` at time ``t``: its reward, and the mission's
         progress."""
@@ -424,11 +433,14 @@ class PatrolEnv(ParallelEnv):
         used = cfg.battery_bonus * energy / self._max_energy
         if self.visits[m.dst] < self.domain.visits:
             most = max(t - self.last_visit[r] for r in self._rooms)
-            self._pending[i] += (
-                (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used if most > 0 else cfg.battery_bonus - used
+            self._earn(
+                i,
+                (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used
+                if most > 0
+                else cfg.battery_bonus - used,
             )
         else:
-            self._pending[i] -= used
+            self._earn(i, -used)
         self.visits[m.dst] += 1
         self.last_visit[m.dst] = t
         self.visit_times[m.dst].append(t)
@@ -501,6 +513,7 @@ class PatrolEnv(ParallelEnv):
                 "failure": self.failure,
                 "success": self.success,
                 "illegal_action": getattr(self, "illegal", False),
+                "earned": list(self._earned[i]),  # (time, reward) of each reward in this step
             }
             for i, a in enumerate(self.possible_agents)
         }

@@ -19,7 +19,7 @@ import pandas as pd
 from assured_marl.atomic import write_json, write_text
 from assured_marl.domain import Domain
 from assured_marl.domain_loader import load_domain
-from assured_marl.learning.adaptation import MAX_ADAPTATIONS, adapt_run
+from assured_marl.learning.adaptation import adapt_run
 from assured_marl.learning.baselines import BASELINES, baseline_uses_mask, make_policies
 from assured_marl.learning.configs import CONDITIONS, ExperimentConfig
 from assured_marl.learning.env import PatrolEnv
@@ -54,25 +54,31 @@ def _run_one(
     greedy_seeds = greedy_seq.generate_state(max(cfg.q.episodes * k, 1), dtype=np.uint32).reshape(-1, max(k, 1))
     greedy_rng = np.random.default_rng(greedy_seq.spawn(1)[0])
     rows = []
-    masks_used = 0
+    adapting = cfg.adapt is not None and table is not None
+    adaptations, stopped = 0, False
     for ep in range(cfg.q.episodes):
         row = run_episode(env, learners, seed=int(env_seeds[ep]))
         if monitor is not None:
             row["conforms"] = monitor.check(env.counts)
         if k > 0:
             row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
-        if cfg.adapt is not None and table is not None:
-            row["adaptations"] = masks_used
+        if adapting:
+            if not row["conforms"]:
+                monitor, adaptations = adapt_run(env, cfg.adapt, adaptations)
+                stopped = monitor is None
+            row["adaptations"], row["stopped"] = adaptations, stopped  # as the episode ends
         rows.append({"condition": condition, "seed": seed_index, "episode": ep, **row})
-        if cfg.adapt is not None and table is not None and not row["conforms"] and masks_used < MAX_ADAPTATIONS:
-            masks_used += 1
-            monitor = adapt_run(env, cfg.adapt)
-            if monitor is None:
-                break  # no robust mask for this world: learning inside the old one guarantees nothing
+        if stopped:
+            # no robust mask for this world: learning, evaluating or certifying inside the old
+            # one would present as "constrained" what no longer guarantees anything
+            return rows, [], None
     eval_rng = np.random.default_rng(eval_seq)
     for lr in learners:
         lr.rng = eval_rng
     evals = _evaluate(env, learners, condition, seed_index, cfg, eval_seq)
+    if adapting:
+        for r in evals:
+            r["adaptations"] = adaptations  # the evaluation runs inside the run's last mask
     if condition == "unconstrained" and mask is not None and cfg.shield:
         shielded_env = PatrolEnv(domain, MaskTable(domain, mask), cfg.reward)
         shield_rng = np.random.default_rng(eval_seq.spawn(1)[0])

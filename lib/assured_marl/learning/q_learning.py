@@ -61,14 +61,17 @@ class QLearner:
         """The discount of something ``now``, seen from the last decision."""
         if self.cfg.discount_seconds <= 0:
             return self.cfg.gamma
+        if now < self._decided_at:
+            raise ValueError(f"now: {now} s is before the last decision at {self._decided_at} s")
         return self.cfg.gamma ** ((now - self._decided_at) / self.cfg.discount_seconds)
 
-    def collect(self, reward: float, now: float = 0.0) -> None:
+    def collect(self, reward: float, now: float) -> None:
         """Add a reward earned at simulated time ``now`` since the robot's last decision."""
         self._reward += reward if self.cfg.discount_seconds <= 0 else reward * self.discount(now)
 
-    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, now: float = 0.0) -> int:
-        """Update the previous decision with what followed, then choose the next action."""
+    def decide(self, state: tuple, allowed: np.ndarray, explore: bool = True, *, now: float) -> int:
+        """Update the previous decision with what followed (up to simulated time ``now``), then
+        choose the next action."""
         if self._last is not None and explore:
             s, a = self._last
             target = self._reward + self.discount(now) * float(self.values(state)[allowed].max())
@@ -112,7 +115,8 @@ def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn
         obs, rewards, _terms, _truncs, infos = env.step(actions)
         steps += 1
         for i, a in enumerate(agents):
-            learners[i].collect(rewards[a], env.time)
+            for t, r in infos[a]["earned"]:  # each reward at the time it was earned
+                learners[i].collect(r, t)
             total += rewards[a]
     for lr in learners:
         lr.end_episode(learn)
