@@ -949,3 +949,151 @@ def test_verify_robust_refuses_a_calibration_that_lists_an_entry_twice(tmp_path,
     assert r.returncode == 1 and "Traceback" not in r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and str(path) in errors[0] and "listed twice" in errors[0], r.stderr
+
+
+# ------------------------------------------------------------------------- learn's outputs as one set
+
+
+def _run_record(results: Path) -> dict:
+    return json.loads((results.with_name(results.stem + ".policies") / "run.json").read_text())
+
+
+def _sha(p: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test_learn_records_the_hash_of_every_file_of_its_run(learned):
+    record, folder = _run_record(learned), learned.with_name("r.policies")
+    assert record["results_sha256"] == _sha(learned)
+    assert record["config_sha256"] == _sha(learned.with_name("r.config.json"))
+    assert record["evaluation_sha256"] == _sha(learned.with_name("r_evaluation.csv"))
+    policies = sorted(p.name for p in folder.iterdir() if p.name not in ("run.json", ".assured-marl.json"))
+    assert sorted(record["policies_sha256"]) == policies == ["constrained_seed0.json", "shielded_seed0.json", "unconstrained_seed0.json"]  # fmt: skip
+    assert all(record["policies_sha256"][n] == _sha(folder / n) for n in policies)
+    # the run's outputs and nothing else: no temporary set, no lock, no second config
+    assert sorted(p.name for p in learned.parent.iterdir()) == ["r.config.json", "r.csv", "r.policies", "r_evaluation.csv"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "edit,words",
+    [
+        ("edited", ["unconstrained_seed0.json", "edited"]),
+        ("added", ["constrained_seed7.json", "did not write"]),
+        ("missing", ["shielded_seed0.json", "missing"]),
+        ("evaluation edited", ["r_evaluation.csv", "edited"]),
+        ("evaluation missing", ["r_evaluation.csv", "missing"]),
+        ("record garbage", ["run.json", "no record"]),
+    ],
+)
+def test_certify_refuses_a_policies_folder_that_is_not_the_runs(learned, tmp_path, edit, words):
+    out = _copy_run(learned, tmp_path)
+    folder = tmp_path / "r.policies"
+    if edit == "edited":
+        f = folder / "unconstrained_seed0.json"
+        f.write_text(f.read_text().replace("  ]\n}", '  ],\n  "note": 1\n}'))
+    elif edit == "added":
+        (folder / "constrained_seed7.json").write_text((folder / "constrained_seed0.json").read_text())
+    elif edit == "missing":
+        (folder / "shielded_seed0.json").unlink()
+    elif edit == "evaluation edited":
+        ev = tmp_path / "r_evaluation.csv"
+        ev.write_text(ev.read_text() + ev.read_text().splitlines()[-1] + "\n")
+    elif edit == "evaluation missing":
+        (tmp_path / "r_evaluation.csv").unlink()
+    else:
+        (folder / "run.json").write_text("[" * 10_000)
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out), *words)
+    assert _snapshot(tmp_path) == before and not (tmp_path / "r.certificates.csv").exists()
+
+
+def test_learn_force_never_deletes_a_users_file_in_its_policies_folder(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    (tmp_path / "r.policies" / "notes.txt").write_text("mine")
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("learn", HALLWAYS, *LEARN_TINY, "-o", out, "--force"), "r.policies/notes.txt", "did not write")
+    assert _snapshot(tmp_path) == before
+
+
+def test_learn_replaces_its_own_run_whole(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    r = _cli("learn", HALLWAYS, "--episodes", 3, "--seeds", 1, "--evaluate", 0, "--quiet", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "r_evaluation.csv").exists()  # the old run's evaluation went with it
+    assert _run_record(out)["evaluation_sha256"] is None and _run_record(out)["results_sha256"] == _sha(out)
+    assert _cli("certify", HALLWAYS, out).returncode == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def test_a_committed_set_cut_short_is_refused_then_finished_by_the_next_run(learned, tmp_path):
+    """A kill between the moves of a committed set: certify refuses the mixture in one line,
+    and the next command to take the output's lock finishes the set."""
+    from assured_marl.atomic import output_lock
+
+    (tmp_path / "old").mkdir()
+    old = _copy_run(learned, tmp_path / "old")
+    new_dir = tmp_path / "new"
+    new_dir.mkdir()
+    r = _cli("learn", HALLWAYS, "--episodes", 3, "--seeds", 1, "--evaluate", 2, "--seed", 5, "--quiet", "-o", new_dir / "r.csv")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    leftover = old.parent / f".r.csv.assured-marl-{_dead_pid()}-abcdefgh"
+    leftover.mkdir()
+    import shutil
+
+    names = ["r.csv", "r.config.json", "r_evaluation.csv", "r.policies"]
+    for n in names[1:]:  # the CSV was moved into place before the kill
+        (shutil.copytree if n.endswith("policies") else shutil.copy2)(new_dir / n, leftover / n)
+    shutil.copy2(new_dir / "r.csv", old)
+    (leftover / ".commit.json").write_text(json.dumps({"present": names, "absent": []}))
+    _one_line_error(_cli("certify", HALLWAYS, old), "r.csv", "different runs")
+    with output_lock(old):
+        pass
+    assert _snapshot(old.parent) == _snapshot(new_dir)
+    assert _cli("certify", HALLWAYS, old).returncode == 0
+
+
+def test_a_killed_runs_temporary_folder_and_lock_are_cleaned_by_the_next_run(tmp_path):
+    """Only what our naming marks as ours and whose process is dead; never the user's."""
+    out = tmp_path / "s"
+    dead = tmp_path / f".s.assured-marl-{_dead_pid()}-abcdefgh"
+    (dead / "sub").mkdir(parents=True)
+    (dead / "sub" / "policy.json").write_text("{}")
+    dead_file = tmp_path / f".s.report.json.assured-marl-{_dead_pid()}-a1b2c3d4.tmp"
+    dead_file.write_text("{")
+    live = tmp_path / f".s.assured-marl-{os.getpid()}-abcdefgh"  # a live process's: kept
+    live.mkdir()
+    for name in (".s.mine", ".s.assured-marl-notes", "s.assured-marl-1-abcdefgh"):  # the user's: kept
+        (tmp_path / name).write_text("mine")
+    (tmp_path / ".s.lock").write_text("999999999\n")  # the lock of a killed run
+    keep = {n: (tmp_path / n).read_bytes() for n in (".s.mine", ".s.assured-marl-notes", "s.assured-marl-1-abcdefgh")}
+    assert _cli("synthesise", HALLWAYS, "-o", out).returncode == 0
+    assert not dead.exists() and not dead_file.exists() and live.is_dir()
+    assert not (tmp_path / ".s.lock").exists()
+    assert {n: (tmp_path / n).read_bytes() for n in keep} == keep
+
+
+def test_a_kill_9_of_learn_leaves_the_old_run_and_the_next_run_cleans_up(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    before = _snapshot(tmp_path)
+    cmd = [sys.executable, "-m", "assured_marl.cli", "learn", HALLWAYS, "--episodes", "200000", "--seeds", "1",
+           "--workers", "1", "--quiet", "-o", str(out)]  # fmt: skip
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not (tmp_path / ".r.csv.lock").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.kill()
+    p.wait()
+    assert (tmp_path / ".r.csv.lock").exists()  # what a kill -9 leaves
+    assert {k: v for k, v in _snapshot(tmp_path).items() if not k.startswith(".")} == before
+    assert _cli("learn", HALLWAYS, *LEARN_TINY, "-o", out).returncode == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert _cli("certify", HALLWAYS, out).returncode == 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -16,7 +17,7 @@ def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temporary_prefix(path), suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
@@ -28,6 +29,56 @@ def write_text(path: str | Path, text: str) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+TEMPORARY_MARK = "assured-marl"
+"""In the name of every temporary file or folder this project makes beside an output:
+``.<output name>.assured-marl-<pid>-<random>``, so that a later run can tell its own leftovers
+(of a killed run) from the user's files."""
+
+_LEFTOVER = re.compile(rf"\.{TEMPORARY_MARK}-(\d+)-[A-Za-z0-9_]{{8}}(\.tmp)?$")
+
+
+def temporary_prefix(path: Path) -> str:
+    """The start of the name of a temporary file or folder made beside ``path`` by this process."""
+    return f".{Path(path).name}.{TEMPORARY_MARK}-{os.getpid()}-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_leftovers(path: str | Path) -> list[Path]:
+    """Remove what a killed run left beside ``path``: temporary files and folders that this
+    project's naming marks as its own (:func:`temporary_prefix`) and whose process is dead. A
+    committed set of outputs (:mod:`assured_marl.output_set`) is finished instead of removed.
+    Nothing else is touched. Called under :func:`output_lock`, so no live run is writing them."""
+    from assured_marl.output_set import JOURNAL, roll_forward  # it writes with this module
+
+    path = Path(path)
+    removed = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _LEFTOVER.search(p.name)
+        if not (m and p.name.startswith(f".{path.name}.") and not _alive(int(m.group(1)))):
+            continue
+        if p.is_dir() and (p / JOURNAL).is_file():  # a committed set of outputs: finish it
+            roll_forward(p)
+        elif p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
@@ -85,19 +136,35 @@ def output_lock(path: str | Path):
     """Hold ``path``'s output for one command: a second command writing the same output at the
     same time fails at once, in one line, instead of racing the first to the rename.
 
-    The lock is a file beside the output, ``.<name>.lock``, removed when the command ends.
+    The lock is a file beside the output, ``.<name>.lock``, holding the pid of its command and
+    removed when the command ends. The lock is the kernel's (``flock``), so a lock file left by
+    a killed command blocks nobody; the next command takes it over, removes the killed run's
+    temporary files and folders (:func:`clean_leftovers`), and removes the lock file at its end.
     """
     path = Path(path).resolve()  # `-o .` locks beside the folder, not inside it
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = path.parent / f".{path.name}.lock"
-    fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o666)
-    try:
+    while True:
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            holder = os.read(fd, 20).decode("ascii", "replace").strip()
+            os.close(fd)
             raise OutputError(
-                f"{path}: output: another assured-marl command is writing it now (lock {lock.name}); wait for it, or use another -o"
+                f"{path}: output: another assured-marl command{f' (pid {holder})' if holder.isdigit() else ''} is writing it now (lock {lock.name}); wait for it, or use another -o"
             ) from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file between our open and our lock: take the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        clean_leftovers(path)
         try:
             yield
         finally:
@@ -132,7 +199,7 @@ def replaced_directory(path: str | Path, *, command: str = "assured-marl", force
     path = Path(path)
     check_output_directory(path, force=force)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=temporary_prefix(path)))
     try:
         yield tmp
         files = sorted(p.name for p in tmp.iterdir())
@@ -142,7 +209,7 @@ def replaced_directory(path: str | Path, *, command: str = "assured-marl", force
             shutil.rmtree(tmp, ignore_errors=True)  # now the old result
             return
         if path.exists():  # no atomic exchange here: move the old one aside first
-            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old."))
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=temporary_prefix(path)))
             old.rmdir()
             path.rename(old)
             tmp.rename(path)

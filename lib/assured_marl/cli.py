@@ -268,11 +268,9 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 
 def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
-    """``learn`` under its output lock. The CSV goes first and the policies last, tagged with the
-    CSV's hash: ``certify`` refuses a CSV and policies of different runs."""
-    import hashlib
-
-    from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment, save_results
+    """``learn`` under its output lock: its outputs are written as one set (:func:`_save_learn_outputs`)."""
+    from assured_marl.learning.certification import policies_folder
+    from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment
 
     mask = args.mask
     if mask is not None:
@@ -326,14 +324,11 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     conf = config_dict(cfg, d, str(args.mask) if args.mask else "stage 2 (derived)")
-    out = save_results(learning, args.output, conf)
-    if len(evaluation):
-        save_results(evaluation, _evaluation_path(args.output), conf)
-    digest = hashlib.sha256(out.read_bytes()).hexdigest()
-    folder = _save_policies(d, tables, mask, args.output, digest, force=args.force)
-    if folder is not None:
+    out = Path(args.output)
+    wrote_policies = _save_learn_outputs(d, learning, evaluation, tables, mask, conf, out)
+    if wrote_policies:
         print(
-            f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})"
+            f"wrote {len(tables)} learned policies to {policies_folder(out)}/ (check them with: assured-marl certify {args.domain} {args.output})"
         )
     learning["risk_over_c3"] = ~learning.c3_ok
     columns = {
@@ -356,35 +351,59 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
 
 
 RUN_FILE = "run.json"
-"""In ``<results>.policies/``: the SHA-256 of the results CSV the policies belong to."""
+"""In ``<results>.policies/``: the SHA-256 of every file of the run (the results CSV, its
+configuration, its evaluation, each policy), so that ``certify`` refuses a mixture of two runs."""
 
 
 def _evaluation_path(results) -> Path:
     return Path(results).with_name(Path(results).stem + "_evaluation.csv")
 
 
-def _save_policies(d, tables: dict, mask: dict | None, results: str, digest: str, *, force: bool) -> Path | None:
-    """Each condition's and seed's greedy policy, as a mask over the AMDP, in
-    ``<results>.policies/<condition>_seed<k>.json``. Only where the joint model is built (the
-    compositional path has per-robot masks and no joint model)."""
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _save_learn_outputs(d, learning, evaluation, tables: dict, mask: dict | None, conf: dict, out: Path) -> bool:
+    """The results CSV, ``<results>.config.json``, ``<results>_evaluation.csv`` and
+    ``<results>.policies/``, written whole into one temporary set and swapped in as one unit
+    (:func:`~assured_marl.output_set.replaced_set`). Returns whether policies were written:
+    only where the joint model is built (the compositional path has per-robot masks and no
+    joint model); the policies folder then holds the run record alone."""
     from assured_marl.abstraction.model import build_amdp
-    from assured_marl.atomic import replaced_directory, write_json
+    from assured_marl.atomic import MANIFEST, write_json, write_text
     from assured_marl.learning.certification import greedy_mask, policies_folder
+    from assured_marl.output_set import replaced_set
     from assured_marl.synthesis.pipeline import needs_composition
 
-    if needs_composition(d):
-        return None
-    amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
-    folder = policies_folder(results)
-    with replaced_directory(folder, command="learn", force=force) as tmp:
-        write_json(tmp / RUN_FILE, {"results_sha256": digest})
-        for (condition, seed), q in sorted(tables.items()):
-            write_json(
-                tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None)
-            )
-            if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
-                write_json(tmp / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
-    return folder
+    names = [out.name, out.with_suffix(".config.json").name, _evaluation_path(out).name, policies_folder(out).name]
+    with replaced_set(out, names) as tmp:
+        csv, config, ev, folder = (tmp / n for n in names)
+        write_text(csv, learning.to_csv(index=False, float_format="%.10g"))
+        write_json(config, conf)
+        if len(evaluation):
+            write_text(ev, evaluation.to_csv(index=False, float_format="%.10g"))
+        folder.mkdir()
+        joint = not needs_composition(d)
+        if joint:
+            amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
+            for (condition, seed), q in sorted(tables.items()):
+                write_json(
+                    folder / f"{condition}_seed{seed}.json",
+                    greedy_mask(amdp, q, mask if condition == "constrained" else None),
+                )
+                if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
+                    write_json(folder / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
+        record = {
+            "results_sha256": _sha256(csv),
+            "config_sha256": _sha256(config),
+            "evaluation_sha256": _sha256(ev) if ev.exists() else None,
+            "policies_sha256": {p.name: _sha256(p) for p in sorted(folder.iterdir())},
+        }
+        write_json(folder / RUN_FILE, record)
+        write_json(folder / MANIFEST, {"command": "learn", "files": sorted(p.name for p in folder.iterdir())})
+    return joint
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
@@ -410,14 +429,15 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
 def _check_results(results: Path) -> None:
     """The results CSV ``certify`` is given: a regular file that ``learn`` wrote, of the same
-    run as the policies beside it (:data:`RUN_FILE` holds its hash)."""
-    import hashlib
+    run as every file beside it that ``certify`` reads (:data:`RUN_FILE` holds their hashes)."""
     import json
     import stat
 
+    from assured_marl.atomic import MANIFEST
     from assured_marl.learning.certification import policies_folder
 
-    if not policies_folder(results).is_dir():
+    folder = policies_folder(results)
+    if not folder.is_dir():
         return  # certify_results says there are no learned policies, and how to make them
     try:
         mode = results.stat().st_mode
@@ -429,17 +449,44 @@ def _check_results(results: Path) -> None:
     header = text.split(b"\n", 1)[0].decode("utf-8", "replace")
     if not {"condition", "seed"} <= set(header.split(",")):
         raise UsageError(f"{results}: results: not a results CSV of learn (its header is {_quote(header)})")
-    run = policies_folder(results) / RUN_FILE
+    run = folder / RUN_FILE
     try:
-        recorded = json.loads(run.read_text(encoding="utf-8"))["results_sha256"]
-    except (OSError, ValueError, KeyError, TypeError):
+        record = json.loads(run.read_text(encoding="utf-8"))
+        recorded = record["results_sha256"]
+        policies = record.get("policies_sha256")
+        if not isinstance(policies, dict):
+            raise TypeError
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
         raise UsageError(
             f"{run}: results: no record of which results these policies belong to (run learn again)"
         ) from None
-    if recorded != hashlib.sha256(text).hexdigest():
-        raise UsageError(
-            f"{results}: results: the CSV and the policies in {policies_folder(results).name}/ are of different runs (run learn again)"
+    different = f"the CSV and the policies in {folder.name}/ are of different runs (run learn again)"
+    if recorded != _sha256(results):
+        raise UsageError(f"{results}: results: {different}")
+    ev = _evaluation_path(results)
+    want, have = record.get("evaluation_sha256"), (_sha256(ev) if ev.is_file() else None)
+    if want != have:
+        what = (
+            "missing"
+            if not ev.exists()
+            else "not written by this run"
+            if want is None
+            else "edited since learn wrote it"
         )
+        raise UsageError(f"{ev}: evaluation: {what} ({run.name} records the run's evaluation; run learn again)")
+    present = {p.name for p in folder.iterdir()} - {RUN_FILE, MANIFEST}
+    for name in sorted(present | set(policies)):
+        p = folder / name
+        if name not in policies:
+            raise UsageError(
+                f"{p}: policies: a file that learn did not write in this run (remove it, or run learn again)"
+            )
+        if name not in present:
+            raise UsageError(f"{p}: policies: missing (learn wrote it in this run; run learn again)")
+        if not p.is_file() or policies[name] != _sha256(p):
+            raise UsageError(
+                f"{p}: policies: edited since learn wrote it (its SHA-256 differs from {run.name}; run learn again)"
+            )
 
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
@@ -477,11 +524,31 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
                 raise UsageError(
                     f"{other}: -o: exists beside a new results file {out.name}, and this command would replace it (use another -o, or --force)"
                 )
-    if not args.force:
-        from assured_marl.atomic import check_output_directory
-        from assured_marl.learning.certification import policies_folder
+    _check_policies_folder(out)
 
-        check_output_directory(policies_folder(out))  # the user's files in the policies folder
+
+def _check_policies_folder(results: Path) -> None:
+    """Refuse, even with ``--force``, to replace a policies folder that holds a file ``learn``
+    did not write (its manifest lists what it wrote): the user's files are never deleted."""
+    import json
+
+    from assured_marl.atomic import MANIFEST
+    from assured_marl.learning.certification import policies_folder
+
+    folder = policies_folder(results)
+    if not folder.exists():
+        return
+    if not folder.is_dir() or folder.is_symlink():
+        raise UsageError(f"{folder}: -o: exists beside the results file and is not a policies folder (move it away)")
+    try:
+        ours = set(json.loads((folder / MANIFEST).read_text(encoding="utf-8"))["files"]) | {MANIFEST}
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        ours = {MANIFEST}
+    foreign = sorted({p.name for p in folder.iterdir()} - ours)
+    if foreign:
+        raise UsageError(
+            f"{folder / foreign[0]}: -o: a file learn did not write, in the policies folder it would replace (move it away; --force does not delete it)"
+        )
 
 
 def _checked_mask(d, path: str, max_states: int | None) -> dict:
