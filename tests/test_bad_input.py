@@ -1097,3 +1097,84 @@ def test_a_kill_9_of_learn_leaves_the_old_run_and_the_next_run_cleans_up(learned
     assert _cli("learn", HALLWAYS, *LEARN_TINY, "-o", out).returncode == 0
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert _cli("certify", HALLWAYS, out).returncode == 0
+
+
+# ------------------------------------------------------------------------- size limits before work
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--episodes", 1_000_000_000], ["440,000,004,000 simulated episodes", "--max-episodes"]),
+        (["--seeds", 100_000], ["100,000 seeds", "--max-episodes"]),
+        (["--episodes", 2_000_000, "--seeds", 1, "--greedy-rollouts", 0], ["GB of results", "--max-memory 4 GB"]),
+        (["--episodes", 10, "--seeds", 1, "--max-episodes", 0], ["--max-episodes", "> 0"]),
+        (["--episodes", 10, "--seeds", 1, "--max-memory", "nan"], ["--max-memory", "nan"]),
+    ],
+)
+def test_learn_refuses_a_run_above_its_size_limits_before_any_work(tmp_path, args, words):
+    _one_line_error(_cli("learn", PAPER, *args, "--quiet", "-o", tmp_path / "r.csv"), *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_learn_runs_above_a_default_limit_when_the_flag_raises_it(tmp_path):
+    args = ("--episodes", 3, "--seeds", 1, "--evaluate", 0, "--greedy-rollouts", 0, "--quiet", "-o", tmp_path / "r.csv")
+    _one_line_error(_cli("learn", HALLWAYS, *args, "--max-episodes", 5), "= 6 simulated episodes", "--max-episodes 5")
+    # 3 episodes x 1 seed x 2 conditions, no greedy rollouts, no evaluation
+    assert _cli("learn", HALLWAYS, *args, "--max-episodes", 6).returncode == 0
+
+
+def _grid(tmp_path, n_seeds: int, extra: str = "") -> Path:
+    seeds = ", ".join(str(k) for k in range(n_seeds))
+    return _sweep_config(tmp_path, f"domains: [{HALLWAYS}]\nseeds: [{seeds}]\nalpha: [0.1, 0.2, 0.3, 0.4]\nepisodes: 1\n{extra}")  # fmt: skip
+
+
+def test_a_sweep_above_max_cells_is_refused_before_the_grid_is_built(tmp_path):
+    _one_line_error(_cli("sweep", _grid(tmp_path, 2_600)), "sweep.yaml", "10,400 cells", "--max-cells 10,000")
+    _one_line_error(_cli("sweep", _grid(tmp_path, 3), "--max-cells", 11), "12 cells", "--max-cells 11")
+    assert [p.name for p in tmp_path.iterdir()] == ["sweep.yaml"]  # no output folder, no sweep.json
+
+
+def test_an_alias_bomb_in_a_sweep_config_is_a_short_line(tmp_path):
+    lines = [f"domains: [{HALLWAYS}]", "a0: &a0 [0.1, 0.2]"] + [
+        f"a{k}: &a{k} [*a{k - 1}, *a{k - 1}]" for k in range(1, 49)
+    ]
+    cfg = _sweep_config(tmp_path, "\n".join(lines + ["alpha: *a48"]) + "\n")  # 98 aliases, 2**49 values
+    line = _one_line_error(_cli("sweep", cfg), "sweep.yaml", "more than 1,000,000 values", "aliases")
+    assert len(line) < 300
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("a: &a [*a, 1]\n", ["more than 1,000,000 values"]),  # an alias inside itself
+        ("domains: " + "[" * 50_000 + "]" * 50_000 + "\n", ["nested too deep"]),
+        (f"domains: [{HALLWAYS}]\nalpah: [0.1]\n", ["alpah", "unknown key"]),
+        (f"domains: [{HALLWAYS}]\nbounds: {{c1: 0.9}}\n", ["bounds", "expected a list"]),
+        (f"domains: [{HALLWAYS}]\nbounds: [{{c1: 2}}]\n", ["bounds", "c1", "[0, 1]"]),
+        (f"domains: [{HALLWAYS}]\nbounds: [{{c1: [" + "1, " * 5000 + "]}]\n", ["bounds", "c1", "..."]),
+        (f"domains: [{HALLWAYS}]\nconditions: [constrianed]\n", ["conditions", "constrianed"]),
+        (f"domains: [{HALLWAYS}]\nconditions: [[1]]\n", ["conditions", "[1]"]),
+        ("domains: [[1, 2]]\n", ["domains", "file names"]),
+        (f"domains: [{HALLWAYS}]\noutput: [a]\n", ["output", "folder name"]),
+        (f"domains: [{HALLWAYS}]\nseeds: [" + "1, " * 5000 + "a]\n", ["seeds", "integers", "'a'"]),
+        ("domains: [x.yaml]\n\x00\n", ["sweep.yaml"]),
+    ],
+)
+def test_malformed_sweep_configs_are_one_short_line(tmp_path, text, words):
+    line = _one_line_error(_cli("sweep", _sweep_config(tmp_path, text)), "sweep.yaml", *words)
+    assert len(line) < 400
+    assert [p.name for p in tmp_path.iterdir()] == ["sweep.yaml"]
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--robots", 2, "--rooms", 1_000_000], ["--rooms", "1,000,000", "--max-rooms 200"]),
+        (["--robots", 1_000_000_000, "--rooms", 5], ["--robots", "1,000,000,000", "--max-robots 100"]),
+        (["--robots", 2, "--rooms", 8, "--max-rooms", 7], ["--rooms", "--max-rooms 7"]),
+    ],
+)
+def test_generate_refuses_a_plant_above_its_size_limits(tmp_path, args, words):
+    _one_line_error(_cli("generate", *args, "-o", tmp_path / "g.yaml"), *words)
+    assert list(tmp_path.iterdir()) == []

@@ -263,6 +263,16 @@ def cmd_learn(args: argparse.Namespace) -> int:
         from assured_marl.learning.baselines import BASELINES
 
         conditions += tuple(b for b in BASELINES if b not in conditions)
+    from assured_marl.size_limits import check_learn
+
+    check_learn(
+        episodes=args.episodes,
+        seeds=args.seeds,
+        conditions=len(conditions),
+        evaluate=args.evaluate,
+        greedy_rollouts=args.greedy_rollouts,
+        limits=_limits(args),
+    )
     with output_lock(args.output):  # a second learn into the same results fails now, not at the end
         return _learn(args, d, conditions)
 
@@ -580,6 +590,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
     bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
     for k, v in bounds.items():
         _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
+    from assured_marl.size_limits import check_plant
+
+    check_plant(args.rooms, args.robots, _limits(args))
     try:
         write_plant(
             args.output,
@@ -607,7 +620,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     try:
         res = run_sweep(
-            args.config, workers=args.workers, dask_address=args.dask, progress=not (args.quiet or quiet_by_default())
+            args.config,
+            workers=args.workers,
+            dask_address=args.dask,
+            progress=not (args.quiet or quiet_by_default()),
+            limits=_limits(args),
         )
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -639,6 +656,27 @@ def _add_bounds(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c1", type=float, help="lower bound on P(F finished) (default: the domain file's)")
     p.add_argument("--c2", type=float, help="battery fraction that must remain (default: the domain file's)")
     p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default: the domain file's)")
+
+
+def _add_limit(p: argparse.ArgumentParser, flag: str, kind: type, what: str, *, field: str | None = None) -> None:
+    """A flag that raises one of the size limits checked before any work (:mod:`~assured_marl.size_limits`)."""
+    from assured_marl.size_limits import Limits
+
+    field = field or flag.lstrip("-").replace("-", "_")
+    default = getattr(Limits(), field)
+    p.add_argument(flag, dest=field, type=kind, default=default, help=f"most {what} (default {default:,})")
+
+
+def _limits(args: argparse.Namespace):
+    """The size limits of this command line: the defaults, raised or lowered by its flags."""
+    from dataclasses import fields
+
+    from assured_marl.size_limits import Limits
+
+    given = {f.name: getattr(args, f.name) for f in fields(Limits) if getattr(args, f.name, None) is not None}
+    for name, value in given.items():
+        _finite(f"--{name.replace('_gb', '').replace('_', '-')}", value, above=0.0)
+    return Limits(**given)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -733,6 +771,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
+    _add_limit(p, "--max-episodes", int, "simulated episodes (learning, greedy rollouts, evaluation) it starts")
+    _add_limit(p, "--max-memory", float, "GB of results it may hold (an estimate)", field="max_memory_gb")
 
     p = _domain_command(
         sub,
@@ -755,6 +795,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=None, help="local pool size")
     p.add_argument("--quiet", action="store_true")
+    _add_limit(p, "--max-cells", int, "cells of the grid it runs")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("generate", help="write a parameterised plant: n robots, m rooms")
@@ -769,6 +810,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default: the paper's)")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--force", action="store_true", help="replace an existing domain file")
+    _add_limit(p, "--max-rooms", int, "rooms it writes")
+    _add_limit(p, "--max-robots", int, "robots it writes")
     p.set_defaults(func=cmd_generate)
 
     return ap
@@ -799,6 +842,7 @@ def _run(args: argparse.Namespace) -> int:
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.learning.configs import CalibrationError
+    from assured_marl.size_limits import SizeError
     from assured_marl.synthesis.column_generation import SynthesisError
     from assured_marl.synthesis.mask_checks import MaskFileError
     from assured_marl.synthesis.masks import MaskError
@@ -816,6 +860,7 @@ def _run(args: argparse.Namespace) -> int:
         OutputError,
         UsageError,
         CalibrationError,
+        SizeError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -74,6 +74,36 @@ def _list(src: str, fld: str, value: Any) -> list:
 MAX_ALIASES = 100
 """Aliases a domain file may use: enough for any real map, too few for an alias bomb."""
 
+MAX_NODES = 1_000_000
+"""Values (scalars, lists, mappings) a YAML file may hold once its aliases are expanded."""
+
+
+def _expanded_size(root: yaml.Node) -> int:
+    """How many nodes the tree under ``root`` has once every alias is expanded, counted on the
+    shared graph (each node once) so that an alias bomb is measured without being expanded."""
+    size: dict[int, int] = {}
+    open_nodes: set[int] = set()  # expanded, their children not yet counted
+    stack = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        if id(node) in size:
+            continue
+        if not children_done and id(node) in open_nodes:
+            return MAX_NODES + 1  # an alias to a node that holds it (`&a [*a]`): endless
+        open_nodes.add(id(node))
+        kids = []
+        if isinstance(node, yaml.SequenceNode):
+            kids = node.value
+        elif isinstance(node, yaml.MappingNode):
+            kids = [n for pair in node.value for n in pair]
+        if children_done or not kids:
+            size[id(node)] = min(1 + sum(size[id(k)] for k in kids), MAX_NODES + 1)
+        else:
+            stack.append((node, True))
+            stack.extend((k, False) for k in kids if id(k) not in size)
+    return size[id(root)]
+
+
 _FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
@@ -95,6 +125,12 @@ class _DomainLoader(yaml.SafeLoader):
             if self._aliases > MAX_ALIASES:
                 raise _Refused(None, None, f"more than {MAX_ALIASES} aliases", self.peek_event().start_mark)
         return super().compose_node(parent, index)
+
+    def compose_document(self):
+        node = super().compose_document()
+        if _expanded_size(node) > MAX_NODES:  # 100 aliases nested in each other still expand to 2**50
+            raise _Refused(None, None, f"more than {MAX_NODES:,} values once its aliases are expanded", node.start_mark)
+        return node
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -129,6 +165,17 @@ def load_domain(path: str | Path) -> Domain:
     Raises:
         DomainError: One line naming the file, the field and the bad value.
     """
+    return parse_domain(read_yaml(path), str(path))
+
+
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's data, read as an attacker's file is: a regular file of UTF-8 text, by
+    :class:`_DomainLoader` (no duplicate keys, at most :data:`MAX_ALIASES` aliases and
+    :data:`MAX_NODES` nodes once they are expanded, bounded nesting).
+
+    Raises:
+        DomainError: One line naming the file and what is wrong, with its line.
+    """
     p = resolve(path)
     src = str(path)
     try:
@@ -142,7 +189,7 @@ def load_domain(path: str | Path) -> Domain:
             f"{src}: byte {exc.start}: not UTF-8 text (got {exc.object[exc.start : exc.start + 4]!r})"
         ) from None
     try:
-        raw = yaml.load(text, Loader=_DomainLoader)  # noqa: S506  a SafeLoader subclass
+        return yaml.load(text, Loader=_DomainLoader)  # noqa: S506  a SafeLoader subclass
     except RecursionError:
         raise DomainError(f"{src}: nested too deep") from None
     except yaml.YAMLError as exc:
@@ -152,7 +199,6 @@ def load_domain(path: str | Path) -> Domain:
         raise DomainError(
             f"{src}: {where}: {problem if isinstance(exc, _Refused) and problem else 'not valid YAML'}"
         ) from None
-    return parse_domain(raw, src)
 
 
 KEYS = {

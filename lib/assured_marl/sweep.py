@@ -25,20 +25,21 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import os
+import reprlib
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from assured_marl.atomic import write_json, write_text
-from assured_marl.domain import Domain
-from assured_marl.domain_loader import load_domain
+from assured_marl.domain import Domain, DomainError
+from assured_marl.domain_loader import load_domain, read_yaml
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored
+from assured_marl.size_limits import Limits, SizeError, check_cells
 from assured_marl.synthesis.pipeline import mask_for_learning
 from assured_marl.workers import capped_workers, worker_pool
 
@@ -47,6 +48,10 @@ _Q, _E = QConfig(), ExperimentConfig()  # a sweep's defaults are the dataclasses
 
 class SweepError(ValueError):
     """A sweep configuration that cannot be used (one line)."""
+
+
+CONFIG_KEYS = ("output", "domains", "bounds", "alpha", "gamma", "epsilon", "seeds", "episodes", "conditions", "greedy_rollouts")  # fmt: skip
+"""The keys a sweep configuration takes (see the module's docstring); any other is an error."""
 
 
 @dataclass(frozen=True)
@@ -85,17 +90,24 @@ class Cell:
         return f"{Path(self.domain).stem}-a{self.alpha:g}-g{self.gamma:g}-e{self.epsilon:g}-s{self.seed}-{digest}"
 
 
-def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
-    """Read a sweep config; errors name the file, the field and the value."""
+def _short(value) -> str:
+    """A value for an error message: a few of its items at most (a file's list may be huge)."""
+    return reprlib.repr(value)
+
+
+def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, list[Cell]]:
+    """Read a sweep config; errors name the file, the field and the value. A grid above
+    ``limits.max_cells`` is refused before it is built."""
     src = str(path)
     try:
-        raw = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise SweepError(f"{src}: cannot read file ({exc.strerror})") from None
-    except yaml.YAMLError:
-        raise SweepError(f"{src}: not valid YAML") from None
+        raw = read_yaml(path)  # the domain files' reader: aliases, nesting and size bounded
+    except DomainError as exc:
+        raise SweepError(str(exc)) from None
     if not isinstance(raw, dict):
         raise SweepError(f"{src}: expected a mapping (got {type(raw).__name__})")
+    unknown = sorted(str(k) for k in raw if k not in CONFIG_KEYS)
+    if unknown:
+        raise SweepError(f"{src}: {unknown[0][:100]}: unknown key (use {', '.join(CONFIG_KEYS)})")
 
     def listed(key, default, kind):
         v = raw.get(key, default)
@@ -104,9 +116,11 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
             raise SweepError(f"{src}: {key}: expected a non-empty list (got [])")
         for x in v:
             if kind is float and (isinstance(x, bool) or not isinstance(x, (int, float))):
-                raise SweepError(f"{src}: {key}: expected numbers (got {x!r})")
+                raise SweepError(f"{src}: {key}: expected numbers (got {_short(x)})")
             if kind is int and (isinstance(x, bool) or not isinstance(x, int)):
-                raise SweepError(f"{src}: {key}: expected integers (got {x!r})")
+                raise SweepError(f"{src}: {key}: expected integers (got {_short(x)})")
+            if kind is str and not isinstance(x, str):
+                raise SweepError(f"{src}: {key}: expected file names (got {_short(x)})")
         return v
 
     domains = listed("domains", None, str) if raw.get("domains") is not None else None
@@ -117,16 +131,41 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
         if not (base / d).exists():
             raise SweepError(f"{src}: domains: no such file (got {d!r}, looked in {base})")
     bounds = raw.get("bounds", [{}]) or [{}]
+    if not isinstance(bounds, list):
+        raise SweepError(f"{src}: bounds: expected a list of {{c1, c2, c3}} entries (got {_short(bounds)})")
     for b in bounds:
         if not isinstance(b, dict) or set(b) - {"c1", "c2", "c3"}:
-            raise SweepError(f"{src}: bounds: each entry takes c1, c2 and c3 only (got {b!r})")
+            raise SweepError(f"{src}: bounds: each entry takes c1, c2 and c3 only (got {_short(b)})")
+        for k, v in b.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise SweepError(f"{src}: bounds: {k} must be a number in [0, 1] (got {_short(v)})")
     episodes = raw.get("episodes", _Q.episodes)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise SweepError(f"{src}: episodes: must be a positive integer (got {episodes!r})")
-    conditions = tuple(raw.get("conditions", sorted(CONDITIONS)))
+        raise SweepError(f"{src}: episodes: must be a positive integer (got {_short(episodes)})")
+    conditions = raw.get("conditions", sorted(CONDITIONS))
+    conditions = conditions if isinstance(conditions, list) else [conditions]
+    bad = [c for c in conditions if not isinstance(c, str) or c not in CONDITIONS]
+    if bad or not conditions:
+        raise SweepError(f"{src}: conditions: use {', '.join(CONDITIONS)} (got {_short(bad[0] if bad else [])})")
+    conditions = tuple(conditions)
     rollouts = raw.get("greedy_rollouts", _E.greedy_rollouts)
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 0:
-        raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {rollouts!r})")
+        raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {_short(rollouts)})")
+    output = raw.get("output", "build/sweep")
+    if not isinstance(output, str) or not output.strip():
+        raise SweepError(f"{src}: output: expected a folder name (got {_short(output)})")
+    axes = [
+        domains,
+        bounds,
+        listed("alpha", [_Q.alpha], float),
+        listed("gamma", [_Q.gamma], float),
+        listed("epsilon", [_Q.epsilon], float),
+        listed("seeds", [0], int),
+    ]
+    try:
+        check_cells(src, math.prod(len(a) for a in axes), limits or Limits())
+    except SizeError as exc:
+        raise SweepError(str(exc)) from None
     cells = [
         Cell(
             d,
@@ -140,16 +179,9 @@ def load_config(path: str | Path) -> tuple[dict, list[Cell]]:
             rollouts,
             str(base / d),
         )
-        for d, b, a, g, e, s in itertools.product(
-            domains,
-            bounds,
-            listed("alpha", [_Q.alpha], float),
-            listed("gamma", [_Q.gamma], float),
-            listed("epsilon", [_Q.epsilon], float),
-            listed("seeds", [0], int),
-        )
+        for d, b, a, g, e, s in itertools.product(*axes)
     ]
-    return {"output": str(base / raw.get("output", "build/sweep"))}, cells
+    return {"output": str(base / output)}, cells
 
 
 def _domain(cell: Cell) -> Domain:
@@ -257,9 +289,11 @@ def run_sweep(
     workers: int | None = None,
     dask_address: str | None = None,
     progress: bool = False,
+    limits: Limits | None = None,
 ) -> dict:
-    """Run every cell not done yet. Returns counts: ``done`` before, ``ran``, ``failed``."""
-    conf, cells = load_config(config_path)
+    """Run every cell not done yet. Returns counts: ``done`` before, ``ran``, ``failed``.
+    A grid above ``limits`` (default :class:`~assured_marl.size_limits.Limits`) is refused."""
+    conf, cells = load_config(config_path, limits)
     out = anchored(conf["output"])
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
