@@ -1178,3 +1178,51 @@ def test_malformed_sweep_configs_are_one_short_line(tmp_path, text, words):
 def test_generate_refuses_a_plant_above_its_size_limits(tmp_path, args, words):
     _one_line_error(_cli("generate", *args, "-o", tmp_path / "g.yaml"), *words)
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------- robust checks against the domain's own rates
+
+REACTOR = DATA / "examples" / "interval_reactor.yaml"
+
+
+@pytest.fixture(scope="module")
+def reactor_mask(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reactor") / "s"
+    r = _cli("synthesise", REACTOR, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out / "mask.json"
+
+
+def _values(stdout: str) -> dict:
+    pairs = (line.strip().split(": ", 1) for line in stdout.splitlines() if line.startswith("  ") and ": " in line)
+    return {k: v for k, v in pairs if k in ("finished", "risk")}
+
+
+def test_verify_robust_is_never_more_optimistic_than_the_nominal_check(reactor_mask, tmp_path):
+    """Intervals far below the domain's own fault and damage rates had given P(finished)
+    0.999997 against the nominal 0.8811: the hull with the domain's rates is checked instead."""
+    cal = json.loads((DATA / "examples" / "interval_reactor.cal.json").read_text())
+    for m in cal["moves"]:
+        m["fault_interval"] = [0.0, 1e-6]
+    for row in cal["passes"]:
+        row["damage_interval"], row["risk_upper"] = [0.0, 1e-6], 0.001
+    path = tmp_path / "low.cal.json"
+    path.write_text(json.dumps(cal))
+    nominal = _cli("verify", REACTOR, "--mask", reactor_mask)
+    robust = _cli("verify", REACTOR, "--mask", reactor_mask, "--robust", path)
+    assert nominal.returncode == 0 and robust.returncode == 0, robust.stderr
+    n, r = _values(nominal.stdout), _values(robust.stdout)
+    assert float(r["finished"]) <= float(n["finished"]) + 1e-9 and float(r["risk"]) >= float(n["risk"]) - 1e-9
+    assert float(n["finished"]) == pytest.approx(0.8811, abs=1e-4)
+    notes = [line for line in robust.stdout.splitlines() if line.startswith("note: ")]
+    assert len(notes) == 1 and "low.cal.json" in notes[0] and "move 0_1: fault [0, 1e-06] to hold 0.01" in notes[0]
+
+
+def test_verify_robust_prints_no_storm_warnings(reactor_mask):
+    r = _cli("verify", REACTOR, "--mask", reactor_mask, "--robust", DATA / "examples" / "interval_reactor.cal.json")
+    assert r.returncode == 0, r.stderr
+    assert "WARN" not in r.stdout + r.stderr and r.stderr == ""
+    assert not [
+        line for line in r.stdout.splitlines() if line.startswith("note: ")
+    ]  # the shipped intervals hold the rates
+    assert _values(r.stdout) == {"finished": "0.8134", "risk": "0.11939999999999999"}

@@ -59,6 +59,19 @@ def calibrate_command(args: argparse.Namespace, d: Domain) -> int:
     return 0
 
 
+def _note_widened(d: Domain, cal) -> None:
+    """Say, in one line, which of a calibration's intervals a robust check widens to hold the
+    domain's own rates (:func:`~assured_marl.abstraction.intervals.with_nominal`)."""
+    from assured_marl.abstraction.intervals import with_nominal
+
+    widened = with_nominal(d, cal)[1]
+    if widened:
+        more = f" and {len(widened) - 1} more" if len(widened) > 1 else ""
+        print(
+            f"note: {cal.source}: {len(widened)} interval(s) widened to hold the domain's own rates ({widened[0]}{more})"
+        )
+
+
 def _iv(x) -> str:
     return f"[{x[0]:.3g}, {x[1]:.3g}]"
 
@@ -97,6 +110,7 @@ def synthesise_robust(args: argparse.Namespace, d: Domain) -> int:
     if args.compositional or needs_composition(d, args.max_states):
         raise UsageError("--robust: robust synthesis is on the joint model; this domain takes the compositional path")
     cal = read_calibration(args.robust, d)
+    _note_widened(d, cal)
     cfg = SynthesisConfig(method=args.method, risk_weight=args.risk_weight)
     res = robust_stage2(d, cal, cfg, mask_mode=args.mask, max_states=args.max_states)
     report = write_stage2(res, args.output, force=args.force)
@@ -153,6 +167,7 @@ def verify_robust(args: argparse.Namespace, d: Domain, mask: dict | None) -> lis
     if mask is not None and mask.get("mode") == "composition":
         raise UsageError("--robust: checks masks of the joint model; this is a compositional mask")
     cal = read_calibration(args.robust, d)
+    _note_widened(d, cal)
     rm = robust_models(d, cal, max_states=args.max_states)
     checks = []
     where = f"over every model in {cal.source}'s intervals (confidence {cal.confidence:g})"

@@ -47,6 +47,7 @@ sparse engine only) and robust value iteration (``uncertainty_resolution_mode``)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -128,8 +129,40 @@ def _upper_risks(domain: Domain, cal: Calibration) -> tuple[Exposure, ...]:
     return tuple(out)
 
 
+def with_nominal(domain: Domain, cal: Calibration) -> tuple[Calibration, list[str]]:
+    """The calibration with each interval widened, where it must be, to hold the domain's own
+    rate: ``[min(lo, nominal), max(hi, nominal)]``, and each risk bound raised to the domain's
+    risk. Returns it and a line for each entry widened.
+
+    An interval that leaves out the domain's rate (a simulator measured as safer than the domain
+    file says, or an edited file) would let a robust check come out more optimistic than the
+    nominal one: the hull keeps every robust value at least as pessimistic as both."""
+    widened = []
+
+    def hull(what: str, iv: tuple, nominal: Fraction) -> tuple:
+        lo, hi = iv
+        if lo <= nominal <= hi:
+            return iv
+        widened.append(f"{what} [{float(lo):.4g}, {float(hi):.4g}] to hold {float(nominal):.4g}")
+        return (min(lo, nominal), max(hi, nominal))
+
+    fault = dict(cal.fault)
+    for m in domain.moves:
+        fault[m.stem] = hull(f"move {m.stem}: fault", fault[m.stem], domain.fault_probability(m))
+    damage, risk = dict(cal.damage), dict(cal.risk_upper)
+    for e in domain.exposures:
+        key = (e.room, e.entry, e.exit)
+        damage[key] = hull(f"pass {key}: damage", damage[key], domain.damage_probability(e))
+        if risk[key] is not None and risk[key] < e.risk:
+            widened.append(f"pass {key}: risk bound {risk[key]:.4g} to the domain's {e.risk:.4g}")
+            risk[key] = e.risk
+    return dataclasses.replace(cal, fault=fault, damage=damage, risk_upper=risk), widened
+
+
 def pessimistic_domain(domain: Domain, cal: Calibration) -> PessimisticDomain:
-    """The AMDP's domain with the calibration's upper ends (the module docstring says why)."""
+    """The AMDP's domain with the calibration's upper ends (the module docstring says why),
+    each interval first widened to hold the domain's own rate (:func:`with_nominal`)."""
+    cal = with_nominal(domain, cal)[0]
     fields = {f: getattr(domain, f) for f in Domain.__dataclass_fields__}
     fields["exposures"] = _upper_risks(domain, cal)
     fields["fault_upper"] = tuple((s, _up(hi)) for s, (_lo, hi) in sorted(cal.fault.items()))
@@ -147,7 +180,9 @@ def failure_interval(cal: Calibration, c: Command) -> tuple[Fraction, Fraction]:
 
 def to_interval_prism(domain: Domain, cal: Calibration) -> str:
     """The interval MDP as PRISM text: ``[lo,hi]:(failed'=true) + [1-hi,1-lo]:(update)``, with
-    the pessimistic point model's rewards, and a header naming the Storm features it needs."""
+    the pessimistic point model's rewards, and a header naming the Storm features it needs.
+    Each interval is first widened to hold the domain's own rate (:func:`with_nominal`)."""
+    cal = with_nominal(domain, cal)[0]
     point = pessimistic_domain(domain, cal)
 
     def branches(c: Command) -> str:

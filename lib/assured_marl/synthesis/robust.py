@@ -34,7 +34,7 @@ import stormpy
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.intervals import IntervalModel, build_interval_model, pessimistic_domain
-from assured_marl.abstraction.model import AMDP, CheckError, build_amdp
+from assured_marl.abstraction.model import AMDP, CheckError, build_amdp, storm_environment
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.domain import Domain
 from assured_marl.learning.calibration import Calibration
@@ -69,15 +69,24 @@ class RobustModels:
     point: AMDP
     interval: IntervalModel
     calibration: Calibration
+    env: stormpy.Environment = field(default_factory=lambda: robust_environment())
 
     def check(self, formula: str, model, mode) -> float:
         """A robust check at the initial state of ``model`` (a sub-model of :attr:`interval`)."""
         props = stormpy.parse_properties(formula, self.interval.program)
         try:
-            res = stormpy.model_checking(model, props[0], uncertainty_resolution_mode=mode, environment=self.point.env)
+            res = stormpy.model_checking(model, props[0], uncertainty_resolution_mode=mode, environment=self.env)
         except RuntimeError as exc:
             raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
         return float(res.get_value(int(model.initial_states[0])))
+
+
+def robust_environment() -> stormpy.Environment:
+    """The Storm environment of robust checks: value iteration, the one method Storm has for
+    interval models (asked for the default, it switches to it with a warning at every check)."""
+    env = storm_environment()
+    env.solver().min_max().method = stormpy.developer.MinMaxMethod.VALUE_ITERATION
+    return env
 
 
 def robust_models(domain: Domain, cal: Calibration, *, max_states: int | None = DEFAULT_MAX_STATES) -> RobustModels:
