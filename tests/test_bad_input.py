@@ -1226,3 +1226,82 @@ def test_verify_robust_prints_no_storm_warnings(reactor_mask):
         line for line in r.stdout.splitlines() if line.startswith("note: ")
     ]  # the shipped intervals hold the rates
     assert _values(r.stdout) == {"finished": "0.8134", "risk": "0.11939999999999999"}
+
+
+# ------------------------------------------------------------------------- hangs: huge horizons, servers that are not Dask
+
+
+@pytest.mark.parametrize(
+    "prop,words",
+    [
+        ('Pmax=? [F<=1000000000 "finished"]', ["bound 1,000,000,000", "--max-horizon 1,000"]),
+        ('Pmax=? [F<=1000*1000000 "finished"]', ["bound 1,000,000,000", "--max-horizon"]),
+        ('Pmax=? [F[2,100000000] "finished"]', ["bound 100,000,000", "--max-horizon"]),
+        ('R{"energy"}max=? [C<=100000000]', ["bound 100,000,000", "--max-horizon"]),
+        ('R{"energy"}max=? [I=100000000]', ["bound 100,000,000", "--max-horizon"]),
+        ('Pmax=? [F{"energy"}<=1e9 "finished"]', ["bound 1,000,000,000", "--max-horizon"]),
+        ('Pmax=? [G<=5 !"finished"]', ["Parsing error", "expecting"]),
+    ],
+)
+def test_a_bounded_property_with_a_huge_horizon_is_refused_at_once(prop, words):
+    t0 = time.time()
+    _one_line_error(_cli("check", HALLWAYS, prop), *words)
+    assert time.time() - t0 < 60
+
+
+def test_a_bounded_property_within_the_horizon_gives_storms_value():
+    """Two hallways: the mission is one visit of each of two rooms, two decisions: one step
+    cannot finish it, two give the unbounded value."""
+    r = _cli("check", HALLWAYS, 'Pmax=? [F<=1 "finished"]', 'Pmax=? [F<=2 "finished"]', 'Pmax=? [F "finished"]')
+    assert r.returncode == 0, r.stderr
+    one, two, unbounded = (float(line.rsplit(": ", 1)[1]) for line in r.stdout.splitlines())
+    assert one == 0.0 and two == unbounded > 0.9
+    r = _cli("check", HALLWAYS, 'Pmax=? [F<=5000 "finished"]', "--max-horizon", 5000)
+    assert r.returncode == 0 and float(r.stdout.rsplit(": ", 1)[1]) == unbounded
+
+
+@pytest.fixture
+def fake_server():
+    """A TCP server that is not a Dask scheduler: it accepts, then stays silent or sends an
+    HTTP reply (whose first 8 bytes, read as a Dask frame length, are 2.8 EiB)."""
+    import socket
+    import threading
+
+    servers = []
+
+    def start(reply: bytes | None) -> str:
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        s.listen(8)
+        servers.append(s)
+
+        def serve():
+            held = []
+            while True:
+                try:
+                    c, _ = s.accept()
+                except OSError:
+                    return
+                held.append(c)  # kept open, as a silent server does
+                if reply:
+                    c.sendall(reply)
+
+        threading.Thread(target=serve, daemon=True).start()
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+    yield start
+    for s in servers:
+        s.close()
+
+
+@pytest.mark.parametrize(
+    "reply,words",
+    [(None, ["said nothing"]), (b"HTTP/1.1 200 OK\r\n\r\n" + b"\xff" * 64, ["not a Dask scheduler", "HTTP/1.1"])],
+)
+def test_dask_at_a_server_that_is_not_a_scheduler_fails_within_the_connect_timeout(tmp_path, fake_server, reply, words):
+    cfg = _sweep_config(tmp_path, f"domains: [{HALLWAYS}]\nseeds: [0]\nepisodes: 1\nconditions: [unconstrained]\n")
+    address = fake_server(reply)
+    t0 = time.time()
+    r = _cli("sweep", cfg, "--dask", address, "--quiet", timeout=120)
+    _one_line_error(r, "--dask", address, "within 10 s", *words)
+    assert time.time() - t0 < 50  # start-up, then at most the 10 s connect timeout

@@ -12,7 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
-from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, MAX_HORIZON
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
@@ -142,7 +142,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     amdp = build_amdp(_domain(args), max_states=args.max_states)
     for prop in args.property:
-        print(f"{prop}: {amdp.check(prop)}")
+        print(f"{prop}: {amdp.check(prop, max_horizon=args.max_horizon)}")
     return 0
 
 
@@ -702,6 +702,12 @@ def parser() -> argparse.ArgumentParser:
 
     p = _domain_command(sub, "check", "model-check PCTL properties on the AMDP with Storm", cmd_check)
     p.add_argument("property", nargs="+")
+    p.add_argument(
+        "--max-horizon",
+        type=int,
+        default=MAX_HORIZON,
+        help=f"largest step or reward bound of a bounded property it checks (default {MAX_HORIZON:,})",
+    )
 
     p = _domain_command(sub, "synthesise", "stage 2: synthesise a policy and a verified mask", cmd_synthesise)
     p.add_argument("-o", "--output", default="build/synthesis")

@@ -230,6 +230,42 @@ WORKERLESS_SECONDS = 30.0
 """How long a Dask sweep waits with cells left and no worker at all before it fails."""
 
 
+HANDSHAKE_MAX_BYTES = 1 << 20
+"""A Dask handshake is a few hundred bytes; a length above this is not one."""
+
+
+def _probe_scheduler(address: str) -> None:
+    """For a plain TCP address, check within :data:`DASK_CONNECT_SECONDS` that a Dask server
+    answers there: a scheduler speaks first, with a message whose 8-byte header is its length.
+    Without this a server that accepts and stays silent makes ``Client`` wait for ever (its
+    handshake read has no timeout), and one that answers with other bytes makes it try to
+    allocate whatever length they spell (2.8 EiB for an HTTP reply)."""
+    import socket
+    import struct
+
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    scheme, loc = parse_address(address)
+    if scheme != "tcp":
+        return  # TLS and the other transports: Client's own checks
+    host, port = parse_host_port(loc)
+    deadline = time.monotonic() + DASK_CONNECT_SECONDS
+    with socket.create_connection((host, port), timeout=DASK_CONNECT_SECONDS) as sock:
+        header = b""
+        while len(header) < 8:
+            sock.settimeout(max(deadline - time.monotonic(), 0.001))
+            try:
+                chunk = sock.recv(8 - len(header))
+            except TimeoutError:
+                raise TimeoutError("the server there accepted the connection but said nothing") from None
+            if not chunk:
+                raise OSError("the server there closed the connection without a Dask handshake")
+            header += chunk
+    (length,) = struct.unpack("<Q", header)
+    if not 0 < length <= HANDSHAKE_MAX_BYTES:
+        raise ValueError(f"the server there is not a Dask scheduler (its first bytes are {header[:8]!r})")
+
+
 def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executor, object]:
     """A Dask executor when an address is given (or in ``DASK_SCHEDULER_ADDRESS``), otherwise a
     local process pool. Returns ``(executor, client_or_None)``. A scheduler that cannot be
@@ -239,8 +275,9 @@ def executor_for(dask_address: str | None, workers: int | None) -> tuple[Executo
         from distributed import Client
 
         try:
+            _probe_scheduler(address)
             client = Client(address, timeout=DASK_CONNECT_SECONDS)
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError, MemoryError) as exc:
             reason = str(exc).splitlines()[0][:100] if str(exc) else type(exc).__name__
             raise SweepError(
                 f"--dask: cannot reach a Dask scheduler at {address[:100]!r} within {DASK_CONNECT_SECONDS:g} s ({reason})"

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 import stormpy
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, Action, actions, check_model_size, to_prism
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, MAX_HORIZON, Action, actions, check_model_size, to_prism
 from assured_marl.atomic import write_text
 from assured_marl.domain import Domain
 
@@ -223,19 +223,24 @@ class AMDP:
             return None
 
     # ------------------------------------------------------------------ checking
-    def check(self, formula: str, model=None, *, extract_scheduler: bool = False):
+    def check(
+        self, formula: str, model=None, *, extract_scheduler: bool = False, max_horizon: int | None = MAX_HORIZON
+    ):
         """Model-check a PCTL property; returns the value at the initial state.
 
-        With ``extract_scheduler`` returns ``(value, scheduler)``.
+        With ``extract_scheduler`` returns ``(value, scheduler)``. A step or reward bound above
+        ``max_horizon`` is refused before Storm starts (:func:`check_horizon`).
         """
         target = model if model is not None else self.model
         self._check_names(formula, target)
         try:
-            props = stormpy.parse_properties(formula, self.program)
+            with storm_log_off():  # Storm logs a parse error over several lines of its own
+                props = stormpy.parse_properties(formula, self.program)
         except RuntimeError as exc:
-            raise CheckError(f"property {formula!r}: {str(exc).strip().splitlines()[-1]}") from None
+            raise CheckError(f"property {formula!r}: {_parse_problem(str(exc))}") from None
         if not props:
             raise CheckError(f"property {formula!r}: nothing to check")
+        check_horizon(formula, str(props[0].get_raw_formula()), max_horizon)
         try:
             res = stormpy.model_checking(target, props[0], extract_scheduler=extract_scheduler, environment=self.env)
         except RuntimeError as exc:
@@ -245,14 +250,99 @@ class AMDP:
 
     def _check_names(self, formula: str, target) -> None:
         """Name an unknown label or reward model in one line, before Storm logs its own error."""
-        rewards = set(re.findall(r'R\{"([^"]*)"\}', formula))
-        labels = set(re.findall(r'"([^"]*)"', formula)) - rewards
+        rewards = set(re.findall(r'\{"([^"]*)"\}', formula))  # R{"r"}, and reward bounds F{"r"}<=k
+        labels = set(re.findall(r'"([^"]*)"', re.sub(r'\{"[^"]*"\}', "", formula)))
         have_r = set(target.reward_models.keys())
         have_l = set(target.labeling.get_labels())
         for r in sorted(rewards - have_r):
             raise CheckError(f"property {formula!r}: unknown reward model {r!r} (have {sorted(have_r)})")
         for lab in sorted(labels - have_l):
             raise CheckError(f"property {formula!r}: unknown label {lab!r} (have {sorted(have_l)})")
+
+
+_BOUND = re.compile(r'(?:\bU|\bC|\bI)(?:rew\{"[^"]*"\})?\s*(?:<=|<|>=|>|=|\[)')
+
+
+def _bound_expressions(text: str) -> list[str]:
+    """The bound expressions in a formula as Storm prints it (``U<=(1000 * 1000000)``, ``U[3, 9]``)."""
+    text = re.sub(r'"[^"]*"', '""', text)  # a label may hold anything
+    out = []
+    for m in _BOUND.finditer(text):
+        i, depth, start = m.end(), 0, m.end()
+        while i < len(text):
+            ch = text[i]
+            depth += ch == "("
+            depth -= ch == ")"
+            if depth == 0 and (ch in '],"' or (ch == " " and text[start:i].strip())):
+                out.append(text[start:i].strip())
+                if ch != ",":
+                    break
+                start = i + 1
+            i += 1
+        else:
+            out.append(text[start:].strip())
+    return [e for e in out if e]
+
+
+def _number(expr: str) -> float | None:
+    """An arithmetic expression of numbers (what Storm prints for ``1000*1000000``), or None."""
+    import ast
+
+    def ev(n):
+        if isinstance(n, ast.Constant) and isinstance(n.value, (int, float)) and not isinstance(n.value, bool):
+            return n.value
+        if isinstance(n, ast.UnaryOp) and isinstance(n.op, (ast.USub, ast.UAdd)):
+            return -ev(n.operand) if isinstance(n.op, ast.USub) else ev(n.operand)
+        if isinstance(n, ast.BinOp) and isinstance(n.op, (ast.Add, ast.Sub, ast.Mult, ast.Div)):
+            a, b = ev(n.left), ev(n.right)
+            ops = {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b}
+            return ops[type(n.op)] if type(n.op) in ops else a / b
+        raise ValueError
+
+    try:
+        return float(ev(ast.parse(expr[:200], mode="eval").body))
+    except (ValueError, SyntaxError, ZeroDivisionError, OverflowError, RecursionError):
+        return None
+
+
+def check_horizon(formula: str, parsed: str, max_horizon: int | None) -> None:
+    """Refuse, in one line naming ``--max-horizon``, a bounded property whose bound is above
+    ``max_horizon`` (None: no limit), or one whose bound is not a number."""
+    if max_horizon is None:
+        return
+    for expr in _bound_expressions(parsed):
+        value = _number(expr)
+        if value is None:
+            raise CheckError(f"property {formula!r}: the bound {expr[:50]!r} is not a number")
+        if value > max_horizon:
+            raise CheckError(
+                f"property {formula!r}: bound {value:,.0f} is above --max-horizon {max_horizon:,} "
+                "(Storm takes a pass over the model per step and cannot be interrupted; raise it to check anyway)"
+            )
+
+
+def _parse_problem(message: str) -> str:
+    """The line of a Storm parse error that says what is wrong (its last line is only a caret)."""
+    lines = [x.strip() for x in message.strip().splitlines() if x.strip() and set(x.strip()) != {"^"}]
+    said = [x for x in lines if "error" in x.lower() or "expecting" in x.lower()]
+    return (said or lines or ["cannot parse"])[-1][:200]
+
+
+class storm_log_off:
+    """Storm's own log off within a block (its warnings and errors come back to us as values
+    or exceptions, each said in one line)."""
+
+    def __enter__(self):
+        import stormpy.developer as dev
+
+        self._level = dev.get_log_level()
+        dev.set_log_level(dev.LogLevel.OFF)
+
+    def __exit__(self, *exc):
+        import stormpy.developer as dev
+
+        dev.set_log_level(self._level)
+        return False
 
 
 def _value_at(res, s: int) -> float | bool:

@@ -276,6 +276,12 @@ DEFAULT_MAX_STATES = 3_000_000
 checks the 3-robot plant (about 2.1 M estimated, 595 k actual) in about 80 s and a few GB here;
 the next size up, 4 robots (16.8 M estimated), does not finish its numerical queries."""
 
+MAX_HORIZON = 1_000
+"""Largest step or reward bound of a bounded property (``F<=N``, ``U[a,b]``, ``C<=N``, ``I=N``)
+``check`` starts: Storm runs one pass over the model per step, without a way to stop it, and the
+paper's model takes about 8 ms a step (``F<=10000`` ran 85 s); a patrol of the shipped domains
+finishes in far fewer steps than 1,000, so a larger bound gives the unbounded property's value."""
+
 
 class ModelTooLarge(DomainError):
     """The joint model would be too large to build here (one line, naming the cheaper path)."""
