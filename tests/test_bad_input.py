@@ -1305,3 +1305,33 @@ def test_dask_at_a_server_that_is_not_a_scheduler_fails_within_the_connect_timeo
     r = _cli("sweep", cfg, "--dask", address, "--quiet", timeout=120)
     _one_line_error(r, "--dask", address, "within 10 s", *words)
     assert time.time() - t0 < 50  # start-up, then at most the 10 s connect timeout
+
+
+# ------------------------------------------------------------------------- malformed evaluation files
+
+
+@pytest.mark.parametrize(
+    "content,words",
+    [
+        (b"\xff\xfe\x00garbage\n", ["not a CSV of learn"]),
+        (b"", ["not a CSV of learn"]),
+        (b"condition,seed\nconstrained,0\n", ["missing column 'c1_ok'"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,zero,True,0.1\n", ["row 2, seed", "zero"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,0,maybe,0.1\n", ["row 2, c1_ok", "maybe"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,0,True,-1\n", ["row 2, joint_risk", "-1"]),
+        (b'condition,seed,c1_ok,joint_risk\n"unclosed,0,True,0.1\n', ["not a CSV of learn"]),
+    ],
+)
+def test_a_malformed_evaluation_file_is_one_line_even_with_its_hash_recorded(learned, tmp_path, content, words):
+    """run.json's hashes tell runs apart; they are no proof of form: an evaluation file whose
+    hash was written into run.json by hand is still read as an attacker's file."""
+    out = _copy_run(learned, tmp_path)
+    ev = tmp_path / "r_evaluation.csv"
+    ev.write_bytes(content)
+    run = tmp_path / "r.policies" / "run.json"
+    record = json.loads(run.read_text())
+    record["evaluation_sha256"] = _sha(ev)
+    run.write_text(json.dumps(record))
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out), "r_evaluation.csv", "evaluation", *words)
+    assert _snapshot(tmp_path) == before

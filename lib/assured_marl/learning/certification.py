@@ -198,6 +198,39 @@ def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.D
     return pd.DataFrame(rows)
 
 
+EVALUATION_COLUMNS = ("condition", "seed", "c1_ok", "joint_risk")
+"""The columns of an evaluation CSV that :func:`monte_carlo` reads."""
+
+
+def read_evaluation(path: Path) -> pd.DataFrame:
+    """An evaluation CSV written by ``learn`` (``<results>_evaluation.csv``), checked: anything
+    else is a one-line :class:`MaskError` naming the file and what is wrong."""
+    try:
+        if not path.is_file():
+            raise MaskError(f"{path}: evaluation: not a regular file")
+        df = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError, pd.errors.ParserError) as exc:
+        raise MaskError(f"{path}: evaluation: not a CSV of learn ({str(exc).strip().splitlines()[0][:100]})") from None
+    missing = [c for c in EVALUATION_COLUMNS if c not in df.columns]
+    if missing:
+        raise MaskError(f"{path}: evaluation: missing column {missing[0]!r} (an evaluation CSV written by learn)")
+    bad = {
+        "seed": pd.to_numeric(df.seed, errors="coerce").isna(),
+        "c1_ok": ~df.c1_ok.astype(str).isin(["True", "False"]),
+        "joint_risk": ~pd.to_numeric(df.joint_risk, errors="coerce").between(0, float("inf")),
+    }
+    for column, rows in bad.items():
+        if rows.any():
+            k = int(rows.to_numpy().nonzero()[0][0])
+            raise MaskError(
+                f"{path}: evaluation: row {k + 2}, {column}: not a value learn writes (got {str(df[column].iloc[k])[:40]!r})"
+            )
+    df["c1_ok"] = df.c1_ok.astype(str) == "True"
+    df["joint_risk"] = pd.to_numeric(df.joint_risk)
+    df["seed"] = pd.to_numeric(df.seed).astype(int)
+    return df
+
+
 def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
     """One row per learned policy of a results CSV: Storm's worst case, which of C1-C3 hold, and
     the Monte Carlo interval of the same seed's greedy evaluation beside it."""
@@ -209,7 +242,7 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
         raise MaskError(f"{folder}: no learned policies (run `assured-marl learn ... -o {results}` first)")
     amdp = build_amdp(domain)
     ev_path = Path(results).with_name(Path(results).stem + "_evaluation.csv")
-    evaluation = pd.read_csv(ev_path) if ev_path.exists() else pd.DataFrame(columns=["condition", "seed"])
+    evaluation = read_evaluation(ev_path) if ev_path.exists() else pd.DataFrame(columns=list(EVALUATION_COLUMNS))
     rows = []
     for f in files:
         condition, seed = f.stem.rsplit("_seed", 1)
