@@ -1335,3 +1335,36 @@ def test_a_malformed_evaluation_file_is_one_line_even_with_its_hash_recorded(lea
     before = _snapshot(tmp_path)
     _one_line_error(_cli("certify", HALLWAYS, out), "r_evaluation.csv", "evaluation", *words)
     assert _snapshot(tmp_path) == before
+
+
+# ------------------------------------------------------------------------- infeasibility reports that do not mislead
+
+
+def test_an_infeasibility_report_says_what_cannot_be_met_and_rounds_honestly(tmp_path):
+    """C3 <= 0.0001 on the paper: alone the least risk is 0 (fail at once), which the report had
+    printed as 2.05531e-321 beside "C3 cannot be met alone"; what cannot be met is C3 while C1
+    holds (0.072959). C2 alone is met by doing nothing; the report gives the least battery of a
+    run that finishes: the team's 34.75 (worked out by Storm on the model whose every branch is
+    a choice), so the busiest of the two robots uses at least 17.375 of its 39."""
+    out = tmp_path / "s"
+    r = _cli("synthesise", PAPER, "--c3", "0.0001", "-o", out)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "infeasible: no policy meets the bounds (C3 cannot be met while C1 holds)"
+    c3 = next(line for line in lines if line.strip().startswith("C3:"))
+    assert "best alone 0, 0.072959 while C1 holds" in c3 and "e-3" not in c3
+    c2 = next(line for line in lines if line.strip().startswith("C2_1:"))
+    assert "least on a run that finishes 0 (the team's least 34.75" in c2 and "at least 17.375" in c2
+    report = json.loads((out / "report.json").read_text())
+    best = report["infeasibility"]["best"]
+    assert report["infeasibility"]["kind"] == "while C1 holds"
+    assert best["C2_1"]["team_least_on_a_finishing_run"] == pytest.approx(34.75, abs=1e-9)
+
+
+def test_a_bound_that_cannot_be_met_even_alone_is_said_so(tmp_path):
+    """The paper's P(finished) is at most 0.969555 (Storm's Pmax): C1 >= 0.99 fails alone."""
+    r = _cli("synthesise", PAPER, "--c1", "0.99", "-o", tmp_path / "s")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "infeasible: no policy meets the bounds (C1 cannot be met alone)"
+    assert lines[1].startswith("  C1: bound 0.99, best alone 0.969555")

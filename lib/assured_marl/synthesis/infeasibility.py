@@ -33,15 +33,36 @@ def diagnose_infeasibility(amdp: AMDP, d: Domain) -> dict:
         for i in range(1, n + 1):
             q = vocab.multi(vocab.total(vocab.energy_reward(i), "min"), vocab.at_least_reach(c.c1_finished))
             best[f"C2_{i}"]["best_given_C1"] = amdp.check(q)
+    _least_battery_to_finish(amdp, d, best)
     failing = [k for k, v in best.items() if not _reachable(k, v)]
     if not failing:
         # each bound can be met alone (given C1): the conflict is between them
         failing = [k for k in best if k != "C1" and not _feasible_without(amdp, d, k)]
         failing = failing or ["C1", "C2", "C3"]
         kind = "together"
-    else:
+    elif any(not vocab.bound_of(k).holds(best[k]["best"], best[k]["bound"]) for k in failing):
         kind = "alone"
+    else:  # met alone (by failing at once, or doing nothing), not while the mission is finished
+        kind = "while C1 holds"
     return {"failing": failing, "kind": kind, "best": best}
+
+
+def _least_battery_to_finish(amdp: AMDP, d: Domain, best: dict) -> None:
+    """Add to each ``C2_i`` the least battery robot ``i``, and the team, use on any run that
+    finishes the mission (shortest paths on the model whose every branch is a choice). Alone,
+    C2's least is 0, met by doing nothing: a finishing run is what C2 must be met on."""
+    from assured_marl.synthesis.verification import worst_run_mdp
+
+    names = [vocab.ENERGY] + [vocab.energy_reward(i) for i in range(1, d.robots + 1)]
+    runs = worst_run_mdp(amdp.model, names)
+
+    def least(name: str) -> float:
+        return amdp.check(f'R{{"{name}"}}min=? [F "{vocab.FINISHED}"]', model=runs)
+
+    team = least(vocab.ENERGY)
+    for i in range(1, d.robots + 1):
+        best[f"C2_{i}"]["least_on_a_finishing_run"] = least(vocab.energy_reward(i))
+        best[f"C2_{i}"]["team_least_on_a_finishing_run"] = team
 
 
 def _reachable(key: str, v: dict) -> bool:

@@ -30,6 +30,28 @@ from assured_marl.synthesis.robot_masks import check_composition_mask, verify_on
 from assured_marl.synthesis.verification import worst_case
 
 
+def _shown(x: float) -> str:
+    """A value as a user reads it: what the solvers leave below 1e-12 (2e-321 for a risk that is
+    0) is 0, not a number that looks positive."""
+    return "0" if abs(x) < 1e-12 else f"{x:.6g}"
+
+
+def best_line(key: str, v: dict, robots: int) -> str:
+    """What the infeasibility report says of one bound: its best value alone, and while C1 holds."""
+    given = f", {_shown(v['best_given_C1'])} while C1 holds" if "best_given_C1" in v else ""
+    if "least_on_a_finishing_run" not in v:
+        return f"best alone {_shown(v['best'])}{given}"
+    team, least = v["team_least_on_a_finishing_run"], v["least_on_a_finishing_run"]
+    if team == float("inf"):
+        return f"no run finishes the mission{given} (expected)"
+    team_part = (
+        f" (the team's least {_shown(team)}, so the busiest of {robots} robots uses at least {_shown(team / robots)})"
+        if robots > 1
+        else ""
+    )
+    return f"least on a run that finishes {_shown(least)}{team_part}{given} (expected)"
+
+
 @dataclass
 class Stage2(Stage2Result):
     """Everything stage 2 produces on the joint model: the joint path's :class:`~.result.Stage2Result`.
@@ -107,9 +129,9 @@ class Stage2(Stage2Result):
             lines = [
                 f"infeasible: no policy meets the bounds ({', '.join(info.get('failing', []))} cannot be met {info.get('kind', '')})"
             ]
+            robots = sum(k.startswith("C2_") for k in info.get("best", {}))
             for k, v in info.get("best", {}).items():
-                extra = f", {v['best_given_C1']:.6g} while C1 holds" if "best_given_C1" in v else ""
-                lines.append(f"  {k}: bound {v['bound']:.6g}, best alone {v['best']:.6g}{extra}   [{v['query']}]")
+                lines.append(f"  {k}: bound {_shown(v['bound'])}, {best_line(k, v, robots)}   [{v['query']}]")
             return lines
         lines = []
         if deterministic and syn.deterministic:
