@@ -152,7 +152,7 @@ def output_lock(path: str | Path):
             holder = os.read(fd, 20).decode("ascii", "replace").strip()
             os.close(fd)
             raise OutputError(
-                f"{path}: output: another assured-marl command{f' (pid {holder})' if holder.isdigit() else ''} is writing it now (lock {lock.name}); wait for it, or use another -o"
+                f"{path}: output: another assured-marl command is writing it now ({f'pid {holder}, ' if holder.isdigit() else ''}lock {lock.name}); wait for it, or use another -o"
             ) from None
         try:
             same = os.fstat(fd).st_ino == os.stat(lock).st_ino
