@@ -112,10 +112,13 @@ def test_learn_adapt_writes_the_adapted_mask_and_says_so(nominal, tmp_path):
     r = run_cli(*args, "--evaluate", 0, "--monitor", tmp_path / "cal.json", "--adapt", "-o", out)
     assert r.returncode == 0, r.stderr
     line = [x for x in r.stdout.splitlines() if x.startswith("adapted:")]
-    assert len(line) == 1 and "C1-C3 met" in line[0] and "(2 of 2 constrained runs adapted, at most 1 times)" in line[0]
-    adapted, recal = tmp_path / "results.adapted_mask.json", tmp_path / "results.adapted_cal.json"
-    v = run_cli("verify", world, "--mask", adapted, "--robust", recal)
+    assert len(line) == 1 and "C1-C3 met" in line[0] and "(2 of 2 constrained runs adapted 1 time)" in line[0]
+    folder = tmp_path / "results.policies"
+    v = run_cli("verify", world, "--mask", folder / "adapted_1_mask.json", "--robust", folder / "adapted_1_cal.json")
     assert v.returncode == 0, v.stdout + v.stderr
+    # the policies folder is one unit with the results: certify reads it whole
+    c = run_cli("certify", world, out)
+    assert c.returncode == 0, c.stdout + c.stderr
 
 
 def test_adapt_needs_a_monitor(tmp_path):

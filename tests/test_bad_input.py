@@ -952,3 +952,422 @@ def test_verify_robust_refuses_a_calibration_that_lists_an_entry_twice(tmp_path,
     assert r.returncode == 1 and "Traceback" not in r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and str(path) in errors[0] and "listed twice" in errors[0], r.stderr
+
+
+# ------------------------------------------------------------------------- learn's outputs as one set
+
+
+def _run_record(results: Path) -> dict:
+    return json.loads((results.with_name(results.stem + ".policies") / "run.json").read_text())
+
+
+def _sha(p: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test_learn_records_the_hash_of_every_file_of_its_run(learned):
+    record, folder = _run_record(learned), learned.with_name("r.policies")
+    assert record["results_sha256"] == _sha(learned)
+    assert record["config_sha256"] == _sha(learned.with_name("r.config.json"))
+    assert record["evaluation_sha256"] == _sha(learned.with_name("r_evaluation.csv"))
+    policies = sorted(p.name for p in folder.iterdir() if p.name not in ("run.json", ".assured-marl.json"))
+    assert sorted(record["policies_sha256"]) == policies == ["constrained_seed0.json", "shielded_seed0.json", "unconstrained_seed0.json"]  # fmt: skip
+    assert all(record["policies_sha256"][n] == _sha(folder / n) for n in policies)
+    # the run's outputs and nothing else: no temporary set, no lock, no second config
+    assert sorted(p.name for p in learned.parent.iterdir()) == ["r.config.json", "r.csv", "r.policies", "r_evaluation.csv"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "edit,words",
+    [
+        ("edited", ["unconstrained_seed0.json", "edited"]),
+        ("added", ["constrained_seed7.json", "did not write"]),
+        ("missing", ["shielded_seed0.json", "missing"]),
+        ("evaluation edited", ["r_evaluation.csv", "edited"]),
+        ("evaluation missing", ["r_evaluation.csv", "missing"]),
+        ("record garbage", ["run.json", "no record"]),
+    ],
+)
+def test_certify_refuses_a_policies_folder_that_is_not_the_runs(learned, tmp_path, edit, words):
+    out = _copy_run(learned, tmp_path)
+    folder = tmp_path / "r.policies"
+    if edit == "edited":
+        f = folder / "unconstrained_seed0.json"
+        f.write_text(f.read_text().replace("  ]\n}", '  ],\n  "note": 1\n}'))
+    elif edit == "added":
+        (folder / "constrained_seed7.json").write_text((folder / "constrained_seed0.json").read_text())
+    elif edit == "missing":
+        (folder / "shielded_seed0.json").unlink()
+    elif edit == "evaluation edited":
+        ev = tmp_path / "r_evaluation.csv"
+        ev.write_text(ev.read_text() + ev.read_text().splitlines()[-1] + "\n")
+    elif edit == "evaluation missing":
+        (tmp_path / "r_evaluation.csv").unlink()
+    else:
+        (folder / "run.json").write_text("[" * 10_000)
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out), *words)
+    assert _snapshot(tmp_path) == before and not (tmp_path / "r.certificates.csv").exists()
+
+
+def test_learn_force_never_deletes_a_users_file_in_its_policies_folder(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    (tmp_path / "r.policies" / "notes.txt").write_text("mine")
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("learn", HALLWAYS, *LEARN_TINY, "-o", out, "--force"), "r.policies/notes.txt", "did not write")
+    assert _snapshot(tmp_path) == before
+
+
+def test_learn_replaces_its_own_run_whole(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    r = _cli("learn", HALLWAYS, "--episodes", 3, "--seeds", 1, "--evaluate", 0, "--quiet", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "r_evaluation.csv").exists()  # the old run's evaluation went with it
+    assert _run_record(out)["evaluation_sha256"] is None and _run_record(out)["results_sha256"] == _sha(out)
+    assert _cli("certify", HALLWAYS, out).returncode == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def test_a_committed_set_cut_short_is_refused_then_finished_by_the_next_run(learned, tmp_path):
+    """A kill between the moves of a committed set: certify refuses the mixture in one line,
+    and the next command to take the output's lock finishes the set."""
+    from assured_marl.atomic import output_lock
+
+    (tmp_path / "old").mkdir()
+    old = _copy_run(learned, tmp_path / "old")
+    new_dir = tmp_path / "new"
+    new_dir.mkdir()
+    r = _cli("learn", HALLWAYS, "--episodes", 3, "--seeds", 1, "--evaluate", 2, "--seed", 5, "--quiet", "-o", new_dir / "r.csv")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    leftover = old.parent / f".r.csv.assured-marl-{_dead_pid()}-abcdefgh"
+    leftover.mkdir()
+    import shutil
+
+    names = ["r.csv", "r.config.json", "r_evaluation.csv", "r.policies"]
+    for n in names[1:]:  # the CSV was moved into place before the kill
+        (shutil.copytree if n.endswith("policies") else shutil.copy2)(new_dir / n, leftover / n)
+    shutil.copy2(new_dir / "r.csv", old)
+    (leftover / ".commit.json").write_text(json.dumps({"present": names, "absent": []}))
+    _one_line_error(_cli("certify", HALLWAYS, old), "r.csv", "different runs")
+    with output_lock(old):
+        pass
+    assert _snapshot(old.parent) == _snapshot(new_dir)
+    assert _cli("certify", HALLWAYS, old).returncode == 0
+
+
+def test_a_killed_runs_temporary_folder_and_lock_are_cleaned_by_the_next_run(tmp_path):
+    """Only what our naming marks as ours and whose process is dead; never the user's."""
+    out = tmp_path / "s"
+    dead = tmp_path / f".s.assured-marl-{_dead_pid()}-abcdefgh"
+    (dead / "sub").mkdir(parents=True)
+    (dead / "sub" / "policy.json").write_text("{}")
+    dead_file = tmp_path / f".s.report.json.assured-marl-{_dead_pid()}-a1b2c3d4.tmp"
+    dead_file.write_text("{")
+    live = tmp_path / f".s.assured-marl-{os.getpid()}-abcdefgh"  # a live process's: kept
+    live.mkdir()
+    for name in (".s.mine", ".s.assured-marl-notes", "s.assured-marl-1-abcdefgh"):  # the user's: kept
+        (tmp_path / name).write_text("mine")
+    (tmp_path / ".s.lock").write_text("999999999\n")  # the lock of a killed run
+    keep = {n: (tmp_path / n).read_bytes() for n in (".s.mine", ".s.assured-marl-notes", "s.assured-marl-1-abcdefgh")}
+    assert _cli("synthesise", HALLWAYS, "-o", out).returncode == 0
+    assert not dead.exists() and not dead_file.exists() and live.is_dir()
+    assert not (tmp_path / ".s.lock").exists()
+    assert {n: (tmp_path / n).read_bytes() for n in keep} == keep
+
+
+def test_a_kill_9_of_learn_leaves_the_old_run_and_the_next_run_cleans_up(learned, tmp_path):
+    out = _copy_run(learned, tmp_path)
+    before = _snapshot(tmp_path)
+    cmd = [sys.executable, "-m", "assured_marl.cli", "learn", HALLWAYS, "--episodes", "200000", "--seeds", "1",
+           "--workers", "1", "--quiet", "-o", str(out)]  # fmt: skip
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not (tmp_path / ".r.csv.lock").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.kill()
+    p.wait()
+    assert (tmp_path / ".r.csv.lock").exists()  # what a kill -9 leaves
+    assert {k: v for k, v in _snapshot(tmp_path).items() if not k.startswith(".")} == before
+    assert _cli("learn", HALLWAYS, *LEARN_TINY, "-o", out).returncode == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert _cli("certify", HALLWAYS, out).returncode == 0
+
+
+# ------------------------------------------------------------------------- size limits before work
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--episodes", 1_000_000_000], ["440,000,004,000 simulated episodes", "--max-episodes"]),
+        (["--seeds", 100_000], ["100,000 seeds", "--max-episodes"]),
+        (["--episodes", 2_000_000, "--seeds", 1, "--greedy-rollouts", 0], ["GB of results", "--max-memory 4 GB"]),
+        (["--episodes", 10, "--seeds", 1, "--max-episodes", 0], ["--max-episodes", "> 0"]),
+        (["--episodes", 10, "--seeds", 1, "--max-memory", "nan"], ["--max-memory", "nan"]),
+    ],
+)
+def test_learn_refuses_a_run_above_its_size_limits_before_any_work(tmp_path, args, words):
+    _one_line_error(_cli("learn", PAPER, *args, "--quiet", "-o", tmp_path / "r.csv"), *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_learn_runs_above_a_default_limit_when_the_flag_raises_it(tmp_path):
+    args = ("--episodes", 3, "--seeds", 1, "--evaluate", 0, "--greedy-rollouts", 0, "--quiet", "-o", tmp_path / "r.csv")
+    _one_line_error(_cli("learn", HALLWAYS, *args, "--max-episodes", 5), "= 6 simulated episodes", "--max-episodes 5")
+    # 3 episodes x 1 seed x 2 conditions, no greedy rollouts, no evaluation
+    assert _cli("learn", HALLWAYS, *args, "--max-episodes", 6).returncode == 0
+
+
+def _grid(tmp_path, n_seeds: int, extra: str = "") -> Path:
+    seeds = ", ".join(str(k) for k in range(n_seeds))
+    return _sweep_config(tmp_path, f"domains: [{HALLWAYS}]\nseeds: [{seeds}]\nalpha: [0.1, 0.2, 0.3, 0.4]\nepisodes: 1\n{extra}")  # fmt: skip
+
+
+def test_a_sweep_above_max_cells_is_refused_before_the_grid_is_built(tmp_path):
+    _one_line_error(_cli("sweep", _grid(tmp_path, 2_600)), "sweep.yaml", "10,400 cells", "--max-cells 10,000")
+    _one_line_error(_cli("sweep", _grid(tmp_path, 3), "--max-cells", 11), "12 cells", "--max-cells 11")
+    assert [p.name for p in tmp_path.iterdir()] == ["sweep.yaml"]  # no output folder, no sweep.json
+
+
+def test_an_alias_bomb_in_a_sweep_config_is_a_short_line(tmp_path):
+    lines = [f"domains: [{HALLWAYS}]", "a0: &a0 [0.1, 0.2]"] + [
+        f"a{k}: &a{k} [*a{k - 1}, *a{k - 1}]" for k in range(1, 49)
+    ]
+    cfg = _sweep_config(tmp_path, "\n".join(lines + ["alpha: *a48"]) + "\n")  # 98 aliases, 2**49 values
+    line = _one_line_error(_cli("sweep", cfg), "sweep.yaml", "more than 1,000,000 values", "aliases")
+    assert len(line) < 300
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("a: &a [*a, 1]\n", ["more than 1,000,000 values"]),  # an alias inside itself
+        ("domains: " + "[" * 50_000 + "]" * 50_000 + "\n", ["nested too deep"]),
+        (f"domains: [{HALLWAYS}]\nalpah: [0.1]\n", ["alpah", "unknown key"]),
+        (f"domains: [{HALLWAYS}]\nbounds: {{c1: 0.9}}\n", ["bounds", "expected a list"]),
+        (f"domains: [{HALLWAYS}]\nbounds: [{{c1: 2}}]\n", ["bounds", "c1", "[0, 1]"]),
+        (f"domains: [{HALLWAYS}]\nbounds: [{{c1: [" + "1, " * 5000 + "]}]\n", ["bounds", "c1", "..."]),
+        (f"domains: [{HALLWAYS}]\nconditions: [constrianed]\n", ["conditions", "constrianed"]),
+        (f"domains: [{HALLWAYS}]\nconditions: [[1]]\n", ["conditions", "[1]"]),
+        ("domains: [[1, 2]]\n", ["domains", "file names"]),
+        (f"domains: [{HALLWAYS}]\noutput: [a]\n", ["output", "folder name"]),
+        (f"domains: [{HALLWAYS}]\nseeds: [" + "1, " * 5000 + "a]\n", ["seeds", "integers", "'a'"]),
+        ("domains: [x.yaml]\n\x00\n", ["sweep.yaml"]),
+    ],
+)
+def test_malformed_sweep_configs_are_one_short_line(tmp_path, text, words):
+    line = _one_line_error(_cli("sweep", _sweep_config(tmp_path, text)), "sweep.yaml", *words)
+    assert len(line) < 400
+    assert [p.name for p in tmp_path.iterdir()] == ["sweep.yaml"]
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--robots", 2, "--rooms", 1_000_000], ["--rooms", "1,000,000", "--max-rooms 200"]),
+        (["--robots", 1_000_000_000, "--rooms", 5], ["--robots", "1,000,000,000", "--max-robots 100"]),
+        (["--robots", 2, "--rooms", 8, "--max-rooms", 7], ["--rooms", "--max-rooms 7"]),
+    ],
+)
+def test_generate_refuses_a_plant_above_its_size_limits(tmp_path, args, words):
+    _one_line_error(_cli("generate", *args, "-o", tmp_path / "g.yaml"), *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------- robust checks against the domain's own rates
+
+REACTOR = DATA / "examples" / "interval_reactor.yaml"
+
+
+@pytest.fixture(scope="module")
+def reactor_mask(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reactor") / "s"
+    r = _cli("synthesise", REACTOR, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out / "mask.json"
+
+
+def _values(stdout: str) -> dict:
+    pairs = (line.strip().split(": ", 1) for line in stdout.splitlines() if line.startswith("  ") and ": " in line)
+    return {k: v for k, v in pairs if k in ("finished", "risk")}
+
+
+def test_verify_robust_is_never_more_optimistic_than_the_nominal_check(reactor_mask, tmp_path):
+    """Intervals far below the domain's own fault and damage rates had given P(finished)
+    0.999997 against the nominal 0.8811: the hull with the domain's rates is checked instead."""
+    cal = json.loads((DATA / "examples" / "interval_reactor.cal.json").read_text())
+    for m in cal["moves"]:
+        m["fault_interval"] = [0.0, 1e-6]
+    for row in cal["passes"]:
+        row["damage_interval"], row["risk_upper"] = [0.0, 1e-6], 0.001
+    path = tmp_path / "low.cal.json"
+    path.write_text(json.dumps(cal))
+    nominal = _cli("verify", REACTOR, "--mask", reactor_mask)
+    robust = _cli("verify", REACTOR, "--mask", reactor_mask, "--robust", path)
+    assert nominal.returncode == 0 and robust.returncode == 0, robust.stderr
+    n, r = _values(nominal.stdout), _values(robust.stdout)
+    assert float(r["finished"]) <= float(n["finished"]) + 1e-9 and float(r["risk"]) >= float(n["risk"]) - 1e-9
+    assert float(n["finished"]) == pytest.approx(0.8811, abs=1e-4)
+    notes = [line for line in robust.stdout.splitlines() if line.startswith("note: ")]
+    assert len(notes) == 1 and "low.cal.json" in notes[0] and "move 0_1: fault [0, 1e-06] to hold 0.01" in notes[0]
+
+
+def test_verify_robust_prints_no_storm_warnings(reactor_mask):
+    r = _cli("verify", REACTOR, "--mask", reactor_mask, "--robust", DATA / "examples" / "interval_reactor.cal.json")
+    assert r.returncode == 0, r.stderr
+    assert "WARN" not in r.stdout + r.stderr and r.stderr == ""
+    assert not [
+        line for line in r.stdout.splitlines() if line.startswith("note: ")
+    ]  # the shipped intervals hold the rates
+    assert _values(r.stdout) == {"finished": "0.8134", "risk": "0.11939999999999999"}
+
+
+# ------------------------------------------------------------------------- hangs: huge horizons, servers that are not Dask
+
+
+@pytest.mark.parametrize(
+    "prop,words",
+    [
+        ('Pmax=? [F<=1000000000 "finished"]', ["bound 1,000,000,000", "--max-horizon 1,000"]),
+        ('Pmax=? [F<=1000*1000000 "finished"]', ["bound 1,000,000,000", "--max-horizon"]),
+        ('Pmax=? [F[2,100000000] "finished"]', ["bound 100,000,000", "--max-horizon"]),
+        ('R{"energy"}max=? [C<=100000000]', ["bound 100,000,000", "--max-horizon"]),
+        ('R{"energy"}max=? [I=100000000]', ["bound 100,000,000", "--max-horizon"]),
+        ('Pmax=? [F{"energy"}<=1e9 "finished"]', ["bound 1,000,000,000", "--max-horizon"]),
+        ('Pmax=? [G<=5 !"finished"]', ["Parsing error", "expecting"]),
+    ],
+)
+def test_a_bounded_property_with_a_huge_horizon_is_refused_at_once(prop, words):
+    t0 = time.time()
+    _one_line_error(_cli("check", HALLWAYS, prop), *words)
+    assert time.time() - t0 < 60
+
+
+def test_a_bounded_property_within_the_horizon_gives_storms_value():
+    """Two hallways: the mission is one visit of each of two rooms, two decisions: one step
+    cannot finish it, two give the unbounded value."""
+    r = _cli("check", HALLWAYS, 'Pmax=? [F<=1 "finished"]', 'Pmax=? [F<=2 "finished"]', 'Pmax=? [F "finished"]')
+    assert r.returncode == 0, r.stderr
+    one, two, unbounded = (float(line.rsplit(": ", 1)[1]) for line in r.stdout.splitlines())
+    assert one == 0.0 and two == unbounded > 0.9
+    r = _cli("check", HALLWAYS, 'Pmax=? [F<=5000 "finished"]', "--max-horizon", 5000)
+    assert r.returncode == 0 and float(r.stdout.rsplit(": ", 1)[1]) == unbounded
+
+
+@pytest.fixture
+def fake_server():
+    """A TCP server that is not a Dask scheduler: it accepts, then stays silent or sends an
+    HTTP reply (whose first 8 bytes, read as a Dask frame length, are 2.8 EiB)."""
+    import socket
+    import threading
+
+    servers = []
+
+    def start(reply: bytes | None) -> str:
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        s.listen(8)
+        servers.append(s)
+
+        def serve():
+            held = []
+            while True:
+                try:
+                    c, _ = s.accept()
+                except OSError:
+                    return
+                held.append(c)  # kept open, as a silent server does
+                if reply:
+                    c.sendall(reply)
+
+        threading.Thread(target=serve, daemon=True).start()
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+    yield start
+    for s in servers:
+        s.close()
+
+
+@pytest.mark.parametrize(
+    "reply,words",
+    [(None, ["said nothing"]), (b"HTTP/1.1 200 OK\r\n\r\n" + b"\xff" * 64, ["not a Dask scheduler", "HTTP/1.1"])],
+)
+def test_dask_at_a_server_that_is_not_a_scheduler_fails_within_the_connect_timeout(tmp_path, fake_server, reply, words):
+    cfg = _sweep_config(tmp_path, f"domains: [{HALLWAYS}]\nseeds: [0]\nepisodes: 1\nconditions: [unconstrained]\n")
+    address = fake_server(reply)
+    t0 = time.time()
+    r = _cli("sweep", cfg, "--dask", address, "--quiet", timeout=120)
+    _one_line_error(r, "--dask", address, "within 10 s", *words)
+    assert time.time() - t0 < 50  # start-up, then at most the 10 s connect timeout
+
+
+# ------------------------------------------------------------------------- malformed evaluation files
+
+
+@pytest.mark.parametrize(
+    "content,words",
+    [
+        (b"\xff\xfe\x00garbage\n", ["not a CSV of learn"]),
+        (b"", ["not a CSV of learn"]),
+        (b"condition,seed\nconstrained,0\n", ["missing column 'c1_ok'"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,zero,True,0.1\n", ["row 2, seed", "zero"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,0,maybe,0.1\n", ["row 2, c1_ok", "maybe"]),
+        (b"condition,seed,c1_ok,joint_risk\nconstrained,0,True,-1\n", ["row 2, joint_risk", "-1"]),
+        (b'condition,seed,c1_ok,joint_risk\n"unclosed,0,True,0.1\n', ["not a CSV of learn"]),
+    ],
+)
+def test_a_malformed_evaluation_file_is_one_line_even_with_its_hash_recorded(learned, tmp_path, content, words):
+    """run.json's hashes tell runs apart; they are no proof of form: an evaluation file whose
+    hash was written into run.json by hand is still read as an attacker's file."""
+    out = _copy_run(learned, tmp_path)
+    ev = tmp_path / "r_evaluation.csv"
+    ev.write_bytes(content)
+    run = tmp_path / "r.policies" / "run.json"
+    record = json.loads(run.read_text())
+    record["evaluation_sha256"] = _sha(ev)
+    run.write_text(json.dumps(record))
+    before = _snapshot(tmp_path)
+    _one_line_error(_cli("certify", HALLWAYS, out), "r_evaluation.csv", "evaluation", *words)
+    assert _snapshot(tmp_path) == before
+
+
+# ------------------------------------------------------------------------- infeasibility reports that do not mislead
+
+
+def test_an_infeasibility_report_says_what_cannot_be_met_and_rounds_honestly(tmp_path):
+    """C3 <= 0.0001 on the paper: alone the least risk is 0 (fail at once), which the report had
+    printed as 2.05531e-321 beside "C3 cannot be met alone"; what cannot be met is C3 while C1
+    holds (0.072959). C2 alone is met by doing nothing; the report gives the least battery of a
+    run that finishes: the team's 34.75 (worked out by Storm on the model whose every branch is
+    a choice), so the busiest of the two robots uses at least 17.375 of its 39."""
+    out = tmp_path / "s"
+    r = _cli("synthesise", PAPER, "--c3", "0.0001", "-o", out)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "infeasible: no policy meets the bounds (C3 cannot be met while C1 holds)"
+    c3 = next(line for line in lines if line.strip().startswith("C3:"))
+    assert "best alone 0, 0.072959 while C1 holds" in c3 and "e-3" not in c3
+    c2 = next(line for line in lines if line.strip().startswith("C2_1:"))
+    assert "least on a run that finishes 0 (the team's least 34.75" in c2 and "at least 17.375" in c2
+    report = json.loads((out / "report.json").read_text())
+    best = report["infeasibility"]["best"]
+    assert report["infeasibility"]["kind"] == "while C1 holds"
+    assert best["C2_1"]["team_least_on_a_finishing_run"] == pytest.approx(34.75, abs=1e-9)
+
+
+def test_a_bound_that_cannot_be_met_even_alone_is_said_so(tmp_path):
+    """The paper's P(finished) is at most 0.969555 (Storm's Pmax): C1 >= 0.99 fails alone."""
+    r = _cli("synthesise", PAPER, "--c1", "0.99", "-o", tmp_path / "s")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "infeasible: no policy meets the bounds (C1 cannot be met alone)"
+    assert lines[1].startswith("  C1: bound 0.99, best alone 0.969555")

@@ -10,9 +10,10 @@ import argparse
 import math
 import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
-from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
+from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, MAX_HORIZON
 from assured_marl.config_help import add_arguments
 from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
@@ -142,7 +143,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     amdp = build_amdp(_domain(args), max_states=args.max_states)
     for prop in args.property:
-        print(f"{prop}: {amdp.check(prop)}")
+        print(f"{prop}: {amdp.check(prop, max_horizon=args.max_horizon)}")
     return 0
 
 
@@ -263,16 +264,24 @@ def cmd_learn(args: argparse.Namespace) -> int:
         from assured_marl.learning.baselines import BASELINES
 
         conditions += tuple(b for b in BASELINES if b not in conditions)
+    from assured_marl.size_limits import check_learn
+
+    check_learn(
+        episodes=args.episodes,
+        seeds=args.seeds,
+        conditions=len(conditions),
+        evaluate=args.evaluate,
+        greedy_rollouts=args.greedy_rollouts,
+        limits=_limits(args),
+    )
     with output_lock(args.output):  # a second learn into the same results fails now, not at the end
         return _learn(args, d, conditions)
 
 
 def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
-    """``learn`` under its output lock. The CSV goes first and the policies last, tagged with the
-    CSV's hash: ``certify`` refuses a CSV and policies of different runs."""
-    import hashlib
-
-    from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment, save_results
+    """``learn`` under its output lock: its outputs are written as one set (:func:`_save_learn_outputs`)."""
+    from assured_marl.learning.certification import policies_folder
+    from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment
 
     if args.adapt:
         from assured_marl.synthesis.pipeline import needs_composition
@@ -340,14 +349,22 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     conf = config_dict(cfg, d, str(args.mask) if args.mask else "stage 2 (derived)")
-    out = save_results(learning, args.output, conf)
-    if len(evaluation):
-        save_results(evaluation, _evaluation_path(args.output), conf)
-    digest = hashlib.sha256(out.read_bytes()).hexdigest()
-    folder = _save_policies(d, tables, mask, args.output, digest, force=args.force)
-    if folder is not None:
+    out = Path(args.output)
+    adaptation = _adaptation(d, cfg, learning) if cfg.adapt is not None and "adaptations" in learning else None
+    wrote_policies = _save_learn_outputs(
+        d,
+        learning,
+        evaluation,
+        tables,
+        mask,
+        conf,
+        out,
+        final_masks=adaptation.final_masks if adaptation else None,
+        extra=adaptation.files if adaptation else None,
+    )
+    if wrote_policies:
         print(
-            f"wrote {len(tables)} learned policies to {folder}/ (check them with: assured-marl certify {args.domain} {args.output})"
+            f"wrote {len(tables)} learned policies to {policies_folder(out)}/ (check them with: assured-marl certify {args.domain} {args.output})"
         )
     learning["risk_over_c3"] = ~learning.c3_ok
     columns = {
@@ -366,74 +383,121 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
 
         print(drift_line(learning, args.monitor))
     code = 0
-    if cfg.adapt is not None and "adaptations" in learning:
-        code = _report_adaptation(d, cfg, learning, args.output)
+    if adaptation is not None:
+        for line in adaptation.lines:
+            print(line.format(folder=policies_folder(out), domain=d.source))
+        code = EXIT_INFEASIBLE if adaptation.stopped else 0
     print(f"wrote {out} ({len(learning)} episodes)")
     return code
 
 
-def _report_adaptation(d, cfg, learning, results) -> int:
-    """What the constrained runs adapted to, in one line each for the runs that went on and the
-    runs that stopped; the last adapted mask and its calibration are written beside the results.
-    Returns the exit code: ``EXIT_INFEASIBLE`` when a run stopped for want of a robust mask."""
-    from assured_marl.atomic import write_json
+@dataclass
+class _Adaptation:
+    """What ``learn --adapt``'s constrained runs adapted to (see :func:`_adaptation`)."""
+
+    final_masks: dict  # (condition, seed) -> the mask the run ended in, for runs that adapted
+    files: dict  # file name in the policies folder -> content: each adapted mask and its calibration
+    lines: list  # what to tell the user ({folder} and {domain} filled in once written)
+    stopped: bool  # a run stopped for want of a robust mask
+
+
+def _adaptation(d, cfg, learning) -> _Adaptation:
+    """Each constrained run's last mask (the ``k``-th adaptation's, the same for every run that
+    adapted ``k`` times), the files that record them, and one line for the runs that went on and
+    one for the runs that stopped."""
     from assured_marl.learning.adaptation import adapt, nth
 
     runs = learning[learning.condition == "constrained"].groupby("seed").tail(1)
     went_on, stopped = runs[(runs.adaptations > 0) & ~runs.stopped], runs[runs.stopped]
-    if len(went_on):
-        k = int(went_on.adaptations.max())
-        adapted = adapt(d, nth(cfg.adapt, k))  # the runs' own seeds: the same calibration and mask
-        print(f"{adapted.line()} ({len(went_on)} of {len(runs)} constrained runs adapted, at most {k} times)")
-        cal = write_json(_adapted_path(results, "cal"), adapted.calibration)
-        path = write_json(_adapted_path(results), adapted.mask)
-        print(f"wrote {path} and {cal} (check: assured-marl verify {d.source} --mask {path} --robust {cal})")
+    out = _Adaptation({}, {}, [], bool(len(stopped)))
+    for k in sorted({int(k) for k in went_on.adaptations}):
+        adapted = adapt(d, nth(cfg.adapt, k))  # the runs' own seed: the same calibration and mask
+        seeds = went_on.seed[went_on.adaptations == k]
+        out.final_masks.update({("constrained", int(s)): adapted.mask for s in seeds})
+        out.files[f"adapted_{k}_mask.json"] = adapted.mask
+        out.files[f"adapted_{k}_cal.json"] = adapted.calibration
+        out.lines.append(
+            f"{adapted.line()} ({len(seeds)} of {len(runs)} constrained runs adapted {k} time{'s' if k > 1 else ''}); "
+            f"check it: assured-marl verify {{domain}} --mask {{folder}}/adapted_{k}_mask.json "
+            f"--robust {{folder}}/adapted_{k}_cal.json"
+        )
     if len(stopped):
         episodes = ", ".join(str(int(e) + 1) for e in stopped.episode)
         adapted = adapt(d, nth(cfg.adapt, int(stopped.adaptations.max()) + 1))
-        print(
+        out.lines.append(
             f"{adapted.line()} ({len(stopped)} of {len(runs)} constrained runs stopped, at episodes {episodes}; "
             "they are neither evaluated nor kept as policies)"
         )
-        return EXIT_INFEASIBLE
-    return 0
+    return out
 
 
 RUN_FILE = "run.json"
-"""In ``<results>.policies/``: the SHA-256 of the results CSV the policies belong to."""
+"""In ``<results>.policies/``: the SHA-256 of every file of the run (the results CSV, its
+configuration, its evaluation, each policy), so that ``certify`` refuses a mixture of two runs."""
 
 
 def _evaluation_path(results) -> Path:
     return Path(results).with_name(Path(results).stem + "_evaluation.csv")
 
 
-def _adapted_path(results, what: str = "mask") -> Path:
-    """Where ``learn --adapt`` writes the robust mask it adapted to, and its calibration (``cal``)."""
-    return Path(results).with_name(Path(results).stem + f".adapted_{what}.json")
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _save_policies(d, tables: dict, mask: dict | None, results: str, digest: str, *, force: bool) -> Path | None:
-    """Each condition's and seed's greedy policy, as a mask over the AMDP, in
-    ``<results>.policies/<condition>_seed<k>.json``. Only where the joint model is built (the
-    compositional path has per-robot masks and no joint model)."""
+def _save_learn_outputs(
+    d,
+    learning,
+    evaluation,
+    tables: dict,
+    mask: dict | None,
+    conf: dict,
+    out: Path,
+    *,
+    final_masks: dict | None = None,
+    extra: dict | None = None,
+) -> bool:
+    """The results CSV, ``<results>.config.json``, ``<results>_evaluation.csv`` and
+    ``<results>.policies/``, written whole into one temporary set and swapped in as one unit
+    (:func:`~assured_marl.output_set.replaced_set`). Returns whether policies were written:
+    only where the joint model is built (the compositional path has per-robot masks and no
+    joint model); the policies folder then holds the run record alone. A constrained policy is
+    greedy inside the mask its run ended in (``final_masks``, after ``--adapt``); ``extra`` files
+    go into the policies folder, hashed with the rest."""
     from assured_marl.abstraction.model import build_amdp
-    from assured_marl.atomic import replaced_directory, write_json
+    from assured_marl.atomic import MANIFEST, write_json, write_text
     from assured_marl.learning.certification import greedy_mask, policies_folder
+    from assured_marl.output_set import replaced_set
     from assured_marl.synthesis.pipeline import needs_composition
 
-    if needs_composition(d):
-        return None
-    amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
-    folder = policies_folder(results)
-    with replaced_directory(folder, command="learn", force=force) as tmp:
-        write_json(tmp / RUN_FILE, {"results_sha256": digest})
-        for (condition, seed), q in sorted(tables.items()):
-            write_json(
-                tmp / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, mask if condition == "constrained" else None)
-            )
-            if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
-                write_json(tmp / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
-    return folder
+    names = [out.name, out.with_suffix(".config.json").name, _evaluation_path(out).name, policies_folder(out).name]
+    with replaced_set(out, names) as tmp:
+        csv, config, ev, folder = (tmp / n for n in names)
+        write_text(csv, learning.to_csv(index=False, float_format="%.10g"))
+        write_json(config, conf)
+        if len(evaluation):
+            write_text(ev, evaluation.to_csv(index=False, float_format="%.10g"))
+        folder.mkdir()
+        joint = not needs_composition(d)
+        if joint:
+            amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
+            for (condition, seed), q in sorted(tables.items()):
+                inside = (final_masks or {}).get((condition, seed), mask) if condition == "constrained" else None
+                write_json(folder / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, inside))
+                if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
+                    write_json(folder / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
+        for name, content in (extra or {}).items():
+            write_json(folder / name, content)
+        record = {
+            "results_sha256": _sha256(csv),
+            "config_sha256": _sha256(config),
+            "evaluation_sha256": _sha256(ev) if ev.exists() else None,
+            "policies_sha256": {p.name: _sha256(p) for p in sorted(folder.iterdir())},
+        }
+        write_json(folder / RUN_FILE, record)
+        write_json(folder / MANIFEST, {"command": "learn", "files": sorted(p.name for p in folder.iterdir())})
+    return joint
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
@@ -459,14 +523,15 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
 def _check_results(results: Path) -> None:
     """The results CSV ``certify`` is given: a regular file that ``learn`` wrote, of the same
-    run as the policies beside it (:data:`RUN_FILE` holds its hash)."""
-    import hashlib
+    run as every file beside it that ``certify`` reads (:data:`RUN_FILE` holds their hashes)."""
     import json
     import stat
 
+    from assured_marl.atomic import MANIFEST
     from assured_marl.learning.certification import policies_folder
 
-    if not policies_folder(results).is_dir():
+    folder = policies_folder(results)
+    if not folder.is_dir():
         return  # certify_results says there are no learned policies, and how to make them
     try:
         mode = results.stat().st_mode
@@ -478,17 +543,44 @@ def _check_results(results: Path) -> None:
     header = text.split(b"\n", 1)[0].decode("utf-8", "replace")
     if not {"condition", "seed"} <= set(header.split(",")):
         raise UsageError(f"{results}: results: not a results CSV of learn (its header is {_quote(header)})")
-    run = policies_folder(results) / RUN_FILE
+    run = folder / RUN_FILE
     try:
-        recorded = json.loads(run.read_text(encoding="utf-8"))["results_sha256"]
-    except (OSError, ValueError, KeyError, TypeError):
+        record = json.loads(run.read_text(encoding="utf-8"))
+        recorded = record["results_sha256"]
+        policies = record.get("policies_sha256")
+        if not isinstance(policies, dict):
+            raise TypeError
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
         raise UsageError(
             f"{run}: results: no record of which results these policies belong to (run learn again)"
         ) from None
-    if recorded != hashlib.sha256(text).hexdigest():
-        raise UsageError(
-            f"{results}: results: the CSV and the policies in {policies_folder(results).name}/ are of different runs (run learn again)"
+    different = f"the CSV and the policies in {folder.name}/ are of different runs (run learn again)"
+    if recorded != _sha256(results):
+        raise UsageError(f"{results}: results: {different}")
+    ev = _evaluation_path(results)
+    want, have = record.get("evaluation_sha256"), (_sha256(ev) if ev.is_file() else None)
+    if want != have:
+        what = (
+            "missing"
+            if not ev.exists()
+            else "not written by this run"
+            if want is None
+            else "edited since learn wrote it"
         )
+        raise UsageError(f"{ev}: evaluation: {what} ({run.name} records the run's evaluation; run learn again)")
+    present = {p.name for p in folder.iterdir()} - {RUN_FILE, MANIFEST}
+    for name in sorted(present | set(policies)):
+        p = folder / name
+        if name not in policies:
+            raise UsageError(
+                f"{p}: policies: a file that learn did not write in this run (remove it, or run learn again)"
+            )
+        if name not in present:
+            raise UsageError(f"{p}: policies: missing (learn wrote it in this run; run learn again)")
+        if not p.is_file() or policies[name] != _sha256(p):
+            raise UsageError(
+                f"{p}: policies: edited since learn wrote it (its SHA-256 differs from {run.name}; run learn again)"
+            )
 
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
@@ -532,18 +624,36 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
             out.with_suffix(".config.json"),
             _evaluation_path(out),
             policies_folder(out),
-            _adapted_path(out),
-            _adapted_path(out, "cal"),
         ):
             if other.exists():
                 raise UsageError(
                     f"{other}: -o: exists beside a new results file {out.name}, and this command would replace it (use another -o, or --force)"
                 )
-    if not args.force:
-        from assured_marl.atomic import check_output_directory
-        from assured_marl.learning.certification import policies_folder
+    _check_policies_folder(out)
 
-        check_output_directory(policies_folder(out))  # the user's files in the policies folder
+
+def _check_policies_folder(results: Path) -> None:
+    """Refuse, even with ``--force``, to replace a policies folder that holds a file ``learn``
+    did not write (its manifest lists what it wrote): the user's files are never deleted."""
+    import json
+
+    from assured_marl.atomic import MANIFEST
+    from assured_marl.learning.certification import policies_folder
+
+    folder = policies_folder(results)
+    if not folder.exists():
+        return
+    if not folder.is_dir() or folder.is_symlink():
+        raise UsageError(f"{folder}: -o: exists beside the results file and is not a policies folder (move it away)")
+    try:
+        ours = set(json.loads((folder / MANIFEST).read_text(encoding="utf-8"))["files"]) | {MANIFEST}
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        ours = {MANIFEST}
+    foreign = sorted({p.name for p in folder.iterdir()} - ours)
+    if foreign:
+        raise UsageError(
+            f"{folder / foreign[0]}: -o: a file learn did not write, in the policies folder it would replace (move it away; --force does not delete it)"
+        )
 
 
 def _checked_mask(d, path: str, max_states: int | None) -> dict:
@@ -575,6 +685,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
     bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
     for k, v in bounds.items():
         _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
+    from assured_marl.size_limits import check_plant
+
+    check_plant(args.rooms, args.robots, _limits(args))
     try:
         write_plant(
             args.output,
@@ -602,7 +715,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     try:
         res = run_sweep(
-            args.config, workers=args.workers, dask_address=args.dask, progress=not (args.quiet or quiet_by_default())
+            args.config,
+            workers=args.workers,
+            dask_address=args.dask,
+            progress=not (args.quiet or quiet_by_default()),
+            limits=_limits(args),
         )
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -636,6 +753,27 @@ def _add_bounds(p: argparse.ArgumentParser) -> None:
     p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default: the domain file's)")
 
 
+def _add_limit(p: argparse.ArgumentParser, flag: str, kind: type, what: str, *, field: str | None = None) -> None:
+    """A flag that raises one of the size limits checked before any work (:mod:`~assured_marl.size_limits`)."""
+    from assured_marl.size_limits import Limits
+
+    field = field or flag.lstrip("-").replace("-", "_")
+    default = getattr(Limits(), field)
+    p.add_argument(flag, dest=field, type=kind, default=default, help=f"most {what} (default {default:,})")
+
+
+def _limits(args: argparse.Namespace):
+    """The size limits of this command line: the defaults, raised or lowered by its flags."""
+    from dataclasses import fields
+
+    from assured_marl.size_limits import Limits
+
+    given = {f.name: getattr(args, f.name) for f in fields(Limits) if getattr(args, f.name, None) is not None}
+    for name, value in given.items():
+        _finite(f"--{name.replace('_gb', '').replace('_', '-')}", value, above=0.0)
+    return Limits(**given)
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line's argument parser."""
     ap = argparse.ArgumentParser(prog="assured-marl", description=__doc__.splitlines()[0])
@@ -659,6 +797,12 @@ def parser() -> argparse.ArgumentParser:
 
     p = _domain_command(sub, "check", "model-check PCTL properties on the AMDP with Storm", cmd_check)
     p.add_argument("property", nargs="+")
+    p.add_argument(
+        "--max-horizon",
+        type=int,
+        default=MAX_HORIZON,
+        help=f"largest step or reward bound of a bounded property it checks (default {MAX_HORIZON:,})",
+    )
 
     p = _domain_command(sub, "synthesise", "stage 2: synthesise a policy and a verified mask", cmd_synthesise)
     p.add_argument("-o", "--output", default="build/synthesis")
@@ -738,6 +882,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar (also automatic under CI)")
     p.add_argument("-o", "--output", default="build/results.csv")
+    _add_limit(p, "--max-episodes", int, "simulated episodes (learning, greedy rollouts, evaluation) it starts")
+    _add_limit(p, "--max-memory", float, "GB of results it may hold (an estimate)", field="max_memory_gb")
 
     p = _domain_command(
         sub,
@@ -760,6 +906,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=None, help="local pool size")
     p.add_argument("--quiet", action="store_true")
+    _add_limit(p, "--max-cells", int, "cells of the grid it runs")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("generate", help="write a parameterised plant: n robots, m rooms")
@@ -774,6 +921,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--c3", type=float, help="upper bound on expected joint risk (default: the paper's)")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--force", action="store_true", help="replace an existing domain file")
+    _add_limit(p, "--max-rooms", int, "rooms it writes")
+    _add_limit(p, "--max-robots", int, "robots it writes")
     p.set_defaults(func=cmd_generate)
 
     return ap
@@ -804,6 +953,7 @@ def _run(args: argparse.Namespace) -> int:
     from assured_marl.abstraction.model import CheckError
     from assured_marl.atomic import OutputError
     from assured_marl.learning.configs import CalibrationError
+    from assured_marl.size_limits import SizeError
     from assured_marl.synthesis.column_generation import SynthesisError
     from assured_marl.synthesis.mask_checks import MaskFileError
     from assured_marl.synthesis.masks import MaskError
@@ -821,6 +971,7 @@ def _run(args: argparse.Namespace) -> int:
         OutputError,
         UsageError,
         CalibrationError,
+        SizeError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
