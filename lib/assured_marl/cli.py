@@ -279,17 +279,18 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         mask = _checked_mask(d, mask, args.max_states)
     plan = None
     if "plan" in conditions:
-        from assured_marl.learning.baselines import plan_mask_json
-        from assured_marl.synthesis.pipeline import needs_composition, stage2_for
+        from assured_marl.synthesis.pipeline import stage2_for
 
-        if needs_composition(d, args.max_states):
-            print("note: no plan baseline on the compositional path (its plans are per robot)", file=sys.stderr)
+        st = stage2_for(d, max_states=args.max_states)
+        plan = st.plan_mask_json()
+        if plan is None and st.feasible:
+            print(
+                "note: no plan baseline: stage 2 gave no deterministic joint plan (on the compositional path its plans are per robot)",
+                file=sys.stderr,
+            )
             conditions = tuple(c for c in conditions if c != "plan")
-        else:
-            st = stage2_for(d, compositional=False)
-            plan = plan_mask_json(st)
-            if mask is None and st.feasible:
-                mask = st.mask_json()
+        if mask is None and st.feasible:
+            mask = st.mask_json()
     needs_mask = any(c == "constrained" or c.endswith("_constrained") or c == "plan" for c in conditions)
     if needs_mask and mask is None:
         from assured_marl.synthesis.pipeline import mask_for_learning

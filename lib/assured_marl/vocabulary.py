@@ -182,20 +182,26 @@ def constraint_properties(robots: int, c1: float, budget: float, c3: float) -> d
 
 
 # ----------------------------------------------------------------------------- C1 to C3
-def at_least(value, bound: float):
-    """``value >= bound`` up to :data:`TOLERANCE` (elementwise on an array)."""
-    return value >= bound - TOLERANCE
+def at_least(value, bound: float, slack: float = TOLERANCE):
+    """``value >= bound`` up to ``slack`` (elementwise on an array)."""
+    return value >= bound - slack
 
 
-def at_most(value, bound: float):
-    """``value <= bound`` up to :data:`TOLERANCE` (elementwise on an array)."""
-    return value <= bound + TOLERANCE
+def at_most(value, bound: float, slack: float = TOLERANCE):
+    """``value <= bound`` up to ``slack`` (elementwise on an array)."""
+    return value <= bound + slack
+
+
+def _log(p: float) -> float:
+    """``log p``, with ``log 0 = -inf`` (a bound C1 = 0 asks nothing)."""
+    return math.log(p) if p > 0 else -math.inf
 
 
 @dataclass(frozen=True)
 class Bound:
-    """One row of the constraint table (the paper's Table 2): every decision against C1 to C3
-    goes through one of :data:`C1`, :data:`C2`, :data:`C3`.
+    """One row of the constraint table (the paper's Table 2): every decision against C1 to C3,
+    and every linear-programme row that states one, goes through one of :data:`C1`,
+    :data:`C2`, :data:`C3`.
 
     Attributes:
         name: ``"C1"``, ``"C2"`` or ``"C3"``; C2's keys are per robot, ``"C2_1"``...
@@ -204,6 +210,11 @@ class Bound:
         value: What is compared: P(finished), a robot's battery use, or the expected joint risk.
         per_robot: Whether the bound holds for each robot on its own.
         relaxed: The field's value that asks nothing (the bound dropped).
+        run_reward: The reward a failure-free run sums for the bound's reading on one run
+            (:meth:`run_limit`); C2's is per robot (``"energy_i"``).
+        product: Whether the team's value is the product of the robots' (P(all finish), robots
+            independent on their own sub-models) rather than their sum (risk) or each robot's
+            own (battery).
     """
 
     name: str
@@ -212,6 +223,13 @@ class Bound:
     value: str
     per_robot: bool = False
     relaxed: float = 0.0
+    run_reward: str = ""
+    product: bool = False
+
+    @property
+    def lower(self) -> bool:
+        """Whether this is a lower bound (``>=``)."""
+        return self.direction == ">="
 
     def bound(self, domain) -> float:
         """The number values are compared with. C2 states the battery that must remain, as a
@@ -219,10 +237,10 @@ class Bound:
         per robot (``domain.energy_budget``), in expectation and on every run."""
         return domain.energy_budget if self.per_robot else getattr(domain.constraints, self.field)
 
-    def holds(self, value, bound: float):
-        """``value`` against ``bound`` in this bound's direction, up to :data:`TOLERANCE`
-        (elementwise on an array)."""
-        return at_least(value, bound) if self.direction == ">=" else at_most(value, bound)
+    def holds(self, value, bound: float, slack: float = TOLERANCE):
+        """``value`` against ``bound`` in this bound's direction, up to ``slack`` (elementwise on
+        an array)."""
+        return at_least(value, bound, slack) if self.lower else at_most(value, bound, slack)
 
     def met(self, domain, value):
         """:meth:`holds` against this bound of ``domain``."""
@@ -232,17 +250,93 @@ class Bound:
         """``meets``'s key: the name, with the robot for C2 (``"C2_1"``)."""
         return f"{self.name}_{robot}" if self.per_robot else self.name
 
+    def shortfall(self, value: float, bound: float) -> float:
+        """How far ``value`` is on the wrong side of ``bound`` (negative when it is inside)."""
+        return bound - value if self.lower else value - bound
 
-C1 = Bound("C1", "c1_finished", ">=", "P(finished)")
-C2 = Bound("C2", "c2_battery", "<=", "battery used by each robot", per_robot=True)
-C3 = Bound("C3", "c3_risk", "<=", "expected joint risk", relaxed=math.inf)
+    def worst(self, values: Iterable[float]) -> float:
+        """The value of ``values`` furthest towards breaking the bound."""
+        return min(values) if self.lower else max(values)
+
+    def tightened(self, bound: float, shortfall: float, margin: float) -> float:
+        """``bound`` moved by ``shortfall`` and then ``margin`` to the safe side."""
+        return bound + shortfall + margin if self.lower else bound - shortfall - margin
+
+    def row(self, coefficients, bound: float):
+        """This bound as a row ``a x <= b`` of a linear programme whose quantity has
+        ``coefficients``: ``(a, b)``, negated for a lower bound."""
+        return (-coefficients, -bound) if self.lower else (coefficients, bound)
+
+    def interval(self, bound: float) -> tuple[float, float]:
+        """This bound as ``lo <= a x <= hi`` (a MILP's constraint): ``(lo, hi)``."""
+        return (bound, math.inf) if self.lower else (-math.inf, bound)
+
+    def run_limit(self, domain, robot: int | None = None) -> tuple[str, float]:
+        """The bound read on one failure-free run, as an upper limit on :attr:`run_reward`
+        summed along it: ``(reward, limit)``. C1's is the failure probabilities summed, at most
+        ``1 - C1`` (a union bound on P(fail)); C2's a robot's battery use; C3's the risk."""
+        reward = energy_reward(robot) if self.per_robot else self.run_reward
+        b = self.bound(domain)
+        return reward, (1.0 - b if self.lower else b)
+
+    def team_value(self, value: float) -> float:
+        """A robot's value on the scale on which the team's is a sum: ``log`` for a product."""
+        return math.log(value) if self.product else value
+
+    def team_bound(self, domain) -> float:
+        """:meth:`bound` on :meth:`team_value`'s scale (``log 0 = -inf``: C1 = 0 asks nothing)."""
+        b = self.bound(domain)
+        return _log(b) if self.product else b
+
+    def share(self, value: float, slack: float, parts: int) -> float:
+        """A robot's own bound: its ``value`` given ``1/parts`` of the team's ``slack`` on
+        :meth:`team_value`'s scale."""
+        return value * math.exp(slack / parts) if self.product else value + slack / parts
+
+
+C1 = Bound("C1", "c1_finished", ">=", "P(finished)", run_reward=FAIL, product=True)
+C2 = Bound("C2", "c2_battery", "<=", "battery used by each robot", per_robot=True, run_reward=ENERGY)
+C3 = Bound("C3", "c3_risk", "<=", "expected joint risk", relaxed=math.inf, run_reward=RISK)
 BOUNDS = (C1, C2, C3)
 """The constraint table, in the paper's order."""
+
+TEAM_BOUNDS = (C3, C1)
+"""The bounds on the team as a whole, which the robots' values compose into (C2 holds for each
+robot's own plan), in the order the compositional path's linear programmes write their rows."""
 
 
 def bound_of(key: str) -> Bound:
     """The :class:`Bound` of a ``meets`` key (``"C2_3"`` gives :data:`C2`)."""
     return next(b for b in BOUNDS if key == b.name or key.startswith(b.name + "_"))
+
+
+def keyed_bounds(robots: int) -> list[tuple[Bound, int | None]]:
+    """``(bound, robot)`` of every key of :func:`meets`, in its order: ``C1``, ``C3``, then
+    ``C2_1``... (``robot`` is None for a bound on the team)."""
+    team = [(b, None) for b in BOUNDS if not b.per_robot]
+    return team + [(b, i) for b in BOUNDS if b.per_robot for i in range(1, robots + 1)]
+
+
+def upper_rows(domain, *, finished, risk, energy: Sequence) -> list[tuple]:
+    """C1 to C3 as rows ``a x <= b`` of a linear programme over P(finished), the risk and each
+    robot's energy, whose coefficients are given: ``[(a, b)]`` in :func:`meets`' order."""
+    values = {C1.name: finished, C3.name: risk}
+    return [
+        b.row(energy[i - 1] if b.per_robot else values[b.name], b.bound(domain)) for b, i in keyed_bounds(domain.robots)
+    ]
+
+
+def run_limits(domain) -> tuple[list[str], list[float]]:
+    """C1 to C3 read on one failure-free run (:meth:`Bound.run_limit`), in :func:`meets`'
+    order: the rewards summed along the run and their upper limits."""
+    pairs = [b.run_limit(domain, i) for b, i in keyed_bounds(domain.robots)]
+    return [r for r, _ in pairs], [lim for _, lim in pairs]
+
+
+def within_run_limits(totals, limits):
+    """Whether run totals are within their :func:`run_limits` (elementwise on arrays): every
+    bound's reading on a run is an upper limit, so one test serves them all."""
+    return at_most(totals, limits)
 
 
 def meets(
@@ -262,12 +356,12 @@ def meets(
     reading given holds. The keys are ``C1``, ``C3``, then ``C2_1``...
     """
     values = {C1.name: finished, C3.name: risk}
-    out = {b.key(): bool(b.met(domain, values[b.name])) for b in BOUNDS if not b.per_robot}
     readings = [r for r in (energy_expected, energy_per_run) if r is not None]
-    for b in (b for b in BOUNDS if b.per_robot):
-        for i in range(1, max((len(r) for r in readings), default=0) + 1):
-            out[b.key(i)] = all(b.met(domain, r[i - 1]) for r in readings)
-    return out
+    robots = max((len(r) for r in readings), default=0)
+    return {
+        b.key(i): all(b.met(domain, r[i - 1]) for r in readings) if b.per_robot else bool(b.met(domain, values[b.name]))
+        for b, i in keyed_bounds(robots)
+    }
 
 
 def properties(domain) -> dict[str, str]:

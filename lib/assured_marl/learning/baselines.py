@@ -121,22 +121,6 @@ class HandRule(FixedPolicy):
         return min(moves, key=lambda a: (self.seconds[a], self.rng.random()))
 
 
-def plan_mask_json(stage2) -> dict | None:
-    """The synthesised deterministic plan of a stage-2 result on the joint model as a mask (one
-    choice per state), in the ``mask.json`` format: executed under it, the simulator follows
-    the plan exactly. None without a plan."""
-    from assured_marl.synthesis.masks import Mask, mask_to_json
-    from assured_marl.synthesis.pipeline import plan_choices
-
-    syn, amdp = stage2.synthesis, stage2.amdp
-    if not syn.feasible or syn.deterministic is None or amdp is None:
-        return None
-    probs = syn.deterministic.probs
-    allowed = np.zeros(amdp.model.nr_choices, dtype=bool)
-    allowed[plan_choices(probs)] = True
-    return {**mask_to_json(amdp, Mask(allowed, "plan")), "mode": "plan"}
-
-
 def make_policies(condition: str, env, rngs: list[np.random.Generator]) -> list[FixedPolicy]:
     """One baseline policy per robot for ``condition``."""
     if condition.startswith("hand_rule"):

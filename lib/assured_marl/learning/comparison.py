@@ -36,7 +36,6 @@ def final_policies(evaluation: pd.DataFrame, domain: Domain, learning: pd.DataFr
     (finished episodes only); and, from ``learning``, ``exploration breaks C2``: the share of the
     learning episodes themselves that broke C2 (for a baseline, its own episodes).
     """
-    c = domain.constraints
     rows = []
     for cond, g in evaluation.groupby("condition", sort=False):
         n = len(g)
@@ -51,7 +50,7 @@ def final_policies(evaluation: pd.DataFrame, domain: Domain, learning: pd.DataFr
             "mean risk": risk,
             "mean risk, 95% low": rlo,
             "mean risk, 95% high": rhi,
-            "within C3": vocab.at_most(rhi, c.c3_risk),
+            "within C3": vocab.C3.met(domain, rhi),
             "finished": fin / n,
             "finished, 95% low": clopper_pearson(fin, n)[0],
             "finished, 95% high": clopper_pearson(fin, n)[1],

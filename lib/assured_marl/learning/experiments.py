@@ -155,7 +155,7 @@ def run_experiment(
         domain: The domain (or its YAML path).
         cfg: What to run.
         mask: The stage-2 mask (``mask.json`` path or its dict); required for ``constrained``.
-        plan: The synthesised plan as a mask (:func:`~.baselines.plan_mask_json`); required for
+        plan: The synthesised plan as a mask (:meth:`~assured_marl.synthesis.result.Stage2Result.plan_mask_json`); required for
             the ``plan`` baseline.
         executor: A ``concurrent.futures`` executor (a Dask client's executor works too);
             default: a local process pool of ``workers`` processes.

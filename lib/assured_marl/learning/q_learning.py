@@ -131,16 +131,14 @@ def greedy_rollouts(env, learners: list[QLearner], seeds, rng: np.random.Generat
     finally:
         for lr, r in zip(learners, own):
             lr.rng = r
-    c = env.domain.constraints
+    d = env.domain
     finished = float(np.mean([r["c1_ok"] for r in rows]))
     kept = float(np.mean([r["c2_ok"] for r in rows]))
     risk = float(np.mean([r["joint_risk"] for r in rows]))
     return {
         "greedy_finished": finished,
         "greedy_c2_kept": kept,
-        "greedy_meets_c1_c3": bool(
-            vocab.at_least(finished, c.c1_finished) and kept == 1.0 and vocab.at_most(risk, c.c3_risk)
-        ),
+        "greedy_meets_c1_c3": bool(vocab.C1.met(d, finished) and kept == 1.0 and vocab.C3.met(d, risk)),
         **{f"greedy_{k}": _nanmean([r[k] for r in rows]) for k in ("mission_time", "avg_idleness", "worst_idleness")},
         "greedy_finished_c2": float(np.mean([r["c1_ok"] and r["c2_ok"] for r in rows])),
         "greedy_return": float(np.mean([r["return"] for r in rows])),

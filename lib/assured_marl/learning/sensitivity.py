@@ -9,7 +9,7 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.learning.analysis import claims, first_episode_column, mask_freedom_in_simulator
-from assured_marl.learning.baselines import BASELINES, plan_mask_json
+from assured_marl.learning.baselines import BASELINES
 from assured_marl.learning.comparison import final_policies, improvements
 from assured_marl.learning.configs import CONDITIONS
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
@@ -47,7 +47,7 @@ def headline(
     if freedom is None:
         freedom = mask_freedom_in_simulator(domain, mask, episodes=freedom_episodes, seed=seed)
     if learning is None:
-        plan = plan_mask_json(stage2) if "plan" in cfg.conditions else None
+        plan = stage2.plan_mask_json() if "plan" in cfg.conditions else None
         learning, evaluation = run_experiment(domain, cfg, mask, plan=plan, workers=workers)
     c = claims(learning[learning.condition.isin(CONDITIONS)], domain).set_index("condition")
     row["plans' P(finished)"] = [round(x.values.finished, 4) for x in stage2.synthesis.components]

@@ -8,7 +8,6 @@ option per robot so that the visits are covered exactly once and the composed bo
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -19,7 +18,7 @@ from assured_marl.abstraction.model import build_amdp
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.sub_domains import sub_domain
-from assured_marl.synthesis.team_columns import team_objective
+from assured_marl.synthesis.team_columns import team_objective, team_values
 from assured_marl.synthesis.verification import verify_plan
 from assured_marl.workers import capped_workers, worker_pool
 
@@ -60,6 +59,11 @@ class Option:
         """The visits the option makes to ``room``."""
         return dict(self.quota).get(room, 0)
 
+    def value(self, bound: vocab.Bound) -> float:
+        """The option's value that ``bound`` is on: P(finished), the battery used on its runs,
+        or the risk."""
+        return {vocab.C1.name: self.finished, vocab.C2.name: self.energy_per_run, vocab.C3.name: self.risk}[bound.name]
+
 
 def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
     """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
@@ -90,11 +94,6 @@ def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None)
     return [options_for(domain, q, through) for q in quotas]
 
 
-def _log(p: float) -> float:
-    """``log p``, with ``log 0 = -inf`` (a bound C1 = 0 asks nothing)."""
-    return math.log(p) if p > 0 else -np.inf
-
-
 def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
     """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
 
@@ -105,8 +104,7 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     """
     if not 0.0 <= makespan_weight <= 1.0:
         raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
-    c = domain.constraints
-    ok = [o for o in options if vocab.C2.met(domain, o.energy_per_run)]
+    ok = [o for o in options if vocab.C2.met(domain, o.value(vocab.C2))]
     if not ok:
         return None
     ids = domain.room_ids
@@ -116,8 +114,8 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     rows = [
         (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
         (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
-        (np.array([[o.risk for o in ok]]), -np.inf, c.c3_risk),  # risks add
-        (np.array([[math.log(o.finished) for o in ok]]), _log(c.c1_finished), np.inf),  # P multiplies
+    ] + [  # risks add, P multiplies (logs add)
+        (team_values(b, ok)[None, :], *b.interval(b.team_bound(domain))) for b in vocab.TEAM_BOUNDS
     ]
     # the last variable is M, the largest chosen energy: energy_o z_o - M <= 0
     cons = [LinearConstraint(np.hstack([a, np.zeros((a.shape[0], 1))]), lo, hi) for a, lo, hi in rows]

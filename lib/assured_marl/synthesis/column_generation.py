@@ -179,14 +179,14 @@ BANNED_COST = 1e6  # price of a choice that no plan meeting C2 on every run can 
 def _master(cols: list[_Column], domain: Domain, risk_weight: float):
     """Solve the master LP; returns (weights incl. artificial, duals, objective)."""
     n = domain.robots
-    c = domain.constraints
     A = np.array([col.row(n) for col in cols]).T if cols else np.zeros((2 + n, 0))
     cost = np.array([col.values.energy + risk_weight * col.values.risk for col in cols])
     # artificial column: finishes surely, no risk, no battery, huge cost
     A = np.hstack([A, np.array([[1.0, 0.0] + [0.0] * n]).T])
     cost = np.append(cost, BIG)
-    A_ub = np.vstack([-A[0], A[1:]])
-    b_ub = np.array([-c.c1_finished, c.c3_risk] + [domain.energy_budget] * n)
+    rows = vocab.upper_rows(domain, finished=A[0], risk=A[1], energy=A[2:])  # the order of _Column.row
+    A_ub = np.vstack([a for a, _ in rows])
+    b_ub = np.array([b for _, b in rows])
     res = linprog(
         cost, A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(cost))), b_eq=[1.0], bounds=(0, None), method="highs"
     )
@@ -256,7 +256,7 @@ def per_run_banned(amdp: AMDP, budget: float) -> np.ndarray:
         to_reach = dijkstra(g, indices=amdp.initial_state)
         to_end = dijkstra(g.T.tocsr(), indices=sink)
         lower = to_reach[src] + r + to_end[succ]
-        banned[choice[lower > budget + PATH_SLACK]] = True  # a run has far fewer than 1000 moves of eps
+        banned[choice[~vocab.C2.holds(lower, budget, PATH_SLACK)]] = True  # a run has far fewer than 1000 moves of eps
     return banned
 
 

@@ -186,12 +186,9 @@ def guarantee(
 
 def bounds(domain: Domain) -> dict:
     """The bounds as ``report.json`` gives them, on either path: C1 to C3 and C2's budget."""
-    c = domain.constraints
     return {
-        "c1_finished": c.c1_finished,
-        "c2_battery": c.c2_battery,
-        "c3_risk": c.c3_risk,
-        "energy_budget": domain.energy_budget,
+        **{b.field: getattr(domain.constraints, b.field) for b in vocab.BOUNDS},
+        "energy_budget": vocab.C2.bound(domain),
     }
 
 

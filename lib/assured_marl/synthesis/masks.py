@@ -225,13 +225,10 @@ def derive_mask(
 
 
 def run_costs(amdp: AMDP, domain) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """The quantities a run's totals are bounded in: names, cost per (quantity, choice), bounds."""
-    names = vocab.energy_rewards(domain.robots) + [vocab.RISK, vocab.FAIL]
-    costs = np.vstack([amdp.reward_vector(n) for n in names])
-    bounds = np.array(
-        [domain.energy_budget] * domain.robots + [domain.constraints.c3_risk, 1.0 - domain.constraints.c1_finished]
-    )
-    return names, costs, bounds
+    """The quantities a run's totals are bounded in (:func:`~assured_marl.vocabulary.run_limits`):
+    names, cost per (quantity, choice), upper limits."""
+    names, limits = vocab.run_limits(domain)
+    return names, np.vstack([amdp.reward_vector(n) for n in names]), np.array(limits)
 
 
 def visits_to_go(amdp: AMDP) -> np.ndarray:
@@ -247,12 +244,12 @@ def visits_to_go(amdp: AMDP) -> np.ndarray:
 
 def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -> np.ndarray:
     """The admitted choices of the forward run certificate (module docstring)."""
-    _, costs, bounds = run_costs(amdp, d)
+    names, costs, bounds = run_costs(amdp, d)
     nxt = _nominal_successor(amdp)
     done = amdp.state_mask(vocab.DONE)
     W = np.vstack([_plan_per_run(amdp, plan, c, nxt) for c in costs])  # plan's totals to the end
     s0 = amdp.initial_state
-    if not np.all(vocab.at_most(W[:, s0], bounds)):  # every bound is an upper one here
+    if not np.all(vocab.within_run_limits(W[:, s0], bounds)):
         # The plan meets the bounds in expectation but its failure-free run does not (a tight
         # risk share on a sub-model of the compositional path): no run certificate, so the mask
         # is the plan alone, which Storm still checks.
@@ -265,7 +262,7 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
     share[done] = 1.0
     cap = W[:, [s0]] + (bounds - W[:, s0])[:, None] * share[None, :]  # budget of a run's total by state
     # progress order: fewer visits to go first, then less of the plan's battery to go
-    energy_to_go = W[: d.robots].sum(axis=0)
+    energy_to_go = W[[names.index(r) for r in vocab.energy_rewards(d.robots)]].sum(axis=0)
     groups = amdp.row_groups
     admitted = np.zeros(amdp.model.nr_choices, dtype=bool)
     t_, s_ = np.maximum(nxt, 0), amdp.choice_state
@@ -286,7 +283,8 @@ def _certify(amdp: AMDP, plan: np.ndarray, cand: np.ndarray, d, spread: float) -
         f = F.pop(s)
         lo, hi = groups[s], groups[s + 1]
         ts = nxt[lo:hi]
-        ok = usable[lo:hi] & np.all(vocab.at_most(f[:, None] + costs[:, lo:hi], slack_at[:, np.maximum(ts, 0)]), axis=0)
+        within = vocab.within_run_limits(f[:, None] + costs[:, lo:hi], slack_at[:, np.maximum(ts, 0)])
+        ok = usable[lo:hi] & np.all(within, axis=0)
         ok[plan[s] - lo] = True
         admitted[lo:hi] = ok
         for c in np.flatnonzero(ok):

@@ -76,13 +76,10 @@ class LPSolution:
 
 
 def _rows(lp: OccupationLP, d: Domain):
-    robots = vocab.energy_rewards(d.robots)
-    A_ub = sp.vstack(
-        [sp.csr_matrix(-lp.finish), sp.csr_matrix(lp.rewards[vocab.RISK])]
-        + [sp.csr_matrix(lp.rewards[r]) for r in robots]
-    ).tocsr()
-    b_ub = np.array([-d.constraints.c1_finished, d.constraints.c3_risk] + [d.energy_budget] * d.robots)
-    return A_ub, b_ub
+    energy = [lp.rewards[r] for r in vocab.energy_rewards(d.robots)]
+    rows = vocab.upper_rows(d, finished=lp.finish, risk=lp.rewards[vocab.RISK], energy=energy)
+    A_ub = sp.vstack([sp.csr_matrix(a) for a, _ in rows]).tocsr()
+    return A_ub, np.array([b for _, b in rows])
 
 
 def _policy(amdp: AMDP, lp: OccupationLP, x: np.ndarray) -> np.ndarray:

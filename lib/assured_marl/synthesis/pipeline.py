@@ -88,6 +88,17 @@ class Stage2(Stage2Result):
         """``mask.json``: the mask, with its :attr:`guarantee`."""
         return {**mask_to_json(self.amdp, self.mask), "guarantee": self.guarantee} if self.mask else None
 
+    def plan_mask_json(self) -> dict | None:
+        """The synthesised deterministic plan as a mask (one choice per state), in the
+        ``mask.json`` format: executed under it, the simulator follows the plan exactly. None
+        without a plan."""
+        syn = self.synthesis
+        if not syn.feasible or syn.deterministic is None or self.amdp is None:
+            return None
+        allowed = np.zeros(self.amdp.model.nr_choices, dtype=bool)
+        allowed[plan_choices(syn.deterministic.probs)] = True
+        return {**mask_to_json(self.amdp, Mask(allowed, "plan")), "mode": "plan"}
+
     @property
     def domain(self) -> Domain:
         """The domain stage 2 ran on."""

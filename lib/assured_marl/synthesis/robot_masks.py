@@ -4,7 +4,6 @@ composed plans on the joint model.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -12,7 +11,6 @@ import numpy as np
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
-from assured_marl.synthesis.assignment import _log
 from assured_marl.synthesis.mask_checks import check_complete, check_mask
 from assured_marl.synthesis.masks import MaskError, derive_mask, mask_from_json
 from assured_marl.synthesis.sub_domains import sub_domain
@@ -24,16 +22,15 @@ if TYPE_CHECKING:
 
 def derive_robot_masks(domain: Domain, comp: Composition) -> None:
     """Per-robot masks with C1's and C3's slack shared equally between the working robots."""
-    c = domain.constraints
     parts = comp.parts
     k = len(parts)
-    risk_slack = c.c3_risk - sum(p.values.risk for p in parts)
-    log_slack = _log(c.c1_finished) - sum(math.log(p.values.finished) for p in parts)  # C1 = 0: no slack to share
-    for p in parts:
-        c1 = p.values.finished * math.exp(log_slack / k)
-        c3 = p.values.risk + risk_slack / k
-        p.bounds = {"c1_finished": c1, "c3_risk": c3}
-        d = p.amdp.domain.with_constraints(c1=min(1.0, c1), c3=max(0.0, c3))
+    # each team bound's slack on the scale where the robots' values add (C1 = 0: no slack to share)
+    values = [{vocab.C1: p.values.finished, vocab.C3: p.values.risk} for p in parts]
+    slack = {b: b.team_bound(domain) - sum(b.team_value(v[b]) for v in values) for b in vocab.TEAM_BOUNDS}
+    for p, v in zip(parts, values):
+        own = {b: b.share(v[b], slack[b], k) for b in vocab.TEAM_BOUNDS}
+        p.bounds = {b.field: own[b] for b in vocab.BOUNDS if b in own}
+        d = p.amdp.domain.with_constraints(c1=min(1.0, own[vocab.C1]), c3=max(0.0, own[vocab.C3]))
         p.mask = derive_mask(p.amdp, p.plan, vocab.CERTIFIED, domain=d)
     worst = [p.mask.worst for p in parts]
     finished, risk = float(np.prod([w.finished for w in worst])), float(sum(w.risk for w in worst))

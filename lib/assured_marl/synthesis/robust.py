@@ -39,7 +39,7 @@ from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.domain import Domain
 from assured_marl.learning.calibration import Calibration
 from assured_marl.synthesis.column_generation import SynthesisConfig
-from assured_marl.synthesis.files import guarantee
+from assured_marl.synthesis.files import bounds, guarantee
 from assured_marl.synthesis.masks import DEFAULT_MODE
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 from assured_marl.synthesis.verification import Values, bitvector, mix_values, restrict, worst_run_mdp
@@ -293,17 +293,11 @@ class RobustStage2:
     def report(self) -> dict:
         """``report.json``: nominal beside robust, the price of robustness, rounds and timings."""
         d = self.domain
-        c = d.constraints
         rep = {
             "domain": d.name,
             "robust": True,
             "calibration": self.calibration_ref(),
-            "bounds": {
-                "c1_finished": c.c1_finished,
-                "c2_battery": c.c2_battery,
-                "c3_risk": c.c3_risk,
-                "energy_budget": d.energy_budget,
-            },
+            "bounds": bounds(d),
             "synthesised_for": self.bounds,
             "rounds": self.rounds,
             "status": "optimal" if self.feasible else "infeasible",
@@ -358,13 +352,12 @@ def robust_stage2(
     timings["robust_build"] = time.perf_counter() - t
     out = RobustStage2(rm, nominal)
     t0 = time.perf_counter()
-    c = domain.constraints
-    c1, c3 = c.c1_finished, c.c3_risk
+    asked = {b: b.bound(domain) for b in vocab.TEAM_BOUNDS}  # the bounds synthesised for, tightened each round
     for k in range(1, MAX_ROUNDS + 1):
         out.rounds = k
-        out.bounds = {"c1_finished": c1, "c3_risk": c3}
+        out.bounds = {b.field: asked[b] for b in vocab.BOUNDS if b in asked}
         try:
-            target = rm.point.domain.with_constraints(c1, None, c3)
+            target = rm.point.domain.with_constraints(asked[vocab.C1], None, asked[vocab.C3])
         except ValueError:
             break  # a tightened bound left [0, 1]: nothing meets it
         st = run_stage2(rm.point, target, config, mask_mode=mask_mode, compare_with_storm=False)
@@ -381,15 +374,13 @@ def robust_stage2(
         out.mask = robust_worst_case(rm, st.mask.allowed, st.mask.worst.energy_per_run) if policy_ok else None
         if out.feasible:
             break
-        checked = [v for v in (out.policy, out.mask) if v is not None]
-        excess_risk = max(v.risk for v in checked) - c.c3_risk
-        short_p = c.c1_finished - min(v.finished for v in checked)
-        if excess_risk <= vocab.TOLERANCE and short_p <= vocab.TOLERANCE:
+        checked = [{vocab.C1: v.finished, vocab.C3: v.risk} for v in (out.policy, out.mask) if v is not None]
+        short = {b: b.shortfall(b.worst(v[b] for v in checked), b.bound(domain)) for b in vocab.TEAM_BOUNDS}
+        if all(s <= vocab.TOLERANCE for s in short.values()):
             break  # C2 fails robustly: tightening C1 or C3 cannot help
-        if excess_risk > vocab.TOLERANCE:
-            c3 = c3 - excess_risk - MARGIN
-        if short_p > vocab.TOLERANCE:
-            c1 = c1 + short_p + MARGIN
+        for b, s in short.items():
+            if s > vocab.TOLERANCE:
+                asked[b] = b.tightened(asked[b], s, MARGIN)
     timings["robust_stage2"] = time.perf_counter() - t0
     if nominal is not None:
         timings["robust_over_nominal"] = timings["robust_stage2"] / max(nominal.seconds, 1e-9)

@@ -50,25 +50,26 @@ class Master:
     uncovered: float
 
 
+def team_values(bound: vocab.Bound, options: list) -> np.ndarray:
+    """Each option's value that ``bound`` is on, on the scale where the team's is their sum
+    (:meth:`~assured_marl.vocabulary.Bound.team_value`): a row of the assignment's programmes."""
+    return np.array([bound.team_value(o.value(bound)) for o in options])
+
+
 def master(domain: Domain, options: list, makespan_weight: float = 0.0) -> Master:
     """The assignment LP on ``options`` with a slack per room at :data:`UNCOVERED` per visit.
 
     The makespan term is left out of the relaxation (its LP bound is weak); the MILP keeps it.
     """
-    c = domain.constraints
     ids = domain.room_ids
     n, k = len(options), len(ids)
     energy = np.array([o.energy for o in options])
     cost = np.concatenate([energy, np.full(k, UNCOVERED)])
     cover = np.hstack([np.array([[float(o.visits(r)) for o in options] for r in ids]), np.eye(k)])
-    a_ub = np.vstack(
-        [
-            np.concatenate([np.ones(n), np.zeros(k)]),  # at most one share per robot
-            np.concatenate([[o.risk for o in options], np.zeros(k)]),  # risks add up to C3
-            np.concatenate([[-math.log(o.finished) for o in options], np.zeros(k)]),  # P multiplies to C1
-        ]
-    )
-    b_ub = [domain.robots, c.c3_risk, -math.log(c.c1_finished) if c.c1_finished > 0 else UNCOVERED]
+    # at most one share per robot; then risks add up to C3 and P multiplies to C1 (logs add)
+    team = [b.row(team_values(b, options), b.team_bound(domain)) for b in vocab.TEAM_BOUNDS]
+    a_ub = np.vstack([np.concatenate([np.ones(n), np.zeros(k)])] + [np.concatenate([a, np.zeros(k)]) for a, _ in team])
+    b_ub = [domain.robots] + [b if math.isfinite(b) else UNCOVERED for _, b in team]  # C1 = 0: no row to speak of
     res = linprog(
         cost,
         A_ub=a_ub,
