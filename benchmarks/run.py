@@ -133,7 +133,7 @@ def _case(kind: str, name: str, robots: int | None = None) -> dict:
 
     d = load_domain(DATA / name)
     if kind == "monolithic":
-        return scaling.measure_team(d, robots or d.robots, with_mask=True)
+        return scaling.measure_team(d, robots or d.robots)
     if kind == "symbolic":
         return scaling.measure_symbolic(d)
     row = scaling.measure_composition(d)

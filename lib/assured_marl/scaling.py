@@ -14,9 +14,9 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp, parse_program
 from assured_marl.abstraction.prism import to_prism
 from assured_marl.domain import Domain
-from assured_marl.synthesis.column_generation import synthesise
 from assured_marl.synthesis.composition import WORKERS, compose
 from assured_marl.synthesis.pipeline import composition_limits, run_stage2
+from assured_marl.synthesis.result import Stage2Result
 
 
 def peak_rss_gb() -> float:
@@ -24,26 +24,24 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
-def measure_team(base: Domain, robots: int, *, with_mask: bool = False) -> dict:
-    """The joint AMDP for ``robots`` robots: sparse build, synthesis, and optionally the mask."""
+def measure_team(base: Domain, robots: int) -> dict:
+    """The joint AMDP for ``robots`` robots: sparse build, then stage 2 with its mask checked by
+    Storm, as on the compositional path."""
 
     d = base.with_(robots=robots)
     amdp = build_amdp(d)
     row = {"path": "monolithic", "robots": robots, "rooms": len(d.rooms), **amdp.summary()}
     t = time.perf_counter()
-    if with_mask:
-        st = run_stage2(amdp, d, compare_with_storm=False)
-        s = st.synthesis
-        row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
-        row["mask_ok"] = bool(st.mask_ok)
-    else:
-        s = synthesise(amdp)
+    st = run_stage2(amdp, d, compare_with_storm=False)
     row["stage2_s"] = time.perf_counter() - t
-    row["synthesis_s"] = s.timings.get("synthesis")
-    row["feasible"] = s.feasible
-    row["energy"] = s.verified.energy if s.verified else None
-    row["peak_gb"] = peak_rss_gb()
-    return row
+    row["synthesis_s"] = st.timings.get("synthesis")
+    row["mask_s"] = sum(st.mask.timings.values()) if st.mask else None
+    return {**row, **_result_columns(st)}
+
+
+def _result_columns(result: Stage2Result) -> dict:
+    """The columns every stage-2 row has, whichever path gave ``result``."""
+    return {"feasible": result.feasible, "energy": result.energy, "mask_ok": result.mask_ok, "peak_gb": peak_rss_gb()}
 
 
 def measure_symbolic(d: Domain) -> dict:
@@ -86,11 +84,8 @@ def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
         "sets": comp.sets,
         "options": comp.options,
         "stage2_s": time.perf_counter() - t,
-        "feasible": comp.feasible,
-        "energy": comp.values.get("energy"),
         "energy_max": comp.values.get("energy_max"),
         "working_robots": len(comp.parts),
-        "mask_ok": comp.mask_ok,
-        "peak_gb": peak_rss_gb(),
+        **_result_columns(comp),
         "report": comp.report(),
     }

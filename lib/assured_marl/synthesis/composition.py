@@ -122,6 +122,11 @@ class Composition(Stage2Result):
         )
 
     @property
+    def energy(self) -> float | None:
+        """The team's expected battery use: the robots' plans' sum (None when infeasible)."""
+        return self.values.get("energy")
+
+    @property
     def amdp(self) -> None:
         """The joint model: never built on this path (each robot's sub-model is in :attr:`parts`)."""
         return None

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from assured_marl.synthesis.composition import Composition
     from assured_marl.synthesis.pipeline import Stage2
     from assured_marl.synthesis.result import Stage2Result
+    from assured_marl.synthesis.verification import Values
 
 
 class Stage2FileError(ValueError):
@@ -179,6 +180,19 @@ def guarantee(
         domain, finished=finished, risk=risk, energy_expected=energy_expected, energy_per_run=energy_per_run
     )
     return {"finished": finished, "risk": risk, "energy_per_run": list(energy_per_run), "meets": meets}
+
+
+def worst_case_guarantee(domain: Domain, worst: Values | None) -> dict | None:
+    """:func:`guarantee` of a joint mask's worst case (C2 read both ways); None without one."""
+    if not worst:
+        return None
+    return guarantee(
+        domain,
+        finished=worst.finished,
+        risk=worst.risk,
+        energy_per_run=worst.energy_per_run,
+        energy_expected=worst.energy_per_robot,
+    )
 
 
 # ------------------------------------------------------------------------------------ the joint path's JSON

@@ -73,20 +73,16 @@ class Stage2(Stage2Result):
     @property
     def guarantee(self) -> dict | None:
         """The mask's worst case (Storm) and whether it meets C1 to C3; None without a mask."""
-        if not self.mask:
-            return None
-        w = self.mask.worst
-        return files.guarantee(
-            self.domain,
-            finished=w.finished,
-            risk=w.risk,
-            energy_per_run=w.energy_per_run,
-            energy_expected=w.energy_per_robot,
-        )
+        return files.worst_case_guarantee(self.domain, self.mask.worst) if self.mask else None
 
     def mask_json(self) -> dict | None:
         """``mask.json``: the mask, with its :attr:`guarantee`."""
         return {**mask_to_json(self.amdp, self.mask), "guarantee": self.guarantee} if self.mask else None
+
+    @property
+    def energy(self) -> float | None:
+        """The policy's expected battery use by the team (Storm); None when infeasible."""
+        return self.synthesis.verified.energy if self.synthesis.verified else None
 
     def plan_mask_json(self) -> dict | None:
         """The synthesised deterministic plan as a mask (one choice per state), in the

@@ -16,6 +16,8 @@ member                          what it is
                                 ``C2_1``..``C2_n``, ``C3`` from
                                 :func:`~assured_marl.vocabulary.meets`, the same keys on both
                                 paths
+``energy``                      the policy's expected battery use by the team (Storm); None when
+                                infeasible
 ``mask_ok``                     whether every bound of the guarantee holds (None without a mask)
 ``partition``                   ``{"robot_i": {room: visits}}``: expected visits (joint) or the
                                 share (per robot)
@@ -54,6 +56,11 @@ class Stage2Result:
         """Whether the mask's worst case meets every bound (None without a mask)."""
         g = self.guarantee
         return None if g is None else all(g["meets"].values())
+
+    @property
+    def energy(self) -> float | None:
+        """The policy's expected battery use by the team (Storm); None when infeasible."""
+        raise NotImplementedError
 
     @property
     def certifies_learned_policies(self) -> bool:

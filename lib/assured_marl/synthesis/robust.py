@@ -39,7 +39,7 @@ from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.domain import Domain
 from assured_marl.learning.calibration import Calibration
 from assured_marl.synthesis.column_generation import SynthesisConfig
-from assured_marl.synthesis.files import bounds, guarantee
+from assured_marl.synthesis.files import bounds, worst_case_guarantee
 from assured_marl.synthesis.masks import DEFAULT_MODE
 from assured_marl.synthesis.pipeline import Stage2, run_stage2
 from assured_marl.synthesis.verification import Values, bitvector, mix_values, restrict, worst_run_mdp
@@ -240,16 +240,7 @@ class RobustStage2:
     @property
     def guarantee(self) -> dict | None:
         """The mask's robust worst case and C1 to C3."""
-        if not self.mask:
-            return None
-        w = self.mask
-        return guarantee(
-            self.domain,
-            finished=w.finished,
-            risk=w.risk,
-            energy_per_run=w.energy_per_run,
-            energy_expected=w.energy_per_robot,
-        )
+        return worst_case_guarantee(self.domain, self.mask)
 
     def files(self) -> dict:
         """The point model's stage-2 files, with the mask's guarantee made robust."""
