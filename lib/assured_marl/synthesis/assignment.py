@@ -59,7 +59,7 @@ class Option:
         """The visits the option makes to ``room``."""
         return dict(self.quota).get(room, 0)
 
-    def value(self, bound: vocab.Bound) -> float:
+    def value_for(self, bound: vocab.Bound) -> float:
         """The option's value that ``bound`` is on: P(finished), the battery used on its runs,
         or the risk."""
         return {vocab.C1.name: self.finished, vocab.C2.name: self.energy_per_run, vocab.C3.name: self.risk}[bound.name]
@@ -104,7 +104,7 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     """
     if not 0.0 <= makespan_weight <= 1.0:
         raise ValueError(f"makespan_weight: must be in [0, 1] (got {makespan_weight})")
-    ok = [o for o in options if vocab.C2.met(domain, o.value(vocab.C2))]
+    ok = [o for o in options if vocab.C2.met(domain, o.value_for(vocab.C2))]
     if not ok:
         return None
     ids = domain.room_ids

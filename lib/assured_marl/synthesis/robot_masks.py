@@ -25,10 +25,11 @@ def derive_robot_masks(domain: Domain, comp: Composition) -> None:
     parts = comp.parts
     k = len(parts)
     # each team bound's slack on the scale where the robots' values add (C1 = 0: no slack to share)
-    values = [{vocab.C1: p.values.finished, vocab.C3: p.values.risk} for p in parts]
-    slack = {b: b.team_bound(domain) - sum(b.team_value(v[b]) for v in values) for b in vocab.TEAM_BOUNDS}
-    for p, v in zip(parts, values):
-        own = {b: b.share(v[b], slack[b], k) for b in vocab.TEAM_BOUNDS}
+    slack = {
+        b: b.team_bound(domain) - sum(b.team_value(p.values.value_for(b)) for p in parts) for b in vocab.TEAM_BOUNDS
+    }
+    for p in parts:
+        own = {b: b.share(p.values.value_for(b), slack[b], k) for b in vocab.TEAM_BOUNDS}
         p.bounds = {b.field: own[b] for b in vocab.BOUNDS if b in own}
         d = p.amdp.domain.with_constraints(c1=min(1.0, own[vocab.C1]), c3=max(0.0, own[vocab.C3]))
         p.mask = derive_mask(p.amdp, p.plan, vocab.CERTIFIED, domain=d)

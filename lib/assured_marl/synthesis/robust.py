@@ -365,8 +365,8 @@ def robust_stage2(
         out.mask = robust_worst_case(rm, st.mask.allowed, st.mask.worst.energy_per_run) if policy_ok else None
         if out.feasible:
             break
-        checked = [{vocab.C1: v.finished, vocab.C3: v.risk} for v in (out.policy, out.mask) if v is not None]
-        short = {b: b.shortfall(b.worst(v[b] for v in checked), b.bound(domain)) for b in vocab.TEAM_BOUNDS}
+        checked = [v for v in (out.policy, out.mask) if v is not None]
+        short = {b: b.shortfall(b.worst(v.value_for(b) for v in checked), b.bound(domain)) for b in vocab.TEAM_BOUNDS}
         if all(s <= vocab.TOLERANCE for s in short.values()):
             break  # C2 fails robustly: tightening C1 or C3 cannot help
         for b, s in short.items():

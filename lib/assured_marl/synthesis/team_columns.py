@@ -53,7 +53,7 @@ class Master:
 def team_values(bound: vocab.Bound, options: list) -> np.ndarray:
     """Each option's value that ``bound`` is on, on the scale where the team's is their sum
     (:meth:`~assured_marl.vocabulary.Bound.team_value`): a row of the assignment's programmes."""
-    return np.array([bound.team_value(o.value(bound)) for o in options])
+    return np.array([bound.team_value(o.value_for(bound)) for o in options])
 
 
 def master(domain: Domain, options: list, makespan_weight: float = 0.0) -> Master:

@@ -97,6 +97,11 @@ class Values:
             "energy_per_run": self.energy_per_run,
         }
 
+    def value_for(self, bound: vocab.Bound) -> float:
+        """The value that a bound on the team (:data:`~assured_marl.vocabulary.TEAM_BOUNDS`) is
+        on: P(finished) for C1, the risk for C3."""
+        return {vocab.C1: self.finished, vocab.C3: self.risk}[bound]
+
     def meets(self, domain) -> dict[str, bool]:
         """C1, C2 per robot (in expectation and on every run) and C3: :func:`~assured_marl.vocabulary.meets`."""
         return meets(
