@@ -82,6 +82,16 @@ def test_both_paths_give_one_result_shape_on_the_3_robot_plant(tmp_path):
     for r in (joint, comp):
         assert r.feasible and r.status == "optimal" and r.mask_ok is True and r.deterministic
         assert r.seconds > 0 and r.freedom and r.summary()
+    # what stage 3 asks: learned policies are certified on the joint model only, and only the
+    # joint path has one deterministic joint plan for the plan baseline (one choice per state)
+    assert joint.certifies_learned_policies and not comp.certifies_learned_policies
+    plan = joint.plan_mask_json()
+    assert plan["mode"] == "plan" and all(len(s["allowed"]) == 1 for s in plan["states"])
+    assert comp.plan_mask_json() is None
+    # the team's expected energy: Storm's value of the policy, the robots' sum on the
+    # compositional path
+    assert joint.energy == joint.synthesis.verified.energy
+    assert comp.energy == pytest.approx(sum(p.values.energy for p in comp.parts))
     gj, gc = joint.guarantee, comp.guarantee
     assert set(gj) == set(gc) == {"finished", "risk", "energy_per_run", "meets"}
     assert list(gj["meets"]) == list(gc["meets"]) == ["C1", "C3", "C2_1", "C2_2", "C2_3"]
