@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from assured_marl.synthesis.composition import Composition
     from assured_marl.synthesis.pipeline import Stage2
     from assured_marl.synthesis.result import Stage2Result
+    from assured_marl.synthesis.verification import Values
 
 
 class Stage2FileError(ValueError):
@@ -181,17 +182,27 @@ def guarantee(
     return {"finished": finished, "risk": risk, "energy_per_run": list(energy_per_run), "meets": meets}
 
 
+def worst_case_guarantee(domain: Domain, worst: Values | None) -> dict | None:
+    """:func:`guarantee` of a joint mask's worst case (C2 read both ways); None without one."""
+    if not worst:
+        return None
+    return guarantee(
+        domain,
+        finished=worst.finished,
+        risk=worst.risk,
+        energy_per_run=worst.energy_per_run,
+        energy_expected=worst.energy_per_robot,
+    )
+
+
 # ------------------------------------------------------------------------------------ the joint path's JSON
 
 
 def bounds(domain: Domain) -> dict:
     """The bounds as ``report.json`` gives them, on either path: C1 to C3 and C2's budget."""
-    c = domain.constraints
     return {
-        "c1_finished": c.c1_finished,
-        "c2_battery": c.c2_battery,
-        "c3_risk": c.c3_risk,
-        "energy_budget": domain.energy_budget,
+        **{b.field: getattr(domain.constraints, b.field) for b in vocab.BOUNDS},
+        "energy_budget": vocab.C2.bound(domain),
     }
 
 
