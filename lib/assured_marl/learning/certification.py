@@ -225,7 +225,7 @@ def read_evaluation(path: Path) -> pd.DataFrame:
             raise MaskError(
                 f"{path}: evaluation: row {k + 2}, {column}: not a value learn writes (got {str(df[column].iloc[k])[:40]!r})"
             )
-    df["c1_ok"] = df.c1_ok.astype(str) == "True"
+    df["c1_ok"] = df["c1_ok"].astype(str).eq("True")  # a text column of the CSV, read as a flag
     df["joint_risk"] = pd.to_numeric(df.joint_risk)
     df["seed"] = pd.to_numeric(df.seed).astype(int)
     return df
