@@ -41,22 +41,26 @@ def nominal():
     return d, cal, rs.files()["mask.json"]
 
 
+def _adapting(cal, seeds: int, evaluation_episodes: int = 0) -> ExperimentConfig:
+    """80 constrained learning episodes per seed, monitored against ``cal``, adapting."""
+    return ExperimentConfig(
+        conditions=("constrained",),
+        seeds=seeds,
+        q=QConfig(episodes=80),
+        evaluation_episodes=evaluation_episodes,
+        greedy_rollouts=0,
+        calibration=cal,
+        adapt=ADAPT,
+    )
+
+
 def _drifted(d, factor=3.0):
     return d.with_(simulator=dataclasses.replace(d.simulator, fault_factor=factor))
 
 
 def test_a_drifted_run_adapts_and_then_conforms_to_its_new_intervals(nominal):
     d, cal, mask = nominal
-    cfg = ExperimentConfig(
-        conditions=("constrained",),
-        seeds=3,
-        q=QConfig(episodes=80),
-        evaluation_episodes=0,
-        greedy_rollouts=0,
-        calibration=cal,
-        adapt=ADAPT,
-    )
-    rows = run_experiment(_drifted(d), cfg, mask, workers=1)[0]
+    rows = run_experiment(_drifted(d), _adapting(cal, seeds=3), mask, workers=1)[0]
     for _seed, g in rows.groupby("seed"):
         assert len(g) == 80, "learning went on after the adaptation"
         flagged = int(g.episode[~g.conforms].min())
@@ -81,16 +85,7 @@ def test_with_no_robust_mask_for_the_drifted_world_learning_stops(nominal):
     d, cal, _ = nominal
     d3 = _corridor(0.3)
     rs = robust_stage2(d3, check_calibration(cal, d3, "cal"), with_nominal=False)
-    cfg = ExperimentConfig(
-        conditions=("constrained",),
-        seeds=2,
-        q=QConfig(episodes=80),
-        evaluation_episodes=0,
-        greedy_rollouts=0,
-        calibration=cal,
-        adapt=ADAPT,
-    )
-    cfg = dataclasses.replace(cfg, evaluation_episodes=10)
+    cfg = _adapting(cal, seeds=2, evaluation_episodes=10)
     rows, evaluation = run_experiment(_drifted(d3), cfg, rs.files()["mask.json"], workers=1)
     for _seed, g in rows.groupby("seed"):
         assert len(g) == int(g.episode[~g.conforms].min()) + 1  # the flagged episode is the last

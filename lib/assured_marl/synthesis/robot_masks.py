@@ -133,12 +133,23 @@ def check_composition_mask(domain: Domain, data: dict, source: str = "<mask>") -
     compose as in :func:`compose`: P(finished) multiplies, risk adds, each robot's battery is its
     own. Returns the composed worst case and :func:`~assured_marl.vocabulary.meets` of it.
     """
+
+    def each_robot():
+        for j, i, sub, states in working_robots(domain, data, source):
+            amdp = build_amdp(sub)
+            allowed = mask_from_json(amdp, {"states": states}, f"{source}: robots[{j}]").allowed
+            check_complete(amdp, allowed, states, source, f"robots[{j}].states")
+            yield i, worst_case(amdp, allowed)
+
+    return composed(domain, each_robot())
+
+
+def composed(domain: Domain, worst_cases) -> tuple[dict, dict[str, bool]]:
+    """The team's worst case from each working robot's ``(robot, worst case)``: P(finished)
+    multiplies, risk adds, each robot's battery on every run is its own; and
+    :func:`~assured_marl.vocabulary.meets` of it."""
     finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
-    for j, i, sub, states in working_robots(domain, data, source):
-        amdp = build_amdp(sub)
-        allowed = mask_from_json(amdp, {"states": states}, f"{source}: robots[{j}]").allowed
-        check_complete(amdp, allowed, states, source, f"robots[{j}].states")
-        worst = worst_case(amdp, allowed)
+    for i, worst in worst_cases:
         finished *= worst.finished
         risk += worst.risk
         per_run[i - 1] = worst.energy_per_run[0]

@@ -14,12 +14,11 @@ whole team, while each robot's check lets it pick the worst world for that robot
 
 from __future__ import annotations
 
-from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES
 from assured_marl.domain import Domain
 from assured_marl.learning.calibration import Calibration
 from assured_marl.synthesis.masks import mask_from_json
-from assured_marl.synthesis.robot_masks import working_robots
+from assured_marl.synthesis.robot_masks import composed, working_robots
 from assured_marl.synthesis.robust import robust_models, robust_worst_case
 
 
@@ -28,13 +27,11 @@ def robust_composition_worst_case(
 ) -> tuple[dict, dict[str, bool]]:
     """The robust worst case of a compositional ``mask.json`` over every model in ``cal``'s
     intervals, and :func:`~assured_marl.vocabulary.meets` of it (module docstring)."""
-    finished, risk, per_run = 1.0, 0.0, [0.0] * domain.robots
-    for j, i, sub, states in working_robots(domain, data, source):
-        rm = robust_models(sub, cal, max_states=max_states)
-        allowed = mask_from_json(rm.point, {"states": states}, f"{source}: robots[{j}]").allowed
-        worst = robust_worst_case(rm, allowed)
-        finished *= worst.finished
-        risk += worst.risk
-        per_run[i - 1] = worst.energy_per_run[0]
-    values = {"finished": finished, "risk": risk, "energy_per_run": per_run}
-    return values, vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
+
+    def each_robot():
+        for j, i, sub, states in working_robots(domain, data, source):
+            rm = robust_models(sub, cal, max_states=max_states)
+            allowed = mask_from_json(rm.point, {"states": states}, f"{source}: robots[{j}]").allowed
+            yield i, robust_worst_case(rm, allowed)
+
+    return composed(domain, each_robot())
