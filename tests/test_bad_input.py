@@ -1371,3 +1371,10 @@ def test_a_bound_that_cannot_be_met_even_alone_is_said_so(tmp_path):
     lines = r.stdout.splitlines()
     assert lines[0] == "infeasible: no policy meets the bounds (C1 cannot be met alone)"
     assert lines[1].startswith("  C1: bound 0.99, best alone 0.969555")
+
+
+@pytest.mark.parametrize("command", [("synthesise",), ("abstract",), ("calibrate", "-o", "c.json")])
+def test_a_path_the_system_refuses_is_one_line(tmp_path, command):
+    too_long = "x" * 300  # longer than any file name the system takes
+    line = _one_line_error(_cli(command[0], too_long, *command[1:]), "File name too long")
+    assert len(line) < 300

@@ -103,3 +103,27 @@ def test_cli_learn_then_certify(tmp_path):
 def test_certify_without_policies_is_one_line(tmp_path):
     r = run_cli("certify", str(DATA / "nuclear_plant.yaml"), str(tmp_path / "none.csv"))
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no learned policies" in r.stderr
+
+
+def test_the_mask_not_the_domain_size_says_whether_joint_policies_are_saved(tmp_path):
+    # a compositional mask of a plant small enough for the joint model: its learners are per
+    # robot, so no joint greedy policy is written (the mask's form decides, not the size)
+    plant = DATA / "examples" / "two_robots_three_rooms.yaml"
+    r = run_cli("synthesise", plant, "--compositional", "-o", tmp_path / "comp")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "comp_run.csv"
+    r = run_cli("learn", plant, "--mask", tmp_path / "comp" / "mask.json", "--conditions", "constrained", *TINY_LEARN, "-o", out)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in policies_folder(out).iterdir()) == [".assured-marl.json", "run.json"]
+    assert "learned policies" not in r.stdout
+    # with no mask, --max-states decides: below the plant's size, no joint model is built
+    out = tmp_path / "small.csv"
+    r = run_cli("learn", plant, "--conditions", "unconstrained", "--max-states", 2, *TINY_LEARN, "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert not list(policies_folder(out).glob("*_seed*.json"))
+    r = run_cli("learn", plant, "--conditions", "unconstrained", *TINY_LEARN, "-o", tmp_path / "big.csv")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in policies_folder(tmp_path / "big.csv").glob("*_seed*.json")) == [
+        "unconstrained_seed0.json",
+        "unconstrained_seed1.json",
+    ]

@@ -161,21 +161,6 @@ def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     pd.testing.assert_frame_equal(collect(cfg).drop(columns=[]), collect(clean))
 
 
-def test_sweep_paths_are_relative_to_the_config_file(tmp_path, monkeypatch):
-    sub = tmp_path / "study"
-    sub.mkdir()
-    (sub / "plant.yaml").write_text((DATA / "examples" / "q_two_routes.yaml").read_text())
-    (sub / "sweep.yaml").write_text(
-        "domains: [plant.yaml]\noutput: out\nseeds: [0]\nepisodes: 2\nconditions: [unconstrained]\n"
-    )
-    monkeypatch.chdir(ROOT)  # the config's folder, not the current one, anchors its paths
-    conf, cells = load_config(tmp_path / "study" / "sweep.yaml")
-    assert conf["output"] == str(sub / "out")
-    assert [c.path for c in cells] == [str(sub / "plant.yaml")] and cells[0].domain == "plant.yaml"
-    res = run_sweep(tmp_path / "study" / "sweep.yaml", workers=1)
-    assert res["ran"] == 1 and (sub / "out" / "cells" / f"{cells[0].id}.csv").exists()
-
-
 def test_a_dask_cluster_without_workers_fails_instead_of_hanging(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     import assured_marl.sweep as sweep

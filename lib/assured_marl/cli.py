@@ -362,6 +362,7 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         out,
         final_masks=adaptation.final_masks if adaptation else None,
         extra=adaptation.files if adaptation else None,
+        max_states=args.max_states,
     )
     if wrote_policies:
         print(
@@ -458,6 +459,7 @@ def _save_learn_outputs(
     *,
     final_masks: dict | None = None,
     extra: dict | None = None,
+    max_states: int | None,
 ) -> bool:
     """The results CSV, ``<results>.config.json``, ``<results>_evaluation.csv`` and
     ``<results>.policies/``, written whole into one temporary set and swapped in as one unit
@@ -465,7 +467,8 @@ def _save_learn_outputs(
     only where the joint model is built (the compositional path has per-robot masks and no
     joint model); the policies folder then holds the run record alone. A constrained policy is
     greedy inside the mask its run ended in (``final_masks``, after ``--adapt``); ``extra`` files
-    go into the policies folder, hashed with the rest."""
+    go into the policies folder, hashed with the rest. The mask's own form says which path the
+    run is on; with no mask, the domain's size under ``max_states`` does."""
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.atomic import MANIFEST, write_json, write_text
     from assured_marl.learning.certification import greedy_mask, policies_folder
@@ -480,9 +483,12 @@ def _save_learn_outputs(
         if len(evaluation):
             write_text(ev, evaluation.to_csv(index=False, float_format="%.10g"))
         folder.mkdir()
-        joint = not needs_composition(d)
+        if mask is not None:
+            joint = mask.get("mode") != "composition"  # a joint mask was checked on the joint model
+        else:
+            joint = not needs_composition(d, max_states)
         if joint:
-            amdp = build_amdp(d, max_states=None)  # the size was checked by needs_composition
+            amdp = build_amdp(d, max_states=None)  # its size was checked with the mask or just now
             for (condition, seed), q in sorted(tables.items()):
                 inside = (final_masks or {}).get((condition, seed), mask) if condition == "constrained" else None
                 write_json(folder / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, inside))
@@ -975,6 +981,10 @@ def _run(args: argparse.Namespace) -> int:
         SizeError,
     ) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:  # a path the system refuses (too long, no permission, not a folder)
+        where = f"{str(exc.filename)[:120]}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -1,4 +1,4 @@
-"""Sweeps: a grid of (domain, bounds, alpha, gamma, epsilon, seed) cells, each written to a file
+"""Sweeps: a grid of (domain, bounds, alpha, gamma, epsilon, discount, seed) cells, each written to a file
 of its own, atomically, so an interrupted sweep loses nothing and a rerun skips what is done.
 
 The grid runs on any ``concurrent.futures`` executor: a local process pool by default, or a
@@ -14,6 +14,7 @@ A configuration file (its paths are relative to the file itself)::
     alpha: [0.3]
     gamma: [0.7]
     epsilon: [0.5, 0.2]
+    discount_seconds: [60]         # gamma per this many simulated seconds; 0: per decision
     seeds: [0, 1, 2]               # root seeds, one cell each
     episodes: 200
     conditions: [constrained, unconstrained]
@@ -50,7 +51,7 @@ class SweepError(ValueError):
     """A sweep configuration that cannot be used (one line)."""
 
 
-CONFIG_KEYS = ("output", "domains", "bounds", "alpha", "gamma", "epsilon", "seeds", "episodes", "conditions", "greedy_rollouts")  # fmt: skip
+CONFIG_KEYS = ("output", "domains", "bounds", "alpha", "gamma", "epsilon", "discount_seconds", "seeds", "episodes", "conditions", "greedy_rollouts")  # fmt: skip
 """The keys a sweep configuration takes (see the module's docstring); any other is an error."""
 
 
@@ -162,26 +163,34 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
         listed("alpha", [_Q.alpha], float),
         listed("gamma", [_Q.gamma], float),
         listed("epsilon", [_Q.epsilon], float),
+        listed("discount_seconds", [_Q.discount_seconds], float),
         listed("seeds", [0], int),
     ]
     try:
         check_cells(src, math.prod(len(a) for a in axes), limits or Limits())
     except SizeError as exc:
         raise SweepError(str(exc)) from None
+    for name, values in zip(("alpha", "gamma", "epsilon", "discount_seconds"), axes[2:6]):
+        for v in values:  # the learner's own check, here rather than in every worker
+            try:
+                QConfig(**{name: float(v)})
+            except ValueError as exc:
+                raise SweepError(f"{src}: {name}: {str(exc).split(': ', 1)[1]}") from None
     cells = [
         Cell(
-            d,
-            tuple(sorted((k, float(v)) for k, v in b.items())),
-            float(a),
-            float(g),
-            float(e),
-            int(s),
-            episodes,
-            conditions,
-            rollouts,
-            str(base / d),
+            domain=d,
+            bounds=tuple(sorted((k, float(v)) for k, v in b.items())),
+            alpha=float(a),
+            gamma=float(g),
+            epsilon=float(e),
+            seed=int(s),
+            episodes=episodes,
+            conditions=conditions,
+            greedy_rollouts=rollouts,
+            discount_seconds=float(t),
+            path=str(base / d),
         )
-        for d, b, a, g, e, s in itertools.product(*axes)
+        for d, b, a, g, e, t, s in itertools.product(*axes)
     ]
     return {"output": str(base / output)}, cells
 
