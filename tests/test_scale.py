@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.generator import generate_plant, team_bound
-from assured_marl.paths import DATA, ROOT, anchored
+from assured_marl.paths import DATA, anchored
 from assured_marl.sweep import load_config, run_sweep
 from assured_marl.synthesis.composition import compose
 from assured_marl.synthesis.pipeline import composition_limits
