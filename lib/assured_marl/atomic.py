@@ -12,6 +12,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from assured_marl.errors import OutputError
+
 
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
@@ -99,10 +101,6 @@ def write_json(path: str | Path, obj: Any) -> Path:
 
 MANIFEST = ".assured-marl.json"
 """The file that marks a folder as an output of this project, listing the files it wrote."""
-
-
-class OutputError(ValueError):
-    """An output path that would lose something the user owns (one line)."""
 
 
 def check_output_directory(path: str | Path, *, force: bool = False) -> None:

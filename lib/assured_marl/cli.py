@@ -15,8 +15,19 @@ from pathlib import Path
 
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, MAX_HORIZON
 from assured_marl.config_help import add_arguments
-from assured_marl.domain import DomainError
 from assured_marl.domain_loader import load_domain
+from assured_marl.errors import (
+    CalibrationError,
+    CheckError,
+    DomainError,
+    MaskError,
+    MaskFileError,
+    OutputError,
+    PolicyError,
+    SizeError,
+    SynthesisError,
+    UsageError,
+)
 from assured_marl.learning.configs import CONDITIONS, CalibrationConfig, ExperimentConfig, QConfig
 from assured_marl.synthesis.config import METHODS, SynthesisConfig
 from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
@@ -24,10 +35,6 @@ from assured_marl.vocabulary import DEFAULT_MASK_MODE, MASK_MODES
 EXIT_USAGE = 1
 EXIT_INFEASIBLE = 2
 EXIT_INTERRUPTED = 130
-
-
-class UsageError(ValueError):
-    """A bad argument, named by its flag (one line)."""
 
 
 def _quote(value) -> str:
@@ -280,8 +287,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
     """``learn`` under its output lock: its outputs are written as one set (:func:`_save_learn_outputs`)."""
-    from assured_marl.learning.certification import policies_folder
     from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment
+    from assured_marl.output_set import policies_folder
 
     if args.adapt:
         from assured_marl.synthesis.pipeline import needs_composition
@@ -535,7 +542,7 @@ def _check_results(results: Path) -> None:
     import stat
 
     from assured_marl.atomic import MANIFEST
-    from assured_marl.learning.certification import policies_folder
+    from assured_marl.output_set import policies_folder
 
     folder = policies_folder(results)
     if not folder.is_dir():
@@ -592,8 +599,9 @@ def _check_results(results: Path) -> None:
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:
     """Every argument of ``learn``, checked before any output is opened."""
-    from assured_marl.learning.experiments import ALL_CONDITIONS as CONDITIONS
+    from assured_marl.learning.baselines import BASELINES
 
+    known = CONDITIONS + BASELINES
     _at_least("--episodes", args.episodes, 1)
     _at_least("--seeds", args.seeds, 1)
     _at_least("--seed", args.seed, 0)
@@ -611,12 +619,10 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     if args.adapt and "constrained" not in conditions:
         raise UsageError(f"--adapt: adapts the constrained runs, and --conditions has none (got {args.conditions!r})")
     if not conditions:
-        raise UsageError(
-            f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(CONDITIONS)})"
-        )
-    bad = [c for c in conditions if c not in CONDITIONS]
+        raise UsageError(f"--conditions: no condition given (got {_quote(args.conditions)}; use {', '.join(known)})")
+    bad = [c for c in conditions if c not in known]
     if bad:
-        raise UsageError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(CONDITIONS)})")
+        raise UsageError(f"conditions: unknown condition (got {bad[0]!r}; use {', '.join(known)})")
     out = Path(args.output)
     if out.is_dir() or out.name in ("", ".", ".."):
         raise UsageError(f"{out}: -o: is a folder (give a results file name, e.g. {out / 'results.csv'})")
@@ -625,7 +631,7 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
             f"{out}: -o: file exists and is not a results file of this command (no {out.with_suffix('.config.json').name} beside it; use another -o, or --force)"
         )
     if not out.exists() and not args.force:  # a new results file: nothing beside it may be the user's
-        from assured_marl.learning.certification import policies_folder
+        from assured_marl.output_set import policies_folder
 
         for other in (
             out.with_suffix(".config.json"),
@@ -645,7 +651,7 @@ def _check_policies_folder(results: Path) -> None:
     import json
 
     from assured_marl.atomic import MANIFEST
-    from assured_marl.learning.certification import policies_folder
+    from assured_marl.output_set import policies_folder
 
     folder = policies_folder(results)
     if not folder.exists():
@@ -955,17 +961,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    """The command, with the library's user errors as one line and exit code 1. Their modules
-    (Storm's among them) are imported only now, after the arguments: ``--help`` stays fast."""
-    from assured_marl.abstraction.model import CheckError
-    from assured_marl.atomic import OutputError
-    from assured_marl.learning.configs import CalibrationError
-    from assured_marl.size_limits import SizeError
-    from assured_marl.synthesis.column_generation import SynthesisError
-    from assured_marl.synthesis.mask_checks import MaskFileError
-    from assured_marl.synthesis.masks import MaskError
-    from assured_marl.synthesis.policy_files import PolicyError
-
+    """The command, with the library's user errors (:mod:`~assured_marl.errors`) as one line
+    and exit code 1. Each command imports Storm, SciPy or pandas only when it needs them, so an
+    argument it refuses is refused in a fraction of a second."""
     try:
         return int(args.func(args) or 0)
     except (

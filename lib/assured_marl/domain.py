@@ -16,14 +16,12 @@ from fractions import Fraction
 from functools import cached_property
 from typing import Any
 
+from assured_marl.errors import DomainError
+
 IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 """Domain and room names: a letter, then letters, digits or underscores."""
 HALLWAY = re.compile(r"^[A-Za-z][A-Za-z0-9]*$")
 """Hallway names become part of PRISM action labels (``visit3_4A_1``), so no underscores."""
-
-
-class DomainError(ValueError):
-    """A domain file (or an override) that cannot be used; the message is one line."""
 
 
 @dataclass(frozen=True)

@@ -86,3 +86,15 @@ def _umask_modes(folder: Path) -> None:
     os.umask(mask)
     for p in [folder, *folder.rglob("*")]:
         p.chmod((0o777 if p.is_dir() else 0o666) & ~mask)
+
+
+def policies_folder(results: str | Path) -> Path:
+    """Where ``learn`` writes the learned policies of a results CSV."""
+    results = Path(results)
+    return results.with_name(results.stem + ".policies")
+
+
+def certificates_path(results: str | Path) -> Path:
+    """Where ``certify`` writes the certificates of a results CSV."""
+    results = Path(results)
+    return results.with_name(results.stem + ".certificates.csv")

@@ -14,7 +14,8 @@ EXIT_INFEASIBLE = 2
 
 def calibrate_command(args: argparse.Namespace, d: Domain) -> int:
     """``assured-marl calibrate DOMAIN -o CAL.json``."""
-    from assured_marl.cli import UsageError, _at_least, _finite
+    from assured_marl.cli import _at_least, _finite
+    from assured_marl.errors import UsageError
     from assured_marl.learning.calibration import CalibrationConfig, calibrate, write_calibration
     from assured_marl.learning.experiments import quiet_by_default
 
@@ -100,7 +101,7 @@ def abstract_intervals(args: argparse.Namespace, d: Domain) -> int:
 
 def synthesise_robust(args: argparse.Namespace, d: Domain) -> int:
     """``assured-marl synthesise DOMAIN --robust CAL.json -o DIR``."""
-    from assured_marl.cli import UsageError
+    from assured_marl.errors import UsageError
     from assured_marl.learning.calibration import read_calibration
     from assured_marl.synthesis.column_generation import SynthesisConfig
     from assured_marl.synthesis.files import write_stage2
@@ -158,7 +159,7 @@ def synthesise_robust(args: argparse.Namespace, d: Domain) -> int:
 def verify_robust(args: argparse.Namespace, d: Domain, mask: dict | None) -> list[tuple[str, dict, dict]]:
     """``assured-marl verify DOMAIN [policy.json] [--mask mask.json] --robust CAL.json``: each
     check nominally and robustly, as ``(what, values, meets)`` rows."""
-    from assured_marl.cli import UsageError
+    from assured_marl.errors import UsageError
     from assured_marl.learning.calibration import read_calibration
     from assured_marl.synthesis.masks import mask_from_json
     from assured_marl.synthesis.policy_files import load_policy

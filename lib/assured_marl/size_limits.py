@@ -12,10 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
-class SizeError(ValueError):
-    """A run above a size limit (one line, naming the flag that raises the limit)."""
-
+from assured_marl.errors import SizeError
 
 BYTES_PER_ROW = 4096
 """Peak memory per row of results (an episode of one condition and seed), with margin."""

@@ -57,7 +57,8 @@ import stormpy
 
 from assured_marl.abstraction.prism import Command, _frac, to_prism
 from assured_marl.domain import Domain, Exposure, Move, exact
-from assured_marl.learning.calibration import Calibration, CalibrationError
+from assured_marl.errors import CalibrationError
+from assured_marl.learning.calibration import Calibration
 
 FEATURES = (
     "// Storm features needed: interval probabilities [lo,hi] (stormpy.build_model[stormpy.Interval],",

@@ -24,11 +24,7 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.prism import DEFAULT_MAX_STATES, MAX_HORIZON, Action, actions, check_model_size, to_prism
 from assured_marl.atomic import write_text
 from assured_marl.domain import Domain
-
-
-class CheckError(ValueError):
-    """A property that Storm cannot parse or check; the message is one line."""
-
+from assured_marl.errors import CheckError
 
 PRECISION = 1e-10
 """Storm's solver precision for every check: the default (1e-6) is too coarse to compare Storm's

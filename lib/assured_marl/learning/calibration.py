@@ -34,7 +34,8 @@ import numpy as np
 
 from assured_marl.atomic import write_json
 from assured_marl.domain import Domain, Move
-from assured_marl.learning.configs import CalibrationConfig, CalibrationError
+from assured_marl.errors import CalibrationError
+from assured_marl.learning.configs import CalibrationConfig
 from assured_marl.learning.env import PatrolEnv
 
 FORMAT = "assured-marl calibration 1"

@@ -26,6 +26,7 @@ from assured_marl.domain import Domain
 from assured_marl.learning.analysis import clopper_pearson, mean_interval
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
+from assured_marl.output_set import policies_folder
 from assured_marl.synthesis.mask_checks import MaskFileError, check_mask
 from assured_marl.synthesis.masks import MaskError, mask_from_json
 from assured_marl.synthesis.verification import worst_case
@@ -269,15 +270,3 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
         .sort_values(["condition", "seed"], key=lambda c: c.map(order) if c.name == "condition" else c)
         .reset_index(drop=True)
     )
-
-
-def policies_folder(results: str | Path) -> Path:
-    """Where ``learn`` writes the learned policies of a results CSV."""
-    results = Path(results)
-    return results.with_name(results.stem + ".policies")
-
-
-def certificates_path(results: str | Path) -> Path:
-    """Where ``certify`` writes the certificates of a results CSV."""
-    results = Path(results)
-    return results.with_name(results.stem + ".certificates.csv")

@@ -94,10 +94,6 @@ class ExperimentConfig:
     )
 
 
-class CalibrationError(ValueError):
-    """A calibration file that is malformed or does not fit the domain (one line)."""
-
-
 @documented
 @dataclass(frozen=True)
 class CalibrationConfig:

@@ -31,16 +31,12 @@ from scipy.optimize import linprog
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, with_rewards
 from assured_marl.domain import Domain
+from assured_marl.errors import SynthesisError
 from assured_marl.synthesis.config import SynthesisConfig
 from assured_marl.synthesis.infeasibility import diagnose_infeasibility
 from assured_marl.synthesis.occupation import solve_occupation_lp
 from assured_marl.synthesis.verification import Values, verify_plan, verify_randomised
 from assured_marl.vocabulary import multi_objective_query
-
-
-class SynthesisError(ValueError):
-    """Bad synthesis input (one line)."""
-
 
 PATH_SLACK = 1e-6
 """Slack on a shortest-path bound on battery, for the tiny cost that keeps free moves in the graph."""

@@ -36,6 +36,7 @@ from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from assured_marl import vocabulary as vocab
+from assured_marl.errors import MaskFileError
 
 if TYPE_CHECKING:
     from assured_marl.abstraction.model import AMDP
@@ -51,10 +52,6 @@ MAX_STATE_VALUE = 2**31 - 1
 
 _NOT_MODEL = ("constraints", "simulator", "source")
 """Domain fields that do not shape the model: left out of :func:`model_fingerprint`."""
-
-
-class MaskFileError(ValueError):
-    """A mask file that does not fit the domain (one line naming the file, field and value)."""
 
 
 def model_fingerprint(domain: Domain) -> str:

@@ -42,6 +42,7 @@ import numpy as np
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, with_rewards
+from assured_marl.errors import MaskError
 from assured_marl.synthesis.mask_checks import model_fingerprint
 from assured_marl.synthesis.verification import Values, restrict, worst_case
 from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
@@ -49,10 +50,6 @@ from assured_marl.vocabulary import MASK_MODES as MODES
 
 HIT = "hit"
 """A reward made here, on a plan's DTMC: 1 for a move of robot i into room k."""
-
-
-class MaskError(ValueError):
-    """A mask file that does not fit the model (one line)."""
 
 
 @dataclass

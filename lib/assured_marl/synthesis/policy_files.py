@@ -20,15 +20,12 @@ import numpy as np
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP
+from assured_marl.errors import PolicyError
 from assured_marl.synthesis.files import Stage2FileError, read_policy_file
 from assured_marl.synthesis.verification import Values, mix_values, restrict, verify_plan, verify_randomised
 
 SUM_SLACK = 1e-6
 """How far a file's probabilities (or weights) may sum from 1: files round what they write."""
-
-
-class PolicyError(ValueError):
-    """A policy file that does not fit the model (one line)."""
 
 
 def _component_json(amdp: AMDP, probs: np.ndarray) -> list[dict]:
