@@ -11,16 +11,15 @@ import pandas as pd
 import pytest
 from assured_marl.abstraction.model import build_amdp
 from assured_marl.learning.certification import (
-    certificates_path,
     certify_mask,
     certify_tables,
     greedy_mask,
     observations,
-    policies_folder,
 )
 from assured_marl.learning.env import make_env
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
+from assured_marl.output_set import certificates_path, policies_folder
 from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 
 from .conftest import TINY_LEARN, example, run_cli, trained_on_two_routes

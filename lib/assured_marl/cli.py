@@ -478,8 +478,8 @@ def _save_learn_outputs(
     run is on; with no mask, the domain's size under ``max_states`` does."""
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.atomic import MANIFEST, write_json, write_text
-    from assured_marl.learning.certification import greedy_mask, policies_folder
-    from assured_marl.output_set import replaced_set
+    from assured_marl.learning.certification import greedy_mask
+    from assured_marl.output_set import policies_folder, replaced_set
     from assured_marl.synthesis.pipeline import needs_composition
 
     names = [out.name, out.with_suffix(".config.json").name, _evaluation_path(out).name, policies_folder(out).name]
@@ -516,7 +516,8 @@ def _save_learn_outputs(
 
 def cmd_certify(args: argparse.Namespace) -> int:
     """``assured-marl certify``: Storm's worst case of every learned policy of a results CSV."""
-    from assured_marl.learning.certification import certificates_path, certify_results
+    from assured_marl.learning.certification import certify_results
+    from assured_marl.output_set import certificates_path
 
     d = _domain(args)
     out = certificates_path(args.results)
