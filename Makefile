@@ -25,10 +25,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $@
 
-test: $(STAMP) ## lint, check formatting, and run the fast tests (everything but the tests marked slow)
+test: $(STAMP) ## lint, check formatting, and run the fast tests (everything but the tests marked slow), one process per core
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" -n auto
 
 test-slow: $(STAMP) ## the slow tests: every notebook with quick=True, the scale path, sweeps on Dask
 	$(BIN)/python -m pytest -m slow

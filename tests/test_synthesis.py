@@ -97,15 +97,25 @@ def test_cli_bad_bound_is_one_line(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_paper_lp_equals_column_generation_and_storm(paper_amdp):
-    lp = solve_occupation_lp(paper_amdp, paper_amdp.domain)
-    s = synthesise(paper_amdp, compare_with_storm=True)
+def _lp_equals_column_generation_and_storm(amdp):
+    lp = solve_occupation_lp(amdp, amdp.domain)
+    s = synthesise(amdp, compare_with_storm=True)
     assert s.relaxation == pytest.approx(lp.objective, abs=1e-6)
     assert s.storm_multi == pytest.approx(lp.objective, abs=1e-5)
-    v = verify_randomised(paper_amdp, lp.policy)
+    v = verify_randomised(amdp, lp.policy)
     for k in ("finished", "risk", "energy"):
         assert getattr(v, k) == pytest.approx(lp.predicted[k], abs=1e-6)
     assert v.energy_per_robot == pytest.approx(lp.predicted["energy_per_robot"], abs=1e-6)
+
+
+@pytest.mark.parametrize("name", ["reactor_corridor", "junction", "two_robots_three_rooms"])
+def test_lp_equals_column_generation_and_storm(name):
+    _lp_equals_column_generation_and_storm(build_amdp(example(name)))
+
+
+@pytest.mark.slow  # the full occupation LP of the paper's 106,065 states takes HiGHS about a minute
+def test_paper_lp_equals_column_generation_and_storm(paper_amdp):
+    _lp_equals_column_generation_and_storm(paper_amdp)
 
 
 def test_paper_synthesis_meets_every_bound(paper_amdp, paper_stage2):
