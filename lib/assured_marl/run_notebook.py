@@ -55,6 +55,15 @@ def failed_copy(notebook: Path, output_dir: Path) -> Path:
     return output_dir / f"{notebook.stem}.failed.ipynb"
 
 
+_INTERRUPTED: list[int] = []
+"""Ctrl-C seen while a notebook ran (:func:`_on_interrupt`): the run is not "ok", whatever papermill says."""
+
+
+def _on_interrupt(signum, frame):
+    _INTERRUPTED.append(signum)
+    raise KeyboardInterrupt
+
+
 def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
     """Execute ``notebook`` into ``output_dir``.
 
@@ -78,6 +87,8 @@ def run(notebook: Path, output_dir: Path, parameters: dict) -> Path:
             start_timeout=300,  # a loaded 2-core machine can take minutes to start a kernel
             kernel_manager_class=_ipc_kernel_manager(Path(sockets.name)),
         )
+        if _INTERRUPTED:  # papermill can swallow a Ctrl-C that lands between two cells
+            raise KeyboardInterrupt
     except BaseException:
         if partial.exists():
             partial.replace(failed_copy(notebook, output_dir))
@@ -103,10 +114,18 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("papermill").setLevel(logging.ERROR)
     # SIGTERM (make stopping, a CI timeout) unwinds like an error: the kernel's sockets are removed
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    signal.signal(signal.SIGINT, _on_interrupt)
     start = time.perf_counter()
     try:
         run(notebook, anchored(args.output_dir), {name: _parameter(value) for name, value in args.p})
+    except KeyboardInterrupt:
+        copy = failed_copy(notebook, anchored(args.output_dir))
+        print(f"{notebook.stem:<22} interrupted {time.perf_counter() - start:4.1f} s (executed copy: {copy})")
+        return 130
     except Exception as exc:  # a failing cell: papermill's message names the cell and its exception
+        if _INTERRUPTED:  # the kernel's cell was interrupted too, and failed on it
+            print(f"{notebook.stem:<22} interrupted {time.perf_counter() - start:4.1f} s")
+            return 130
         lines = [line for line in str(exc).splitlines() if line.strip()]
         cause = lines[-1] if lines else repr(exc)
         copy = failed_copy(notebook, anchored(args.output_dir))
