@@ -262,3 +262,19 @@ def test_fault_probabilities_are_exact_by_hand(paper_domain):
     assert exact(0.1) == Fraction(1, 10) and exact(1 / 3) == Fraction(1, 3) and exact(2.5) == Fraction(5, 2)
     # every decimal of up to 15 places stays what was written
     assert exact(3e-10) == Fraction(3, 10**10) and exact(0.123456789012345) == Fraction(123456789012345, 10**15)
+
+
+def test_an_integer_field_takes_values_up_to_the_limit_and_names_a_huge_one_by_its_length():
+    from assured_marl.domain_loader import MAX_INTEGER, _integer
+
+    assert MAX_INTEGER == 1_000_000
+    assert _integer("d.yaml", "mission.visits", MAX_INTEGER, 1) == MAX_INTEGER
+    with pytest.raises(DomainError) as err:
+        _integer("d.yaml", "mission.visits", MAX_INTEGER + 1, 1)
+    assert str(err.value) == "d.yaml: mission.visits: must be <= 1,000,000 (got 1000001)"
+    with pytest.raises(DomainError) as err:
+        _integer("d.yaml", "robots.count", 10**30 - 1, 1)  # 30 digits: still shown (quoted short)
+    assert str(err.value) == f"d.yaml: robots.count: must be <= 1,000,000 (got {10**30 - 1})"
+    with pytest.raises(DomainError) as err:
+        _integer("d.yaml", "robots.count", 10**30, 1)  # a 31-digit number is named by its length
+    assert str(err.value) == "d.yaml: robots.count: must be <= 1,000,000 (got 'a 31-digit number')"

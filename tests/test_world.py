@@ -47,6 +47,7 @@ def _move(env, src, dst):
     return 1 + next(k for k, m in enumerate(env.moves) if (m.src, m.dst) == (src, dst))
 
 
+@pytest.mark.guard
 def test_two_robots_queue_at_one_single_file_door_by_hand():
     # D: 10 m at 1 m/s plus a 5 s door, one robot at a time; the lab takes 7 s to inspect.
     d = _corridor(hallway_delay={"D": 5}, single_file=["D"], inspection={1: 7})
@@ -78,6 +79,43 @@ def test_two_robots_queue_at_one_single_file_door_by_hand():
     assert env.battery == [8.0, 8.0]
 
 
+@pytest.mark.guard
+def test_a_robot_leaving_a_radioactive_room_holds_the_single_file_hallway_only_while_in_it():
+    # the lab is radioactive: leaving it, a robot spends its 20 s exposure in the lab, then 10 s
+    # in D; another robot wanting D waits for those 10 s to end, not for the 20 s as well
+    raw = {
+        "name": "corridor",
+        "rooms": [
+            {"id": 0, "name": "dock", "x": 0.0, "y": 0.0},
+            {"id": 1, "name": "lab", "x": 10.0, "y": 0.0, "radioactive": True,
+             "exposure": [{"entry": "D", "exit": "D", "time": 20, "risk": 0.01}]},
+        ],
+        "routes": [{"from": 0, "to": 1, "via": "D", "length": 10.0, "energy": 1.0}],
+        "robots": {"count": 2, "start": 0, "battery": 10.0},
+        "mission": {"visits": 2},
+        "faults": {"navigation_per_metre": 0.0, "damage_per_risk": 0.0},
+        "constraints": {"c1_finished": 0.5, "c2_battery": 0.1, "c3_risk": 0.2},
+        "simulator": {"speed": 1.0, "travel_sigma": 0.0, "energy_sigma": 0.0, "exposure_sigma": 0.0,
+                      "energy_mean_fraction": 1.0, "single_file": ["D"]},
+    }  # fmt: skip
+    env = PatrolEnv(domain_from(raw))
+    env.reset(seed=0)
+    to_lab, to_dock = _move(env, 0, 1), _move(env, 1, 0)
+    env.step({"robot_1": to_lab})  # robot 1 holds D from 0 to 10 s
+    env.step({})  # robot 2 idles at the dock until 10 s
+    assert env.time == 10.0 and env._decider() == 0  # robot 1 is in the lab
+    env.step({"robot_1": to_dock})  # 20 s in the lab, then D from 30 to 40 s
+    assert env._hall_free["D"] == 40.0
+    env.step({"robot_2": to_lab})  # robot 2 waits from 10 to 40 s, then holds D until 50 s
+    assert env.queued == [0.0, 30.0] and env._hall_free["D"] == 50.0
+    assert env.time == 40.0 and env._decider() == 0  # robot 1 back at the dock at 40 s
+    env.step({})
+    while env._decider() != 1:
+        env.step({})
+    assert env.time == 50.0  # robot 2 reaches the lab at 40 + 10 s
+
+
+@pytest.mark.guard
 def test_a_hallway_speed_replaces_the_speed_there():
     d = _corridor(hallway_speed={"D": 0.25})
     env = PatrolEnv(d)

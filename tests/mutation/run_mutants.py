@@ -110,16 +110,42 @@ KILLED = {1, 3, 36, 37, -24, 24, 152, 255, -11, -9}  # failed tests, timeouts an
 NOT_RUN = {None, 2}
 
 
-def equivalent_mutants() -> dict[str, str]:
-    """``equivalent.txt``: one ``mutant-name  reason`` per line; ``#`` starts a comment."""
+def equivalent_mutants() -> dict[str, tuple[str, str]]:
+    """``equivalent.txt``: one ``mutant-name | change | reason`` per line (``#`` starts a
+    comment), where ``change`` is the mutant's changed line as :func:`mutant_change` gives it."""
     out = {}
-    for line in EQUIVALENT.read_text().splitlines() if EQUIVALENT.exists() else []:
-        line = line.split("#", 1)[0].strip()
-        if line:
-            name, _, reason = line.partition(" ")
-            if not reason.strip():
-                raise SystemExit(f"{EQUIVALENT.name}: {name}: give a one-line reason")
-            out[name] = reason.strip()
+    for n, line in enumerate(EQUIVALENT.read_text().splitlines() if EQUIVALENT.exists() else [], 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        head, _, reason = line.rpartition(" | ")  # the change is code, and code may hold " | "
+        parts = [*(p.strip() for p in head.split(" | ", 1)), reason.strip()]
+        if len(parts) != 3 or not all(parts):
+            raise SystemExit(f"{EQUIVALENT.name}:{n}: expected 'mutant-name | change | reason' (got {line[:80]!r})")
+        out[parts[0]] = (parts[1], parts[2])
+    return out
+
+
+def mutant_change(name: str) -> str:
+    """The line a mutant changes, from ``mutmut show``: ``+ <new line>``, or ``- <old line>``
+    when it only removes. mutmut numbers a function's mutants in order, so an edit to the
+    function renumbers them; the change is what ties a reason to its mutant."""
+    shown = subprocess.run(
+        [sys.executable, "-m", "mutmut", "show", name], cwd=STAGE, capture_output=True, text=True
+    ).stdout.splitlines()
+    added = [ln[1:].strip() for ln in shown if ln.startswith("+") and not ln.startswith("+++")]
+    removed = [ln[1:].strip() for ln in shown if ln.startswith("-") and not ln.startswith("---")]
+    return f"+ {added[0]}" if added else f"- {removed[0]}" if removed else "?"
+
+
+def stale_equivalents(equivalent: dict[str, tuple[str, str]], globs: list[str]) -> dict[str, str]:
+    """The listed equivalent mutants (of the modules run) that no longer make the change their
+    reason is about: they are counted as survivors until someone reads them again."""
+    out = {}
+    for name, (change, _reason) in equivalent.items():
+        if any(fnmatch.fnmatchcase(name, g) for g in globs):
+            now = mutant_change(name)
+            if now != change:
+                out[name] = now
     return out
 
 
@@ -160,7 +186,7 @@ def stage(modules: list[str]) -> Path:
     return STAGE
 
 
-def score(m: str, globs: list[str], equivalent: dict[str, str]) -> dict:
+def score(m: str, globs: list[str], equivalent: dict) -> dict:
     """One module's mutants (of the functions in :data:`MODULES`), killed, equivalent, survived
     (with their names) and score."""
     meta = STAGE / "mutants" / "src" / "assured_marl" / (m + ".meta")
@@ -213,6 +239,12 @@ def main() -> int:
     if run.returncode not in (0, 1):
         print(f"error: mutmut exited {run.returncode}: {run.stderr.strip()[-800:]}", file=sys.stderr)
         return run.returncode
+    stale = stale_equivalents(equivalent, [g for m in modules for g in globs[m]])
+    for name, now in stale.items():
+        print(
+            f"{EQUIVALENT.name}: {name}: now makes the change {now!r}, not the one its reason is about: read it again"
+        )
+    equivalent = {k: v for k, v in equivalent.items() if k not in stale}
     rows = [score(m, globs[m], equivalent) for m in modules]
     print(f"mutation testing took {seconds:.0f} s ({args.max_children} processes)")
     print(f"{'module':28s} {'mutants':>8s} {'equiv.':>7s} {'killed':>7s} {'survived':>9s} {'score':>7s}")
