@@ -119,7 +119,7 @@ def test_the_mask_not_the_domain_size_says_whether_joint_policies_are_saved(tmp_
     out = tmp_path / "small.csv"
     r = run_cli("learn", plant, "--conditions", "unconstrained", "--max-states", 2, *TINY_LEARN, "-o", out)
     assert r.returncode == 0, r.stderr
-    assert not list(policies_folder(out).glob("*_seed*.json"))
+    assert (policies_folder(out) / "run.json").exists() and not list(policies_folder(out).glob("*_seed*.json"))
     r = run_cli("learn", plant, "--conditions", "unconstrained", *TINY_LEARN, "-o", tmp_path / "big.csv")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in policies_folder(tmp_path / "big.csv").glob("*_seed*.json")) == [

@@ -982,7 +982,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:  # a path the system refuses (too long, no permission, not a folder)
-        where = f"{str(exc.filename)[:120]}: " if exc.filename else ""
+        path = exc.filename or getattr(args, "output", None)  # a full disk names no file: name the output
+        where = f"{str(path)[:120]}: " if path else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
 

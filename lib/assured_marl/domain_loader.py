@@ -148,7 +148,10 @@ class _DomainLoader(yaml.SafeLoader):
 
 def _construct_number(loader, node):
     text = loader.construct_scalar(node)
-    value = float(text.replace("_", ""))
+    digits = text.replace("_", "")
+    if digits.lower().lstrip("+-") in (".inf", ".nan"):  # YAML's spelling; the field's check refuses them
+        digits = digits.replace(".", "", 1)
+    value = float(digits)
     if value == 0.0 and any(c in "123456789" for c in text.split("e")[0].split("E")[0]):
         raise _Refused(None, None, f"number rounds to 0 (got {text[:100]!r})", node.start_mark)
     return value

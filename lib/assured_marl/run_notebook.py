@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         run(notebook, anchored(args.output_dir), {name: _parameter(value) for name, value in args.p})
     except KeyboardInterrupt:
         copy = failed_copy(notebook, anchored(args.output_dir))
-        print(f"{notebook.stem:<22} interrupted {time.perf_counter() - start:4.1f} s (executed copy: {copy})")
+        kept = f" (executed copy: {copy})" if copy.exists() else ""
+        print(f"{notebook.stem:<22} interrupted {time.perf_counter() - start:4.1f} s{kept}")
         return 130
     except Exception as exc:  # a failing cell: papermill's message names the cell and its exception
         if _INTERRUPTED:  # the kernel's cell was interrupted too, and failed on it

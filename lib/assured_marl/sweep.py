@@ -34,13 +34,13 @@ from concurrent.futures import FIRST_COMPLETED, Executor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from assured_marl.atomic import write_json, write_text
+from assured_marl.atomic import MANIFEST, write_json, write_text
 from assured_marl.domain import Domain, DomainError
 from assured_marl.domain_loader import load_domain, read_yaml
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored
-from assured_marl.size_limits import Limits, SizeError, check_cells
+from assured_marl.size_limits import Limits, SizeError, check_cells, check_learn
 from assured_marl.synthesis.pipeline import mask_for_learning
 from assured_marl.workers import capped_workers, worker_pool
 
@@ -69,6 +69,9 @@ class Cell:
     conditions: tuple[str, ...]
     greedy_rollouts: int = 10
     discount_seconds: float = _Q.discount_seconds  # in the key: a resumed sweep never mixes two
+    domain_sha256: str = (
+        ""  # the domain file's content: an edited file, or another file of the same name, is a new cell
+    )
     path: str = field(default="", compare=False)  # the domain file, resolved against the config's folder
 
     def key(self) -> dict:
@@ -84,6 +87,7 @@ class Cell:
             "conditions": list(self.conditions),
             "greedy_rollouts": self.greedy_rollouts,
             "discount_seconds": self.discount_seconds,
+            "domain_sha256": self.domain_sha256,
         }
 
     @property
@@ -120,6 +124,8 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
         for x in v:
             if kind is float and (isinstance(x, bool) or not isinstance(x, (int, float))):
                 raise SweepError(f"{src}: {key}: expected numbers (got {_short(x)})")
+            if kind is float and isinstance(x, int) and abs(x) > 1e300:  # float() would overflow
+                raise SweepError(f"{src}: {key}: number too large (got a {len(str(abs(x)))}-digit number)")
             if kind is int and (isinstance(x, bool) or not isinstance(x, int)):
                 raise SweepError(f"{src}: {key}: expected integers (got {_short(x)})")
             if kind is str and not isinstance(x, str):
@@ -130,9 +136,15 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
     if not domains:
         raise SweepError(f"{src}: domains: missing field (got None)")
     base = Path(path).resolve().parent  # a sweep config's paths are relative to the config file
+    digests = {}
     for d in domains:
         if not (base / d).exists():
             raise SweepError(f"{src}: domains: no such file (got {d!r}, looked in {base})")
+        try:
+            load_domain(base / d)  # a bad domain file is one line now, not a failure in every cell
+            digests[d] = hashlib.sha256((base / d).read_bytes()).hexdigest()
+        except (DomainError, OSError) as exc:
+            raise SweepError(f"{src}: domains: {exc}") from None
     bounds = raw.get("bounds", [{}]) or [{}]
     if not isinstance(bounds, list):
         raise SweepError(f"{src}: bounds: expected a list of {{c1, c2, c3}} entries (got {_short(bounds)})")
@@ -166,10 +178,21 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
         listed("discount_seconds", [_Q.discount_seconds], float),
         listed("seeds", [0], int),
     ]
+    bad_seed = [x for x in axes[-1] if x < 0]
+    if bad_seed:
+        raise SweepError(f"{src}: seeds: must be >= 0 (got {_short(bad_seed[0])})")
     try:
         check_cells(src, math.prod(len(a) for a in axes), limits or Limits())
+        check_learn(
+            episodes=episodes,
+            seeds=1,
+            conditions=len(conditions),
+            evaluate=0,
+            greedy_rollouts=rollouts,
+            limits=limits or Limits(),
+        )
     except SizeError as exc:
-        raise SweepError(str(exc)) from None
+        raise SweepError(f"{src}: {str(exc).removeprefix('learn: ')} in each cell") from None
     for name, values in zip(("alpha", "gamma", "epsilon", "discount_seconds"), axes[2:6]):
         for v in values:  # the learner's own check, here rather than in every worker
             try:
@@ -179,19 +202,21 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
     cells = [
         Cell(
             domain=d,
-            bounds=tuple(sorted((k, float(v)) for k, v in b.items())),
-            alpha=float(a),
-            gamma=float(g),
-            epsilon=float(e),
+            bounds=tuple(sorted((k, float(v) + 0.0) for k, v in b.items())),  # + 0.0 below too: -0.0 is 0
+            alpha=float(a) + 0.0,
+            gamma=float(g) + 0.0,
+            epsilon=float(e) + 0.0,
             seed=int(s),
             episodes=episodes,
             conditions=conditions,
             greedy_rollouts=rollouts,
-            discount_seconds=float(t),
+            discount_seconds=float(t) + 0.0,
+            domain_sha256=digests[d],
             path=str(base / d),
         )
         for d, b, a, g, e, t, s in itertools.product(*axes)
     ]
+    cells = list({c.id: c for c in cells}.values())  # a value listed twice is one cell
     return {"output": str(base / output)}, cells
 
 
@@ -336,6 +361,25 @@ def _finished(futures: dict, client, progress: bool):
             bar.close()
 
 
+SWEEP_FILES = ("cells", "sweep.json")
+"""What a sweep writes into its output folder (besides the manifest); a rerun resumes there."""
+
+
+def _check_output(config_path, out: Path) -> None:
+    """Refuse, in one line, an output folder that holds anything a sweep did not write: the
+    sweep would write ``sweep.json`` and ``cells/`` over the user's files (the config itself,
+    with ``output: .``)."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise SweepError(f"{config_path}: output: exists and is not a folder (got {str(out)[:200]!r})")
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in (*SWEEP_FILES, MANIFEST))
+    if foreign:
+        raise SweepError(
+            f"{config_path}: output: folder holds files a sweep did not write (got {foreign[:3]}; use an empty or new folder)"
+        )
+
+
 def run_sweep(
     config_path: str | Path,
     *,
@@ -349,9 +393,11 @@ def run_sweep(
     A grid above ``limits`` (default :class:`~assured_marl.size_limits.Limits`) is refused."""
     conf, cells = load_config(config_path, limits)
     out = anchored(conf["output"])
+    _check_output(config_path, out)
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     write_json(out / "sweep.json", {"config": str(config_path), "cells": [{"id": c.id, **c.key()} for c in cells]})
+    write_json(out / MANIFEST, {"command": "sweep", "files": list(SWEEP_FILES)})
     todo = [c for c in cells if not (cell_dir / f"{c.id}.csv").exists()]
     masks = _masks(todo)
     for k, m in masks.items():

@@ -26,6 +26,7 @@ from assured_marl.domain import Domain
 from assured_marl.learning.analysis import clopper_pearson, mean_interval
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
+from assured_marl.output_set import certificates_path as certificates_path  # its old home
 from assured_marl.output_set import policies_folder
 from assured_marl.synthesis.mask_checks import MaskFileError, check_mask
 from assured_marl.synthesis.masks import MaskError, mask_from_json

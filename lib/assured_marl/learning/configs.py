@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from assured_marl.config_help import documented, option
+from assured_marl.errors import CalibrationError as CalibrationError  # its old home
 
 if TYPE_CHECKING:
     from assured_marl.learning.env import RewardConfig
