@@ -278,3 +278,14 @@ def test_an_integer_field_takes_values_up_to_the_limit_and_names_a_huge_one_by_i
     with pytest.raises(DomainError) as err:
         _integer("d.yaml", "robots.count", 10**30, 1)  # a 31-digit number is named by its length
     assert str(err.value) == "d.yaml: robots.count: must be <= 1,000,000 (got 'a 31-digit number')"
+
+
+@pytest.mark.parametrize(
+    "text, shown", [(".nan", "nan"), (".NaN", "nan"), (".inf", "inf"), ("+.inf", "inf"), ("-.Inf", "-inf")]
+)
+def test_yaml_infinities_and_nan_are_read_as_numbers_and_refused_by_the_field(tmp_path, text, shown):
+    f = tmp_path / "d.yaml"
+    f.write_text(PAPER_DOMAIN.read_text().replace("c3_risk: 0.20", f"c3_risk: {text}"))
+    with pytest.raises(DomainError) as err:
+        load_domain(f)
+    assert str(err.value) == f"{f}: constraints.c3_risk: must be finite (got {shown})"
