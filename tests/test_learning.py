@@ -181,3 +181,29 @@ def test_claims_by_hand():
     assert c["(a/b) mean joint risk"] == pytest.approx(0.15)  # seeds' means 0.1 and 0.2
     assert c["(d) gain"] == pytest.approx(2.0)  # (2.5 - 0.5) for each seed
     assert c["(d) gain, 95% low"] == pytest.approx(2.0)  # no spread between seeds
+
+
+@pytest.mark.parametrize(
+    "baselines, title", [((), "95 % bands over seeds"), (("random_unconstrained",), "bands: baselines")]
+)
+def test_the_learning_figure_says_what_its_bands_are(baselines, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from assured_marl import plots
+
+    d = example("q_two_routes")
+    cfg = ExperimentConfig(
+        conditions=("unconstrained", *baselines),
+        seeds=2,
+        q=QConfig(episodes=3),
+        evaluation_episodes=0,
+        greedy_rollouts=1,
+    )
+    learning, _ = run_experiment(d, cfg, None, workers=1)
+    axes = plots.figure_learning(learning, d)
+    fig = axes[0].figure
+    assert title in fig._suptitle.get_text()
+    bands = [p for ax in axes for p in ax.patches]  # axhspan: one per baseline and panel
+    assert len(bands) == (4 * len(baselines))
+    plots.plt.close(fig)

@@ -189,7 +189,10 @@ def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None, smooth: i
     fig = axes[0].figure
     handles, labels = axes[1].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.965), ncol=4, fontsize=7)
-    fig.suptitle("Learning against policies that do not learn (bands: baselines)", y=1.05)
+    if learning.condition.isin(tuple(BASELINE_COLOURS)).any():
+        fig.suptitle("Learning against policies that do not learn (bands: baselines)", y=1.05)
+    else:  # a run without baselines: the bands are the learners' own 95 % intervals
+        fig.suptitle("Learning: the greedy joint policy after each episode (95 % bands over seeds)", y=1.05)
     return axes
 
 
