@@ -60,9 +60,16 @@ def test_every_field_of_a_cell_is_the_one_the_file_gives(tmp_path):
         ("discount_seconds: [-1]\n", r"sweep.yaml: discount_seconds: must be 0 \(per decision\) or in .*got -1.0"),
         ("alpha: [0]\n", r"sweep.yaml: alpha: must be a number in \[0, 1\] above 0 \(got 0.0\)"),
         ("gamma: [fast]\n", r"sweep.yaml: gamma: expected numbers \(got 'fast'\)"),
+        ("seeds: [-1]\n", r"sweep.yaml: seeds: must be >= 0 \(got -1\)"),
+        ("episodes: 1000000000000\n", r"sweep.yaml: .*above --max-episodes .* in each cell"),
+        (
+            "discount_seconds: [" + "1" * 330 + "]\n",
+            r"sweep.yaml: discount_seconds: number too large \(got a 330-digit number\)",
+        ),
+        ("discount_seconds: [.nan]\n", r"sweep.yaml: discount_seconds: must be 0 .*got nan"),
     ],
 )
-def test_a_bad_learner_value_is_refused_before_any_cell_runs(tmp_path, extra, message):
+def test_a_grid_that_cannot_run_is_refused_at_load(tmp_path, extra, message):
     _, config = _study(tmp_path, extra)
     with pytest.raises(SweepError, match=message):
         load_config(config)
@@ -98,24 +105,6 @@ def test_the_sweep_never_writes_over_the_users_files(tmp_path):
     config.write_text(config.read_text().replace("output: .", "output: out"))
     assert run_sweep(config, workers=1)["ran"] == 1
     assert run_sweep(config, workers=1)["done_before"] == 1
-
-
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        ("seeds: [-1]\n", r"sweep.yaml: seeds: must be >= 0 \(got -1\)"),
-        ("episodes: 1000000000000\n", r"sweep.yaml: .*above --max-episodes .* in each cell"),
-        (
-            "discount_seconds: [" + "1" * 330 + "]\n",
-            r"sweep.yaml: discount_seconds: number too large \(got a 330-digit number\)",
-        ),
-        ("discount_seconds: [.nan]\n", r"sweep.yaml: discount_seconds: must be 0 .*got nan"),
-    ],
-)
-def test_a_grid_that_cannot_run_is_refused_at_load(tmp_path, extra, message):
-    _, config = _study(tmp_path, extra)
-    with pytest.raises(SweepError, match=message):
-        load_config(config)
 
 
 def test_a_bad_domain_file_is_refused_at_load_in_one_line(tmp_path):
