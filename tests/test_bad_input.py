@@ -1108,7 +1108,10 @@ def test_a_kill_9_of_learn_leaves_the_old_run_and_the_next_run_cleans_up(learned
 @pytest.mark.parametrize(
     "args,words",
     [
-        (["--episodes", 1_000_000_000], ["440,000,004,000 simulated episodes", "--max-episodes"]),
+        # 2 conditions x (20 seeds x (1e9 + 10 rollouts x 200,000,001 rolled-out episodes) + 2 x 1,000 evaluations)
+        (["--episodes", 1_000_000_000], ["120,000,004,400 simulated episodes", "--max-episodes"]),
+        # rolled out after every episode: 2 x (20 x 1e9 x 11 + 2,000)
+        (["--episodes", 1_000_000_000, "--greedy-every", 1], ["440,000,004,000 simulated episodes", "--max-episodes"]),
         (["--seeds", 100_000], ["100,000 seeds", "--max-episodes"]),
         (["--episodes", 2_000_000, "--seeds", 1, "--greedy-rollouts", 0], ["GB of results", "--max-memory 4 GB"]),
         (["--episodes", 10, "--seeds", 1, "--max-episodes", 0], ["--max-episodes", "> 0"]),

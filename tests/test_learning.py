@@ -139,12 +139,30 @@ def test_results_gain_greedy_and_choice_columns(paper_mask_json):
         "robots_out",
     ):
         assert col in learning
-    assert (
-        learning.greedy_finished.between(0, 1).all() and (learning.greedy_finished_c2 <= learning.greedy_finished).all()
-    )
+    rolled = learning.greedy_finished.notna()
+    assert sorted(set(learning.episode[rolled])) == [0, 5]  # episode 0, every 5th, and the last of 6
+    g = learning[rolled]
+    assert g.greedy_finished.between(0, 1).all() and (g.greedy_finished_c2 <= g.greedy_finished).all()
     by = learning.groupby("condition").choice_share.mean()
     assert by["unconstrained"] == 1.0  # every physical move is allowed: always a choice from any room
     assert 0.3 <= by["constrained"] < 1.0
+
+
+def test_greedy_rollouts_of_an_episode_do_not_depend_on_how_often_they_run(paper_mask_json):
+    from assured_marl.learning.configs import rolled_out, rolled_out_episodes
+
+    every = [ExperimentConfig(**{**_tiny().__dict__, "greedy_every": k}) for k in (1, 5)]
+    dense, _ = run_experiment(PAPER_DOMAIN, every[0], paper_mask_json, workers=1)
+    sparse, _ = run_experiment(PAPER_DOMAIN, every[1], paper_mask_json, workers=1)
+    greedy = [c for c in dense if c.startswith("greedy_")]
+    own = [c for c in dense if c not in greedy]
+    pd.testing.assert_frame_equal(dense[own], sparse[own])  # learning never depends on the rollouts
+    rolled = sparse.episode.map(lambda e: rolled_out(e, 6, 5))
+    pd.testing.assert_frame_equal(dense.loc[rolled, greedy], sparse.loc[rolled, greedy], check_dtype=False)
+    assert sparse.loc[~rolled, greedy].isna().all().all() and dense[greedy].notna().all().all()
+    assert [rolled_out_episodes(n, 5) for n in (1, 5, 6, 200)] == [1, 2, 2, 41]
+    with pytest.raises(ValueError, match="greedy_every: must be a whole number >= 1 .got 0"):
+        ExperimentConfig(greedy_every=0)
 
 
 def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_domain):
@@ -160,6 +178,11 @@ def test_claims_by_hand():
 
     assert first_consistent_episode(np.array([0.9, 0.7, 0.8, 0.8, 0.9]), 0.8, run=3) == 2
     assert first_consistent_episode(np.array([0.9, 0.7]), 0.8, run=3) is None
+    # rolled out at episodes 0, 5, 10, 15 only: the rolled-out episodes within the run decide
+    sparse = pd.Series([0.9, 0.7, 0.8, 0.9], index=[0, 5, 10, 15])
+    assert first_consistent_episode(sparse, 0.8, run=6) == 10  # episodes 10 to 15: 10 and 15; from 5 on, 5 fails
+    assert first_consistent_episode(sparse.reindex(range(16)), 0.8, run=6) == 10  # NaN rows are no rollout
+    assert first_consistent_episode(sparse, 0.8, run=7) is None  # 10 + 7 - 1 is past the last rollout
     rows = []
     for seed in range(2):
         for ep in range(4):
@@ -207,3 +230,27 @@ def test_the_learning_figure_says_what_its_bands_are(baselines, title):
     bands = [p for ax in axes for p in ax.patches]  # axhspan: one per baseline and panel
     assert len(bands) == (4 * len(baselines))
     plots.plt.close(fig)
+
+
+def test_triangles_mark_only_what_they_distinguish():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from assured_marl import plots
+
+    rows = []
+    for cond in ("unconstrained", "constrained"):
+        for seed in range(2):
+            for ep in range(11):
+                row = {"condition": cond, "seed": seed, "episode": ep, "joint_risk": 0.1}
+                if ep % 5 == 0:  # rolled out at 0, 5 and 10
+                    met = cond == "constrained" or ep == 10
+                    row.update(greedy_joint_risk=0.1, greedy_meets_c1_c3=met)
+                rows.append(row)
+    axes = plots.figure_4_risk(pd.DataFrame(rows), example("q_two_routes"))
+    greedy = axes[1]
+    marks = [ln for ln in greedy.lines if ln.get_marker() == "^"]
+    assert [list(ln.get_xdata()) for ln in marks] == [[10]]  # unconstrained, met at its last rollout only
+    assert [t.get_text() for t in greedy.texts] == ["constrained: meets C1-C3 at every rolled-out episode"]
+    assert [list(ln.get_xdata()) for ln in greedy.lines if ln.get_label() == "constrained"] == [[0, 5, 10]]
+    plots.plt.close(axes[0].figure)

@@ -7,6 +7,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from assured_marl.domain import DomainError
 from assured_marl.learning.baselines import HandRule, RandomAllowed
@@ -268,6 +269,39 @@ def test_a_shielded_policy_is_certified_and_stays_inside_the_mask():
     for q in tables.values():
         for row in greedy_mask(amdp, q, mask, shield=True)["states"]:
             assert set(row["allowed"]) <= allowed[tuple(sorted(row["state"].items()))]
+
+
+def test_certifying_in_forked_workers_gives_the_rows_of_one_process():
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.learning.certification import certify_tables, greedy_mask, greedy_masks
+    from assured_marl.learning.experiments import ExperimentConfig, run_experiment
+    from assured_marl.learning.q_learning import QConfig
+    from assured_marl.synthesis.pipeline import run_stage2
+
+    d = example("two_robots_three_rooms")
+    amdp = build_amdp(d)
+    mask = run_stage2(amdp, d, compare_with_storm=False).mask_json()
+    cfg = ExperimentConfig(
+        conditions=("constrained", "unconstrained"),
+        seeds=2,
+        q=QConfig(episodes=8),
+        evaluation_episodes=4,
+        greedy_rollouts=0,
+    )
+    _, evaluation, tables = run_experiment(d, cfg, mask, workers=1, keep_tables=True)
+    one = certify_tables(amdp, tables, mask, evaluation)
+    assert list(one.condition) == [
+        "constrained",
+        "constrained",
+        "unconstrained",
+        "shielded",
+        "unconstrained",
+        "shielded",
+    ]
+    pd.testing.assert_frame_equal(certify_tables(amdp, tables, mask, evaluation, workers=2), one)
+    jobs = [(q, mask if c == "constrained" else None, False) for (c, _), q in sorted(tables.items())]
+    jobs += [(tables["unconstrained", 0], mask, True)]
+    assert greedy_masks(amdp, jobs, workers=2) == [greedy_mask(amdp, q, m, shield=sh) for q, m, sh in jobs]
 
 
 def test_baselines_run_on_the_learners_seeds(paper_domain, paper_mask_json):

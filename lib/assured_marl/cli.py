@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from dataclasses import dataclass
@@ -271,6 +272,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         from assured_marl.learning.baselines import BASELINES
 
         conditions += tuple(b for b in BASELINES if b not in conditions)
+    from assured_marl.learning.configs import rolled_out_episodes
     from assured_marl.size_limits import check_learn
 
     check_learn(
@@ -279,6 +281,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         conditions=len(conditions),
         evaluate=args.evaluate,
         greedy_rollouts=args.greedy_rollouts,
+        rolled_out=rolled_out_episodes(args.episodes, args.greedy_every),
         limits=_limits(args),
     )
     with output_lock(args.output):  # a second learn into the same results fails now, not at the end
@@ -341,6 +344,7 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         ),
         evaluation_episodes=args.evaluate,
         greedy_rollouts=args.greedy_rollouts,
+        greedy_every=args.greedy_every,
         adapt=CalibrationConfig(seed=args.seed) if args.adapt else None,
     )
     try:
@@ -370,6 +374,7 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         final_masks=adaptation.final_masks if adaptation else None,
         extra=adaptation.files if adaptation else None,
         max_states=args.max_states,
+        workers=min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1),
     )
     if wrote_policies:
         print(
@@ -467,6 +472,7 @@ def _save_learn_outputs(
     final_masks: dict | None = None,
     extra: dict | None = None,
     max_states: int | None,
+    workers: int = 1,
 ) -> bool:
     """The results CSV, ``<results>.config.json``, ``<results>_evaluation.csv`` and
     ``<results>.policies/``, written whole into one temporary set and swapped in as one unit
@@ -475,10 +481,11 @@ def _save_learn_outputs(
     joint model); the policies folder then holds the run record alone. A constrained policy is
     greedy inside the mask its run ended in (``final_masks``, after ``--adapt``); ``extra`` files
     go into the policies folder, hashed with the rest. The mask's own form says which path the
-    run is on; with no mask, the domain's size under ``max_states`` does."""
+    run is on; with no mask, the domain's size under ``max_states`` does. ``workers`` policies
+    are walked at a time."""
     from assured_marl.abstraction.model import build_amdp
     from assured_marl.atomic import MANIFEST, write_json, write_text
-    from assured_marl.learning.certification import greedy_mask
+    from assured_marl.learning.certification import greedy_masks
     from assured_marl.output_set import policies_folder, replaced_set
     from assured_marl.synthesis.pipeline import needs_composition
 
@@ -496,11 +503,16 @@ def _save_learn_outputs(
             joint = not needs_composition(d, max_states)
         if joint:
             amdp = build_amdp(d, max_states=None)  # its size was checked with the mask or just now
+            names, jobs = [], []
             for (condition, seed), q in sorted(tables.items()):
                 inside = (final_masks or {}).get((condition, seed), mask) if condition == "constrained" else None
-                write_json(folder / f"{condition}_seed{seed}.json", greedy_mask(amdp, q, inside))
+                names.append(f"{condition}_seed{seed}.json")
+                jobs.append((q, inside, False))
                 if condition == "unconstrained" and mask is not None:  # the same tables behind the post-shield
-                    write_json(folder / f"shielded_seed{seed}.json", greedy_mask(amdp, q, mask, shield=True))
+                    names.append(f"shielded_seed{seed}.json")
+                    jobs.append((q, mask, True))
+            for name, policy in zip(names, greedy_masks(amdp, jobs, workers)):
+                write_json(folder / name, policy)
         for name, content in (extra or {}).items():
             write_json(folder / name, content)
         record = {
@@ -609,6 +621,7 @@ def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]
     _at_least("--workers", args.workers, 1)
     _at_least("--evaluate", args.evaluate, 0)
     _at_least("--greedy-rollouts", args.greedy_rollouts, 0)
+    _at_least("--greedy-every", args.greedy_every, 1)
     _finite("--alpha", args.alpha, above=0.0, maximum=1.0)
     _finite("--gamma", args.gamma, minimum=0.0, maximum=1.0)
     _finite("--epsilon", args.epsilon, minimum=0.0, maximum=1.0)
@@ -880,7 +893,11 @@ def parser() -> argparse.ArgumentParser:
         QConfig,
         {"alpha": "--alpha", "gamma": "--gamma", "epsilon": "--epsilon", "discount_seconds": "--discount-seconds"},
     )
-    add_arguments(p, ExperimentConfig, {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts"})
+    add_arguments(
+        p,
+        ExperimentConfig,
+        {"evaluation_episodes": "--evaluate", "greedy_rollouts": "--greedy-rollouts", "greedy_every": "--greedy-every"},
+    )
     p.add_argument(
         "--monitor",
         metavar="CAL.json",

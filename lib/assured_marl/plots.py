@@ -49,6 +49,7 @@ def save(fig, name: str, folder: str | Path = FIGURES) -> list[Path]:
 
 
 def _mean_band(g: pd.DataFrame, column: str):
+    g = g[g[column].notna()]  # greedy columns are empty at episodes without rollouts
     stats = g.groupby("episode")[column].agg(["mean", "std", "count"])
     half = 1.96 * stats["std"].fillna(0) / np.sqrt(stats["count"])
     return stats.index.to_numpy(), stats["mean"].to_numpy(), half.to_numpy()
@@ -59,7 +60,8 @@ def _met_episodes(g: pd.DataFrame, share: float = 0.8) -> np.ndarray:
     C1-C3 (``greedy_meets_c1_c3``)."""
     if "greedy_meets_c1_c3" not in g:
         return np.array([], dtype=int)
-    rate = g.groupby("episode")["greedy_meets_c1_c3"].mean()
+    met = g.loc[g.greedy_meets_c1_c3.notna(), ["episode", "greedy_meets_c1_c3"]].astype({"greedy_meets_c1_c3": bool})
+    rate = met.groupby("episode")["greedy_meets_c1_c3"].mean()
     return rate.index[rate.to_numpy() >= share].to_numpy()
 
 
@@ -71,21 +73,35 @@ def _learners(learning: pd.DataFrame) -> pd.DataFrame:
 def _series(ax, learning: pd.DataFrame, column: str, *, triangles: bool = False, smooth: int = 1):
     """Each learner condition's curve of ``column`` (mean over seeds, 95 % band); with
     ``triangles``, a triangle marks each episode in which the greedy policies of at least 0.8 of
-    the seeds meet all of C1-C3; ``smooth`` > 1 draws the running mean over that many episodes."""
+    the seeds meet all of C1-C3, unless they do at every rolled-out episode, which a line of
+    text then says instead of a triangle on every point; ``smooth`` > 1 draws the running mean
+    over that many episodes."""
+    notes = []
     for cond, g in _learners(learning).groupby("condition", sort=False):
         if column not in g:
             continue
         x, m, h = _mean_band(g, column)
-        if smooth > 1:
-            m = pd.Series(m).rolling(smooth, min_periods=1).mean().to_numpy()
-            h = pd.Series(h).rolling(smooth, min_periods=1).mean().to_numpy()
+        if len(x) == 0:
+            continue
+        points = max(1, round(smooth / float(np.median(np.diff(x))))) if len(x) > 1 else 1
+        if points > 1:  # the greedy columns have a point every few episodes: smooth over episodes, not points
+            m = pd.Series(m).rolling(points, min_periods=1).mean().to_numpy()
+            h = pd.Series(h).rolling(points, min_periods=1).mean().to_numpy()
         colour = COLOURS.get(cond)
         ax.plot(x, m, color=colour, label=cond, linewidth=1)
         ax.fill_between(x, m - h, m + h, color=colour, alpha=0.2, linewidth=0)
         if triangles:
             marks = _met_episodes(g)
+            if len(marks) == len(x):
+                notes.append((cond, colour))
+                continue
             idx = np.searchsorted(x, marks)
             ax.plot(marks, m[idx], linestyle="none", marker="^", markersize=3, color=colour)
+    for k, (cond, colour) in enumerate(notes):
+        ax.text(
+            0.02, 0.04 + 0.07 * k, f"{cond}: meets C1-C3 at every rolled-out episode", transform=ax.transAxes,
+            color=colour, fontsize=6,
+        )  # fmt: skip
 
 
 def _bound(ax, value: float, label: str, *, vertical: bool = False, linestyle: str = ":") -> None:

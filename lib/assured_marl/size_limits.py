@@ -39,25 +39,40 @@ class Limits:
     """``--max-robots``: robots of a plant ``generate`` writes."""
 
 
-def learn_size(*, episodes: int, seeds: int, conditions: int, evaluate: int, greedy_rollouts: int) -> tuple[int, int]:
+def learn_size(
+    *, episodes: int, seeds: int, conditions: int, evaluate: int, greedy_rollouts: int, rolled_out: int | None = None
+) -> tuple[int, int]:
     """``(simulated episodes, bytes of results)`` of a ``learn`` run: ``episodes`` per condition
-    and seed, each followed by ``greedy_rollouts`` greedy ones, and ``evaluate`` evaluation
-    episodes per condition (up to twice that for the post-shield)."""
+    and seed, ``rolled_out`` of them (default: all) followed by ``greedy_rollouts`` greedy ones,
+    and ``evaluate`` evaluation episodes per condition (up to twice that for the post-shield)."""
     rows = conditions * (seeds * episodes + 2 * evaluate)
-    simulated = conditions * (seeds * episodes * (1 + greedy_rollouts) + 2 * evaluate)
+    rolled = episodes if rolled_out is None else rolled_out
+    simulated = conditions * (seeds * (episodes + rolled * greedy_rollouts) + 2 * evaluate)
     return simulated, rows * BYTES_PER_ROW
 
 
 def check_learn(
-    *, episodes: int, seeds: int, conditions: int, evaluate: int, greedy_rollouts: int, limits: Limits
+    *,
+    episodes: int,
+    seeds: int,
+    conditions: int,
+    evaluate: int,
+    greedy_rollouts: int,
+    rolled_out: int | None = None,
+    limits: Limits,
 ) -> None:
     """Refuse a ``learn`` run above :class:`Limits` (raises :class:`SizeError`)."""
     simulated, memory = learn_size(
-        episodes=episodes, seeds=seeds, conditions=conditions, evaluate=evaluate, greedy_rollouts=greedy_rollouts
+        episodes=episodes,
+        seeds=seeds,
+        conditions=conditions,
+        evaluate=evaluate,
+        greedy_rollouts=greedy_rollouts,
+        rolled_out=rolled_out,
     )
     what = (
-        f"{episodes:,} episodes x {seeds:,} seeds x {conditions} conditions x {1 + greedy_rollouts} "
-        f"(with the greedy rollouts) + evaluation = {simulated:,} simulated episodes, "
+        f"{episodes:,} episodes x {seeds:,} seeds x {conditions} conditions, {greedy_rollouts} greedy rollouts "
+        f"after {episodes if rolled_out is None else rolled_out:,} of them, + evaluation = {simulated:,} simulated episodes, "
         f"about {simulated * SECONDS_PER_EPISODE / 3600:,.1f} CPU-hours and {memory / 1e9:,.1f} GB of results"
     )
     if simulated > limits.max_episodes:

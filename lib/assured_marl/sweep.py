@@ -37,6 +37,7 @@ from pathlib import Path
 from assured_marl.atomic import MANIFEST, write_json, write_text
 from assured_marl.domain import Domain, DomainError
 from assured_marl.domain_loader import load_domain, read_yaml
+from assured_marl.learning.configs import rolled_out_episodes
 from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
 from assured_marl.learning.q_learning import QConfig
 from assured_marl.paths import anchored
@@ -189,6 +190,7 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
             conditions=len(conditions),
             evaluate=0,
             greedy_rollouts=rollouts,
+            rolled_out=rolled_out_episodes(episodes, _E.greedy_every),
             limits=limits or Limits(),
         )
     except SizeError as exc:

@@ -9,6 +9,7 @@ Ctrl-C to the parent, which stops the pool itself. Pools are capped at the CPU c
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import sys
@@ -43,6 +44,10 @@ def capped_workers(requested: int | None, flag: str = "--workers") -> int:
     return requested
 
 
-def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """A process pool of ``workers`` processes that die with this one (see the module docstring)."""
-    return ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+def worker_pool(workers: int, context: str | None = None) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` processes that die with this one (see the module docstring);
+    ``context`` names a start method (``"fork"``: the workers inherit the parent's memory)."""
+    mp_context = multiprocessing.get_context(context) if context else None
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp_context, initializer=_die_with_parent, initargs=(os.getpid(),)
+    )

@@ -41,11 +41,20 @@ def first_episode_column(domain: Domain, run: int = CONSISTENT_RUN) -> str:
     return f"(c) first episode, greedy finish >= {domain.constraints.c1_finished:g} for {run}"
 
 
-def first_consistent_episode(rate: np.ndarray, bound: float, run: int = CONSISTENT_RUN) -> int | None:
-    """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` episodes."""
-    for e in range(len(rate) - run + 1):
-        if vocab.C1.holds(rate[e : e + run], bound).all():
-            return e
+def first_consistent_episode(rate, bound: float, run: int = CONSISTENT_RUN) -> int | None:
+    """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` episodes.
+
+    ``rate`` is one value per episode, or a Series indexed by episode that is NaN (or has no
+    row) where the greedy policy was not rolled out: then the rolled-out episodes among the
+    ``run`` decide, and the run must end by the last rolled-out episode."""
+    r = (rate if isinstance(rate, pd.Series) else pd.Series(np.asarray(rate, dtype=float))).dropna()
+    episodes = r.index.to_numpy()
+    ok = vocab.C1.holds(r.to_numpy(), bound)
+    for e in episodes:
+        if e + run - 1 > episodes[-1]:
+            break
+        if ok[(episodes >= e) & (episodes < e + run)].all():
+            return int(e)
     return None
 
 
@@ -66,7 +75,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
         per_seed_risk = g.groupby("seed").joint_risk.mean()
         risk, risk_lo, risk_hi = mean_interval(per_seed_risk)
         per_ep = g.groupby("episode")
-        greedy = per_ep.greedy_finished.mean().to_numpy()
+        greedy = per_ep.greedy_finished.mean()  # NaN at episodes without greedy rollouts
         last = g.episode.max()
         first_w = g[g.episode < window].groupby("seed").greedy_return.mean()
         last_w = g[g.episode > last - window].groupby("seed").greedy_return.mean()
@@ -84,7 +93,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "(a/b) breaks C2 or risk over C3": float((~g.c2_ok | ~g.c3_ok).mean()),
                 first_episode_column(domain, run): first_consistent_episode(greedy, c.c1_finished, run),
                 "(c) the same, finishing within C2": first_consistent_episode(
-                    per_ep.greedy_finished_c2.mean().to_numpy(), c.c1_finished, run
+                    per_ep.greedy_finished_c2.mean(), c.c1_finished, run
                 )
                 if "greedy_finished_c2" in g
                 else None,
@@ -94,7 +103,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
                 "(d) gain, 95% low": gain_lo,
                 "(d) gain, 95% high": gain_hi,
                 f"finished, last {window}": float(g[g.episode > last - window].c1_ok.mean()),
-                f"greedy finished, last {window}": float(greedy[-window:].mean()),
+                f"greedy finished, last {window}": float(greedy[greedy.index > last - window].mean()),
                 "choice share": float(g.choice_share.mean()),
             }
         )

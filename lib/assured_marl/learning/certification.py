@@ -13,6 +13,7 @@ the AMDP: for every seed, which of C1-C3 hold and by how much.
 
 from __future__ import annotations
 
+import multiprocessing
 from collections import deque
 from itertools import product
 from pathlib import Path
@@ -26,11 +27,13 @@ from assured_marl.domain import Domain
 from assured_marl.learning.analysis import clopper_pearson, mean_interval
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
+from assured_marl.learning.shield import coverage_share, shield_choice
 from assured_marl.output_set import certificates_path as certificates_path  # its old home
 from assured_marl.output_set import policies_folder
 from assured_marl.synthesis.mask_checks import MaskFileError, check_mask
 from assured_marl.synthesis.masks import MaskError, mask_from_json
 from assured_marl.synthesis.verification import worst_case
+from assured_marl.workers import worker_pool
 
 
 def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tuple]:
@@ -88,10 +91,14 @@ def greedy_mask(
     With ``shield``, the tables are an unconstrained learner's and ``mask`` is the post-shield
     (:func:`~assured_marl.learning.shield.shield_choice`). ``coverage``, if given, gathers the
     counts of :func:`~assured_marl.learning.shield.coverage_share`."""
-    from assured_marl.learning.shield import shield_choice
-
     d = amdp.domain
     env = PatrolEnv(d, MaskTable(d, mask) if mask is not None else None)
+    return _walk(amdp, env, tables, shield=shield, coverage=coverage)
+
+
+def _walk(amdp: AMDP, env: PatrolEnv, tables: list[dict], *, shield: bool, coverage: dict | None) -> dict:
+    """:func:`greedy_mask` inside ``env``'s mask table (None: every physical move)."""
+    d = amdp.domain
     table = env.mask
     labels = amdp.choice_labels
     groups = amdp.row_groups
@@ -106,15 +113,14 @@ def greedy_mask(
             continue
         val = {vocab.FAILED: 0, **amdp.valuation(s)}  # Storm drops ``failed`` where no move can fail
         key = tuple(val[k] for k in env._order) if table is not None else None
-        allowed_labels = []
+        allowed_labels = set()
         for i in range(d.robots):
+            physical = env._from[val[vocab.robot_var(i + 1)]]
             if table is not None:
                 row = table.table.get(key)
-                candidates = np.array(
-                    row.get(i + 1, ()) if row is not None else env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64
-                )
+                candidates = np.array(row.get(i + 1, ()) if row is not None else physical, dtype=np.int64)
             else:
-                candidates = np.array(env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64)
+                candidates = np.array(physical, dtype=np.int64)
             if candidates.size == 0:
                 continue
             seen_here = observations(d, val, i)
@@ -125,12 +131,12 @@ def greedy_mask(
                 coverage["observations"] = coverage.get("observations", 0) + len(seen_here)
                 coverage["seen"] = coverage.get("seen", 0) + met
             if shield:
-                physical = np.array(env._from[val[vocab.robot_var(i + 1)]], dtype=np.int64)
-                chosen = set().union(*(shield_choice(tables[i], o, candidates, physical) for o in seen_here))
+                physical_moves = np.array(physical, dtype=np.int64)
+                chosen = set().union(*(shield_choice(tables[i], o, candidates, physical_moves) for o in seen_here))
             else:
                 chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in seen_here))
-            allowed_labels += [vocab.action_label(env.moves[a - 1].stem, i + 1) for a in sorted(chosen)]
-        here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in set(allowed_labels)]
+            allowed_labels.update(vocab.action_label(env.moves[a - 1].stem, i + 1) for a in chosen)
+        here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in allowed_labels]
         rows.append({"state": amdp.prism_valuation(s), "allowed": [labels[c] for c in here]})
         for c in here:
             for t in P.indices[P.indptr[c] : P.indptr[c + 1]]:
@@ -171,32 +177,76 @@ def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
     }
 
 
-def certify_tables(amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None) -> pd.DataFrame:
+_FORKED: dict = {}
+"""What forked workers inherit instead of receiving it pickled: the AMDP (Storm's model cannot be
+pickled) and one simulator per mask, built once in the parent."""
+
+
+def _in_workers(fn, jobs: list, workers: int, amdp: AMDP, masks: list[dict | None]) -> list:
+    """``[fn(job) for job in jobs]``, ``workers`` at a time in forked processes where Linux
+    allows it; ``fn`` finds the AMDP and the simulator of mask ``k`` in :data:`_FORKED`."""
+    d = amdp.domain
+    amdp.matrix  # noqa: B018 -- built once here, so that every forked worker inherits it
+    _FORKED.update(amdp=amdp, envs=[PatrolEnv(d, MaskTable(d, m) if m is not None else None) for m in masks])
+    try:
+        if workers > 1 and len(jobs) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            with worker_pool(min(workers, len(jobs)), context="fork") as pool:
+                return list(pool.map(fn, jobs))
+        return [fn(job) for job in jobs]
+    finally:
+        _FORKED.clear()
+
+
+def _greedy_one(job: tuple) -> dict:
+    q, k, shield = job
+    return _walk(_FORKED["amdp"], _FORKED["envs"][k], q, shield=shield, coverage=None)
+
+
+def greedy_masks(amdp: AMDP, jobs: list[tuple[list[dict], dict | None, bool]], workers: int = 1) -> list[dict]:
+    """:func:`greedy_mask` of each ``(tables, mask, shield)``, ``workers`` at a time (forked
+    processes that inherit the AMDP); the same masks as one at a time."""
+    masks: list[dict | None] = []
+    for _, m, _ in jobs:
+        if not any(m is x for x in masks):
+            masks.append(m)
+    index = [next(k for k, x in enumerate(masks) if x is m) for _, m, _ in jobs]
+    return _in_workers(_greedy_one, [(q, k, sh) for (q, _, sh), k in zip(jobs, index)], workers, amdp, masks)
+
+
+def _certify_one(job: tuple) -> dict:
+    """One certificate row (without its Monte Carlo columns): walk, then Storm's worst case."""
+    name, seed, q, shield = job
+    amdp = _FORKED["amdp"]
+    counts: dict = {}
+    data = _walk(amdp, _FORKED["envs"][name != "unconstrained"], q, shield=shield, coverage=counts)
+    return {
+        "condition": name,
+        "seed": seed,
+        "states": len(data["states"]),
+        **coverage_share(counts),
+        **certify_mask(amdp, data, f"{name}_seed{seed}"),
+    }
+
+
+def certify_tables(
+    amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None, *, workers: int = 1
+) -> pd.DataFrame:
     """Certificates of learned Q-tables straight from :func:`~assured_marl.learning.experiments.run_experiment`
     (``keep_tables=True``), without files: one row per condition and seed, as in
     :func:`certify_results`, with each policy's coverage, and, for each unconstrained policy when
-    there is a mask, a ``shielded`` row: the same tables behind the mask as a post-shield."""
-    from assured_marl.learning.shield import coverage_share
+    there is a mask, a ``shielded`` row: the same tables behind the mask as a post-shield.
 
-    rows = []
+    ``workers`` > 1 certifies that many policies at a time in forked processes (Linux), which
+    inherit the AMDP; the rows are the same as with one."""
+    jobs = []
     for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
-        runs = [(condition, False)] + ([("shielded", True)] if condition == "unconstrained" and mask else [])
-        for name, shield in runs:
-            counts: dict = {}
-            data = greedy_mask(
-                amdp, q, mask if condition == "constrained" or shield else None, shield=shield, coverage=counts
-            )
-            mc = monte_carlo(evaluation, name, seed) if evaluation is not None else {}
-            rows.append(
-                {
-                    "condition": name,
-                    "seed": seed,
-                    "states": len(data["states"]),
-                    **coverage_share(counts),
-                    **certify_mask(amdp, data, f"{name}_seed{seed}"),
-                    **mc,
-                }
-            )
+        jobs.append((condition, seed, q, False))
+        if condition == "unconstrained" and mask:
+            jobs.append(("shielded", seed, q, True))
+    rows = _in_workers(_certify_one, jobs, workers, amdp, [None, mask])
+    if evaluation is not None:
+        for row in rows:
+            row.update(monte_carlo(evaluation, row["condition"], row["seed"]))
     return pd.DataFrame(rows)
 
 

@@ -75,8 +75,14 @@ class ExperimentConfig:
     evaluation_episodes: int = option(1000, help="Greedy episodes per condition after learning, spread over the seeds.")
     greedy_rollouts: int = option(
         10,
-        help="Greedy rollouts of the joint policy after every learning episode (with seeds of their own), "
-        "which give ``greedy_finished`` and ``greedy_return``.",
+        help="Greedy rollouts of the joint policy after each rolled-out learning episode (with seeds of their "
+        "own), which give ``greedy_finished``, ``greedy_return`` and the other ``greedy_`` columns.",
+    )
+    greedy_every: int = option(
+        5,
+        help="Roll the greedy policy out after episode 0, every ``greedy_every``-th episode and the last one; "
+        "the ``greedy_`` columns of the other episodes are empty. 1: after every episode. The rollouts of an "
+        "episode do not depend on this (their seeds are the episode's), and learning never does.",
     )
     shield: bool = option(
         True,
@@ -94,6 +100,11 @@ class ExperimentConfig:
         "config, re-synthesises a robust mask and goes on learning inside it (:mod:`~assured_marl.learning.adaptation`).",
     )
 
+    def __post_init__(self):
+        every = self.greedy_every
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"ExperimentConfig.greedy_every: must be a whole number >= 1 (got {every!r})")
+
 
 @documented
 @dataclass(frozen=True)
@@ -103,3 +114,13 @@ class CalibrationConfig:
     episodes: int = option(2000, help="Simulator episodes to run.")
     confidence: float = option(0.99, help="Simultaneous confidence of all the intervals (Bonferroni over them).")
     seed: int = option(2021, help="Root of the ``SeedSequence`` every draw comes from.")
+
+
+def rolled_out(episode: int, episodes: int, every: int) -> bool:
+    """Whether the greedy policy is rolled out after ``episode`` (from 0) of ``episodes``."""
+    return episode % every == 0 or episode == episodes - 1
+
+
+def rolled_out_episodes(episodes: int, every: int) -> int:
+    """How many of ``episodes`` learning episodes are followed by greedy rollouts."""
+    return len(range(0, episodes, every)) + ((episodes - 1) % every != 0)

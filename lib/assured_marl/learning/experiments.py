@@ -21,7 +21,7 @@ from assured_marl.domain import Domain
 from assured_marl.domain_loader import load_domain
 from assured_marl.learning.adaptation import adapt_run
 from assured_marl.learning.baselines import BASELINES, baseline_uses_mask, make_policies
-from assured_marl.learning.configs import CONDITIONS, ExperimentConfig
+from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, rolled_out
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
@@ -52,7 +52,7 @@ def _run_one(
     learners = [QLearner(env.n_actions, cfg.q, np.random.default_rng(s)) for s in learn_seq.spawn(domain.robots)]
     k = cfg.greedy_rollouts
     greedy_seeds = greedy_seq.generate_state(max(cfg.q.episodes * k, 1), dtype=np.uint32).reshape(-1, max(k, 1))
-    greedy_rng = np.random.default_rng(greedy_seq.spawn(1)[0])
+    ties = greedy_seq.spawn(1)[0]
     rows = []
     adapting = cfg.adapt is not None and table is not None
     adaptations, stopped = 0, False
@@ -60,8 +60,10 @@ def _run_one(
         row = run_episode(env, learners, seed=int(env_seeds[ep]))
         if monitor is not None:
             row["conforms"] = monitor.check(env.counts)
-        if k > 0:
-            row.update(greedy_rollouts(env, learners, greedy_seeds[ep], greedy_rng))
+        if k > 0 and rolled_out(ep, cfg.q.episodes, cfg.greedy_every):
+            # ties broken from the episode's own stream: an episode's rollouts do not depend on which others had any
+            tie_rng = np.random.default_rng(np.random.SeedSequence(ties.entropy, spawn_key=(*ties.spawn_key, ep)))
+            row.update(greedy_rollouts(env, learners, greedy_seeds[ep], tie_rng))
         if adapting:
             if not row["conforms"]:
                 monitor, adaptations = adapt_run(env, cfg.adapt, adaptations)
