@@ -138,6 +138,7 @@ def _case(kind: str, name: str, robots: int | None = None) -> dict:
         return scaling.measure_symbolic(d)
     row = scaling.measure_composition(d)
     rep = row.pop("report")
+    row.pop("result")  # Storm's models do not cross processes
     per_run = [r["energy_per_run"] for r in rep["robots"]]
     return {
         **row,

@@ -71,7 +71,9 @@ def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
     """The compositional path: shares, assignment, plans and per-robot masks checked by Storm.
 
     The row's ``report`` is the compositional ``report.json`` (what
-    :func:`assured_marl.plots.figure_work_split` draws); drop it before writing CSV.
+    :func:`assured_marl.plots.figure_work_split` draws) and its ``result`` the
+    :class:`~assured_marl.synthesis.composition.Composition` itself, for a caller that goes on
+    to learn on the plant; drop both before writing CSV.
     """
 
     t = time.perf_counter()
@@ -88,4 +90,5 @@ def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
         "working_robots": len(comp.parts),
         **_result_columns(comp),
         "report": comp.report(),
+        "result": comp,
     }
