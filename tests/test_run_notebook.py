@@ -64,3 +64,20 @@ def test_a_notebook_that_runs_whole_is_ok_and_its_copy_is_written(tmp_path):
 
     executed = nbformat.read(tmp_path / "out" / "quick.ipynb", as_version=4)
     assert any("wait = 3" in c.source for c in executed.cells)  # papermill's injected parameters
+
+
+def test_a_finished_kernel_is_shut_down_without_an_interrupt(tmp_path):
+    # jupyter_client's default sends SIGINT before the shutdown request; a kernel busy with a
+    # message then logs "KeyboardInterrupt caught in kernel" on the newcomer's terminal
+    marker = tmp_path / "interrupted"
+    nb = _notebook(
+        tmp_path / "quiet.ipynb",
+        "import pathlib, signal\n"
+        "kernel = get_ipython().kernel\n"
+        "kernel.pre_handler_hook = kernel.post_handler_hook = lambda: None  # keep this cell's handler\n"
+        f"signal.signal(signal.SIGINT, lambda *_: pathlib.Path({str(marker)!r}).touch())",
+    )
+    proc = _runner(nb, tmp_path / "out")
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, (out, err)
+    assert not marker.exists() and "KeyboardInterrupt" not in out + err

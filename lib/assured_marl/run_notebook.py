@@ -39,6 +39,13 @@ def _ipc_kernel_manager(sockets: Path):
             self.transport = "ipc"
             self.ip = str(sockets / "kernel")
 
+        async def _async_interrupt_kernel(self) -> None:
+            # jupyter_client sends SIGINT before every shutdown request; a kernel that is just
+            # then handling a message (a widget's, in notebook 04) logs "KeyboardInterrupt caught
+            # in kernel" on the terminal. The shutdown request is handled without it.
+            if not self.shutting_down:
+                await super()._async_interrupt_kernel()
+
     return IPCKernelManager
 
 
