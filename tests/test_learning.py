@@ -161,8 +161,10 @@ def test_greedy_rollouts_of_an_episode_do_not_depend_on_how_often_they_run(paper
     pd.testing.assert_frame_equal(dense.loc[rolled, greedy], sparse.loc[rolled, greedy], check_dtype=False)
     assert sparse.loc[~rolled, greedy].isna().all().all() and dense[greedy].notna().all().all()
     assert [rolled_out_episodes(n, 5) for n in (1, 5, 6, 200)] == [1, 2, 2, 41]
-    with pytest.raises(ValueError, match="greedy_every: must be a whole number >= 1 .got 0"):
-        ExperimentConfig(greedy_every=0)
+    assert ExperimentConfig(greedy_every=np.int64(3)).greedy_every == 3  # a NumPy integer is a whole number
+    for bad in (0, True, 2.0):
+        with pytest.raises(ValueError, match=f"greedy_every: must be a whole number >= 1 .got {bad}"):
+            ExperimentConfig(greedy_every=bad)
 
 
 def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_domain):
@@ -178,11 +180,11 @@ def test_claims_by_hand():
 
     assert first_consistent_episode(np.array([0.9, 0.7, 0.8, 0.8, 0.9]), 0.8, run=3) == 2
     assert first_consistent_episode(np.array([0.9, 0.7]), 0.8, run=3) is None
-    # rolled out at episodes 0, 5, 10, 15 only: the rolled-out episodes within the run decide
+    # rolled out at episodes 0, 5, 10, 15 only: the run counts rolled-out episodes
     sparse = pd.Series([0.9, 0.7, 0.8, 0.9], index=[0, 5, 10, 15])
-    assert first_consistent_episode(sparse, 0.8, run=6) == 10  # episodes 10 to 15: 10 and 15; from 5 on, 5 fails
-    assert first_consistent_episode(sparse.reindex(range(16)), 0.8, run=6) == 10  # NaN rows are no rollout
-    assert first_consistent_episode(sparse, 0.8, run=7) is None  # 10 + 7 - 1 is past the last rollout
+    assert first_consistent_episode(sparse, 0.8, run=2) == 10  # 10 and 15; the runs from 0 and 5 hold 5's 0.7
+    assert first_consistent_episode(sparse.reindex(range(16)), 0.8, run=2) == 10  # NaN rows are no rollout
+    assert first_consistent_episode(sparse, 0.8, run=3) is None
     rows = []
     for seed in range(2):
         for ep in range(4):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import pandas as pd
@@ -41,17 +42,21 @@ def test_sweep_paths_are_relative_to_the_config_file(tmp_path, monkeypatch):
 
 
 def test_every_field_of_a_cell_is_the_one_the_file_gives(tmp_path):
-    _, config = _study(tmp_path, "alpha: [0.25]\ngamma: [0.6]\nepsilon: [0.4]\ndiscount_seconds: [0, 30]\n")
+    _, config = _study(
+        tmp_path, "alpha: [0.25]\ngamma: [0.6]\nepsilon: [0.4]\ndiscount_seconds: [0, 30]\ngreedy_every: 1\n"
+    )
     _, cells = load_config(config)
-    assert [(c.alpha, c.gamma, c.epsilon, c.discount_seconds, c.seed, c.episodes) for c in cells] == [
-        (0.25, 0.6, 0.4, 0.0, 0, 2),
-        (0.25, 0.6, 0.4, 30.0, 0, 2),
+    assert [(c.alpha, c.gamma, c.epsilon, c.discount_seconds, c.seed, c.episodes, c.greedy_every) for c in cells] == [
+        (0.25, 0.6, 0.4, 0.0, 0, 2, 1),
+        (0.25, 0.6, 0.4, 30.0, 0, 2, 1),
     ]
+    assert cells[0].id != dataclasses.replace(cells[0], greedy_every=5).id  # a resumed sweep never mixes cadences
     assert cells[0].conditions == ("unconstrained",) and cells[0].id != cells[1].id
     res = run_sweep(config, workers=1)
     assert (res["ran"], res["failed"]) == (2, 0)
     rows = pd.concat(pd.read_csv(tmp_path / "study" / "out" / "cells" / f"{c.id}.csv") for c in cells)
     assert sorted(rows["discount_seconds"].unique()) == [0.0, 30.0]
+    assert (rows["greedy_every"] == 1).all() and rows.greedy_finished.notna().all()  # rolled out after both episodes
 
 
 @pytest.mark.parametrize(
@@ -67,6 +72,7 @@ def test_every_field_of_a_cell_is_the_one_the_file_gives(tmp_path):
             r"sweep.yaml: discount_seconds: number too large \(got a 330-digit number\)",
         ),
         ("discount_seconds: [.nan]\n", r"sweep.yaml: discount_seconds: must be 0 .*got nan"),
+        ("greedy_every: 0\n", r"sweep.yaml: greedy_every: must be a whole number >= 1 \(got 0\)"),
     ],
 )
 def test_a_grid_that_cannot_run_is_refused_at_load(tmp_path, extra, message):

@@ -301,7 +301,29 @@ def test_certifying_in_forked_workers_gives_the_rows_of_one_process():
     pd.testing.assert_frame_equal(certify_tables(amdp, tables, mask, evaluation, workers=2), one)
     jobs = [(q, mask if c == "constrained" else None, False) for (c, _), q in sorted(tables.items())]
     jobs += [(tables["unconstrained", 0], mask, True)]
-    assert greedy_masks(amdp, jobs, workers=2) == [greedy_mask(amdp, q, m, shield=sh) for q, m, sh in jobs]
+    assert list(greedy_masks(amdp, jobs, workers=2)) == [greedy_mask(amdp, q, m, shield=sh) for q, m, sh in jobs]
+
+
+def _fails_first(job):
+    import time
+
+    k, folder = job
+    if k == 0:
+        raise ValueError("job 0 fails")
+    time.sleep(0.5)
+    (folder / f"done{k}").touch()
+    return k
+
+
+def test_a_failing_walk_ends_the_forked_workers_at_once(tmp_path):
+    from assured_marl.abstraction.model import build_amdp
+    from assured_marl.learning.certification import _FORKED, _in_workers
+
+    amdp = build_amdp(example("two_robots_three_rooms"))
+    with pytest.raises(ValueError, match="job 0 fails"):
+        list(_in_workers(_fails_first, [(k, tmp_path) for k in range(9)], 2, amdp, [None]))
+    assert len(list(tmp_path.glob("done*"))) <= 2  # the rest were cancelled, not run to the end
+    assert _FORKED == {}
 
 
 def test_baselines_run_on_the_learners_seeds(paper_domain, paper_mask_json):

@@ -180,8 +180,8 @@ def _baseline_band(ax, learning: pd.DataFrame, column: str) -> None:
 
 
 def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None, smooth: int = 10):
-    """What the learners learn, against the baselines that do not learn: after every episode, the
-    greedy joint policy's share of rollouts that finish, its mission time (finished rollouts),
+    """What the learners learn, against the baselines that do not learn: at every rolled-out
+    episode, the greedy joint policy's share of rollouts that finish, its mission time (finished rollouts),
     its average and its worst idleness, per learner condition with 95 % bands over seeds (running
     mean over ``smooth`` episodes); each baseline is a horizontal band (its mean over all its
     episodes, 95 % interval over seeds)."""
@@ -208,7 +208,7 @@ def figure_learning(learning: pd.DataFrame, domain: Domain, axes=None, smooth: i
     if learning.condition.isin(tuple(BASELINE_COLOURS)).any():
         fig.suptitle("Learning against policies that do not learn (bands: baselines)", y=1.05)
     else:  # a run without baselines: the bands are the learners' own 95 % intervals
-        fig.suptitle("Learning: the greedy joint policy after each episode (95 % bands over seeds)", y=1.05)
+        fig.suptitle("Learning: the greedy joint policy as it learns (95 % bands over seeds)", y=1.05)
     return axes
 
 

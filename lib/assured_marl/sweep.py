@@ -18,7 +18,8 @@ A configuration file (its paths are relative to the file itself)::
     seeds: [0, 1, 2]               # root seeds, one cell each
     episodes: 200
     conditions: [constrained, unconstrained]
-    greedy_rollouts: 10            # greedy rollouts after every learning episode
+    greedy_rollouts: 10            # greedy rollouts after each rolled-out learning episode
+    greedy_every: 5                # roll out after episode 0, every 5th and the last; 1: every episode
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class SweepError(ValueError):
     """A sweep configuration that cannot be used (one line)."""
 
 
-CONFIG_KEYS = ("output", "domains", "bounds", "alpha", "gamma", "epsilon", "discount_seconds", "seeds", "episodes", "conditions", "greedy_rollouts")  # fmt: skip
+CONFIG_KEYS = ("output", "domains", "bounds", "alpha", "gamma", "epsilon", "discount_seconds", "seeds", "episodes", "conditions", "greedy_rollouts", "greedy_every")  # fmt: skip
 """The keys a sweep configuration takes (see the module's docstring); any other is an error."""
 
 
@@ -69,6 +70,7 @@ class Cell:
     episodes: int
     conditions: tuple[str, ...]
     greedy_rollouts: int = 10
+    greedy_every: int = _E.greedy_every  # in the key: cells of two cadences never mix
     discount_seconds: float = _Q.discount_seconds  # in the key: a resumed sweep never mixes two
     domain_sha256: str = (
         ""  # the domain file's content: an edited file, or another file of the same name, is a new cell
@@ -87,6 +89,7 @@ class Cell:
             "episodes": self.episodes,
             "conditions": list(self.conditions),
             "greedy_rollouts": self.greedy_rollouts,
+            "greedy_every": self.greedy_every,
             "discount_seconds": self.discount_seconds,
             "domain_sha256": self.domain_sha256,
         }
@@ -167,6 +170,9 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
     rollouts = raw.get("greedy_rollouts", _E.greedy_rollouts)
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 0:
         raise SweepError(f"{src}: greedy_rollouts: must be a whole number >= 0 (got {_short(rollouts)})")
+    every = raw.get("greedy_every", _E.greedy_every)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise SweepError(f"{src}: greedy_every: must be a whole number >= 1 (got {_short(every)})")
     output = raw.get("output", "build/sweep")
     if not isinstance(output, str) or not output.strip():
         raise SweepError(f"{src}: output: expected a folder name (got {_short(output)})")
@@ -190,7 +196,7 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
             conditions=len(conditions),
             evaluate=0,
             greedy_rollouts=rollouts,
-            rolled_out=rolled_out_episodes(episodes, _E.greedy_every),
+            rolled_out=rolled_out_episodes(episodes, every),
             limits=limits or Limits(),
         )
     except SizeError as exc:
@@ -212,6 +218,7 @@ def load_config(path: str | Path, limits: Limits | None = None) -> tuple[dict, l
             episodes=episodes,
             conditions=conditions,
             greedy_rollouts=rollouts,
+            greedy_every=every,
             discount_seconds=float(t) + 0.0,
             domain_sha256=digests[d],
             path=str(base / d),
@@ -245,10 +252,11 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
         ),
         evaluation_episodes=0,
         greedy_rollouts=cell.greedy_rollouts,
+        greedy_every=cell.greedy_every,
     )
     learning, _ = run_experiment(d, cfg, mask if "constrained" in cell.conditions else None, workers=1)
     for k, v in cell.key().items():
-        if k not in ("conditions", "bounds", "greedy_rollouts"):
+        if k not in ("conditions", "bounds"):
             learning[k if k != "seed" else "root_seed"] = v
     for k, v in dict(cell.bounds).items():
         learning[k] = v

@@ -51,3 +51,13 @@ def worker_pool(workers: int, context: str | None = None) -> ProcessPoolExecutor
     return ProcessPoolExecutor(
         max_workers=workers, mp_context=mp_context, initializer=_die_with_parent, initargs=(os.getpid(),)
     )
+
+
+def stop_workers(executor: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the pool's processes now, not when they finish."""
+    processes = list(getattr(executor, "_processes", {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        p.terminate()
+    for p in processes:
+        p.join(timeout=5)

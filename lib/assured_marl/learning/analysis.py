@@ -14,7 +14,8 @@ from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
 
 CONSISTENT_RUN = 10
-"""Episodes in a row that "consistently" means in claim (c)."""
+"""Greedy evaluations in a row that "consistently" means in claim (c): rolled-out episodes, so
+that the claim rests on as many rollouts whatever ``greedy_every`` is."""
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -37,24 +38,23 @@ def mean_interval(x, level: float = 0.95) -> tuple[float, float, float]:
 
 def first_episode_column(domain: Domain, run: int = CONSISTENT_RUN) -> str:
     """The name of :func:`claims`'s column (c): the first episode from which C1's share of the
-    seeds' greedy policies finish for ``run`` episodes."""
-    return f"(c) first episode, greedy finish >= {domain.constraints.c1_finished:g} for {run}"
+    seeds' greedy policies finish at ``run`` rolled-out episodes in a row."""
+    return f"(c) first episode, greedy finish >= {domain.constraints.c1_finished:g} for {run} rollouts in a row"
 
 
 def first_consistent_episode(rate, bound: float, run: int = CONSISTENT_RUN) -> int | None:
-    """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` episodes.
+    """The first episode from which ``rate`` stays at or above ``bound`` for ``run`` greedy
+    evaluations in a row.
 
     ``rate`` is one value per episode, or a Series indexed by episode that is NaN (or has no
-    row) where the greedy policy was not rolled out: then the rolled-out episodes among the
-    ``run`` decide, and the run must end by the last rolled-out episode."""
+    row) where the greedy policy was not rolled out. The run counts rolled-out episodes, so the
+    claim rests on as much evidence at any cadence: with rollouts every 5th episode, 10 in a row
+    span 50 episodes."""
     r = (rate if isinstance(rate, pd.Series) else pd.Series(np.asarray(rate, dtype=float))).dropna()
-    episodes = r.index.to_numpy()
     ok = vocab.C1.holds(r.to_numpy(), bound)
-    for e in episodes:
-        if e + run - 1 > episodes[-1]:
-            break
-        if ok[(episodes >= e) & (episodes < e + run)].all():
-            return int(e)
+    for j in range(len(ok) - run + 1):
+        if ok[j : j + run].all():
+            return int(r.index[j])
     return None
 
 
@@ -65,7 +65,7 @@ def claims(learning: pd.DataFrame, domain: Domain, run: int = CONSISTENT_RUN, wi
       joint risk with its 95 % interval over seeds (what C3 bounds), and, under its own name,
       the share of episodes whose realised risk exceeds C3's bound;
     * (c): the first episode from which at least C1's share of the seeds' greedy policies
-      finish, for ``run`` episodes in a row; also the same with C2 kept as well;
+      finish, at ``run`` rolled-out episodes in a row; also the same with C2 kept as well;
     * (d): greedy return over the last ``window`` episodes minus the first ``window``, per seed,
       with a 95 % interval over seeds.
     """

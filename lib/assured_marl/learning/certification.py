@@ -13,8 +13,9 @@ the AMDP: for every seed, which of C1-C3 hold and by how much.
 
 from __future__ import annotations
 
-import multiprocessing
+import sys
 from collections import deque
+from collections.abc import Iterator
 from itertools import product
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from assured_marl.output_set import policies_folder
 from assured_marl.synthesis.mask_checks import MaskFileError, check_mask
 from assured_marl.synthesis.masks import MaskError, mask_from_json
 from assured_marl.synthesis.verification import worst_case
-from assured_marl.workers import worker_pool
+from assured_marl.workers import capped_workers, stop_workers, worker_pool
 
 
 def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tuple]:
@@ -182,17 +183,25 @@ _FORKED: dict = {}
 pickled) and one simulator per mask, built once in the parent."""
 
 
-def _in_workers(fn, jobs: list, workers: int, amdp: AMDP, masks: list[dict | None]) -> list:
-    """``[fn(job) for job in jobs]``, ``workers`` at a time in forked processes where Linux
-    allows it; ``fn`` finds the AMDP and the simulator of mask ``k`` in :data:`_FORKED`."""
+def _in_workers(fn, jobs: list, workers: int | None, amdp: AMDP, masks: list[dict | None]) -> Iterator:
+    """``fn(job)`` for each job, in order, ``workers`` at a time (None: one per CPU) in forked
+    processes on Linux, one after another elsewhere; ``fn`` finds the AMDP and the simulator of
+    mask ``k`` in :data:`_FORKED`. An error or Ctrl-C ends the workers at once."""
     d = amdp.domain
     amdp.matrix  # noqa: B018 -- built once here, so that every forked worker inherits it
     _FORKED.update(amdp=amdp, envs=[PatrolEnv(d, MaskTable(d, m) if m is not None else None) for m in masks])
     try:
-        if workers > 1 and len(jobs) > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with worker_pool(min(workers, len(jobs)), context="fork") as pool:
-                return list(pool.map(fn, jobs))
-        return [fn(job) for job in jobs]
+        workers = min(capped_workers(workers, "workers"), len(jobs))
+        if workers > 1 and sys.platform.startswith("linux"):  # fork is not safe on macOS
+            pool = worker_pool(workers, context="fork")
+            try:
+                yield from pool.map(fn, jobs)
+            except BaseException:
+                stop_workers(pool)
+                raise
+            pool.shutdown()
+        else:
+            yield from map(fn, jobs)
     finally:
         _FORKED.clear()
 
@@ -202,15 +211,18 @@ def _greedy_one(job: tuple) -> dict:
     return _walk(_FORKED["amdp"], _FORKED["envs"][k], q, shield=shield, coverage=None)
 
 
-def greedy_masks(amdp: AMDP, jobs: list[tuple[list[dict], dict | None, bool]], workers: int = 1) -> list[dict]:
-    """:func:`greedy_mask` of each ``(tables, mask, shield)``, ``workers`` at a time (forked
-    processes that inherit the AMDP); the same masks as one at a time."""
+def greedy_masks(
+    amdp: AMDP, jobs: list[tuple[list[dict], dict | None, bool]], workers: int | None = 1
+) -> Iterator[dict]:
+    """:func:`greedy_mask` of each ``(tables, mask, shield)``, in order, ``workers`` at a time
+    (forked processes that inherit the AMDP): the same masks as one at a time, each yielded as it
+    is ready, so that a caller writing them holds few at once."""
     masks: list[dict | None] = []
     for _, m, _ in jobs:
         if not any(m is x for x in masks):
             masks.append(m)
     index = [next(k for k, x in enumerate(masks) if x is m) for _, m, _ in jobs]
-    return _in_workers(_greedy_one, [(q, k, sh) for (q, _, sh), k in zip(jobs, index)], workers, amdp, masks)
+    yield from _in_workers(_greedy_one, [(q, k, sh) for (q, _, sh), k in zip(jobs, index)], workers, amdp, masks)
 
 
 def _certify_one(job: tuple) -> dict:
@@ -229,21 +241,21 @@ def _certify_one(job: tuple) -> dict:
 
 
 def certify_tables(
-    amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None, *, workers: int = 1
+    amdp: AMDP, tables: dict, mask: dict | None, evaluation: pd.DataFrame | None = None, *, workers: int | None = 1
 ) -> pd.DataFrame:
     """Certificates of learned Q-tables straight from :func:`~assured_marl.learning.experiments.run_experiment`
     (``keep_tables=True``), without files: one row per condition and seed, as in
     :func:`certify_results`, with each policy's coverage, and, for each unconstrained policy when
     there is a mask, a ``shielded`` row: the same tables behind the mask as a post-shield.
 
-    ``workers`` > 1 certifies that many policies at a time in forked processes (Linux), which
-    inherit the AMDP; the rows are the same as with one."""
+    ``workers`` > 1 (None: one per CPU) certifies that many policies at a time in forked
+    processes (Linux), which inherit the AMDP; the rows are the same as with one."""
     jobs = []
     for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
         jobs.append((condition, seed, q, False))
         if condition == "unconstrained" and mask:
             jobs.append(("shielded", seed, q, True))
-    rows = _in_workers(_certify_one, jobs, workers, amdp, [None, mask])
+    rows = list(_in_workers(_certify_one, jobs, workers, amdp, [None, mask]))
     if evaluation is not None:
         for row in rows:
             row.update(monte_carlo(evaluation, row["condition"], row["seed"]))

@@ -3,6 +3,7 @@ from them (:mod:`assured_marl.config_help`) and must start without PettingZoo or
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -82,7 +83,8 @@ class ExperimentConfig:
         5,
         help="Roll the greedy policy out after episode 0, every ``greedy_every``-th episode and the last one; "
         "the ``greedy_`` columns of the other episodes are empty. 1: after every episode. The rollouts of an "
-        "episode do not depend on this (their seeds are the episode's), and learning never does.",
+        "episode do not depend on this (their seeds are the episode's), and learning does not either, except "
+        "through a calibration monitor (``calibration``, ``adapt``), which counts the rollouts' moves too.",
     )
     shield: bool = option(
         True,
@@ -102,7 +104,7 @@ class ExperimentConfig:
 
     def __post_init__(self):
         every = self.greedy_every
-        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        if isinstance(every, bool) or not isinstance(every, numbers.Integral) or every < 1:
             raise ValueError(f"ExperimentConfig.greedy_every: must be a whole number >= 1 (got {every!r})")
 
 

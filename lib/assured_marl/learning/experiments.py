@@ -9,7 +9,7 @@ condition, and the same root gives the same numbers with any number of worker pr
 from __future__ import annotations
 
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import asdict
 from pathlib import Path
 
@@ -27,7 +27,7 @@ from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
 from assured_marl.learning.shield import ShieldedPolicy
 from assured_marl.synthesis.files import read_mask
-from assured_marl.workers import capped_workers, worker_pool
+from assured_marl.workers import capped_workers, stop_workers, worker_pool
 
 ALL_CONDITIONS = CONDITIONS + BASELINES
 """The learners' conditions and the baselines that do not learn (:data:`~.baselines.BASELINES`)."""
@@ -218,16 +218,6 @@ def run_experiment(
         tables = {(c, k): q for (_, _, c, k, _, _), (_, _, q) in zip(tasks, results) if q is not None}
         return learning, evaluation, tables
     return learning, evaluation
-
-
-def stop_workers(executor: ProcessPoolExecutor) -> None:
-    """Cancel what has not started and end the pool's processes now, not when they finish."""
-    processes = list(getattr(executor, "_processes", {}).values())
-    executor.shutdown(wait=False, cancel_futures=True)
-    for p in processes:
-        p.terminate()
-    for p in processes:
-        p.join(timeout=5)
 
 
 def _progress(futures, show: bool):
