@@ -280,6 +280,14 @@ def test_learn_refuses_files_that_are_not_masks(tmp_path, text, words):
 
 def test_synthesise_refuses_a_bad_risk_weight(tmp_path):
     _one_line_error(_cli("synthesise", HALLWAYS, "--risk-weight", "nan", "-o", tmp_path / "s"), "--risk-weight")
+
+
+@pytest.mark.parametrize(
+    "value, words", [("1.5", ["--freedom", "<= 0.99"]), ("0.1", ["--freedom", "joint path", "--compositional"])]
+)
+def test_synthesise_refuses_a_freedom_it_cannot_use(tmp_path, value, words):
+    _one_line_error(_cli("synthesise", HALLWAYS, "--freedom", value, "-o", tmp_path / "s"), *words)
+    assert not (tmp_path / "s").exists()
     assert not (tmp_path / "s").exists()
 
 

@@ -141,3 +141,22 @@ def test_column_generation_never_prices_a_share_that_does_not_fit():
     assert stats["shares_too_large"] > 0 and stats["shares_priced"] == len(asked) == 3
     # the two cheapest single rooms, room 1 (1) and room 0 (2), and room 2 left uncovered
     assert stats["lp_value"] == pytest.approx(1 + 2 + UNCOVERED) and stats["lp_uncovered"] == pytest.approx(1.0)
+
+
+def test_freedom_keeps_a_share_of_every_battery_out_of_the_assignment():
+    from assured_marl.synthesis.composition import compose
+    from assured_marl.synthesis.robot_masks import check_composition_mask
+
+    d = example("two_robots_three_rooms")  # budget 6.5 a run; hallways 0-1 cost 1, 1-2 cost 2, 0-2 cost 4
+    alone = compose(d)
+    assert alone.partition == {"robot_1": {0: 1, 1: 1, 2: 1}}
+    assert alone.values["energy_per_run"] == pytest.approx([6.0, 0.0])
+    split = compose(d, freedom=0.2)  # 6 > 0.8 x 6.5 = 5.2: the triangle goes to two robots, 2 + 4, as much in all
+    assert split.partition == {"robot_1": {0: 1, 1: 1}, "robot_2": {2: 1}}
+    assert split.values["energy_per_run"] == pytest.approx([2.0, 4.0]) and split.energy == pytest.approx(6.0)
+    assert not compose(d, freedom=0.4).feasible  # room 2 alone costs 4 > 0.6 x 6.5 = 3.9
+    _, meets = check_composition_mask(d, split.mask_json(), "mask.json")  # Storm, from the file, the whole budget
+    assert all(meets.values())
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match=r"freedom: must be a fraction of the battery budget in \[0, 1\)"):
+            compose(d, freedom=bad)

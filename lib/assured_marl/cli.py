@@ -158,11 +158,17 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_synthesise(args: argparse.Namespace) -> int:
     """``assured-marl synthesise``: stage 2 into an output folder, on whichever path fits."""
     from assured_marl.atomic import check_output_directory, output_lock
-    from assured_marl.synthesis.pipeline import stage2_for
+    from assured_marl.synthesis.pipeline import needs_composition, stage2_for
 
     d = _domain(args)
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
     _finite("--makespan-weight", args.makespan_weight, minimum=0.0, maximum=1.0)
+    _finite("--freedom", args.freedom, minimum=0.0, maximum=0.99)
+    if args.freedom and not (args.compositional or needs_composition(d, args.max_states)):
+        raise UsageError(
+            f"--freedom: splits a team's budgets on the compositional path; {d.name} takes the joint path "
+            "(add --compositional)"
+        )
     here = Path.cwd().resolve()
     if Path(args.output).resolve() in (here, *here.parents):
         raise UsageError(
@@ -182,6 +188,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
             mask_mode=args.mask,
             compare_with_storm=args.storm_multi,
             makespan_weight=args.makespan_weight,
+            freedom=args.freedom,
             check_monolithic=args.check_monolithic,
         )
         report = result.write(args.output, force=args.force)
@@ -840,6 +847,13 @@ def parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="compositional path: weight in [0, 1] of the busiest robot's energy against the team's (default 0)",
+    )
+    p.add_argument(
+        "--freedom",
+        type=float,
+        default=0.0,
+        help="compositional path: fraction of each robot's C2 budget its assigned plan leaves unused, for its mask "
+        "to spend on other moves (default 0: the energy-optimal team)",
     )
     add_arguments(p, SynthesisConfig, {"risk_weight": "--risk-weight"})
     p.add_argument(

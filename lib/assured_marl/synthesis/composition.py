@@ -194,6 +194,7 @@ def compose(
     makespan_weight: float = 0.0,
     columns: str = "enumerate",
     through: bool = False,
+    freedom: float = 0.0,
 ) -> Composition:
     """Options, assignment, per-robot plans and masks, and the composed guarantees.
 
@@ -203,17 +204,24 @@ def compose(
 
     ``columns="generate"`` finds the shares by column generation (:mod:`.team_columns`) instead
     of enumerating room sets, and ``through`` lets a robot cross rooms it does not serve.
+
+    ``freedom`` keeps that fraction of every robot's C2 budget out of the assignment: only a
+    share whose plan uses at most ``(1 - freedom)`` of the budget on every run can be assigned,
+    and the robot's mask (checked against the whole budget) may spend the rest on other moves.
     """
+    if not (isinstance(freedom, (int, float)) and 0.0 <= freedom < 1.0):
+        raise ValueError(f"freedom: must be a fraction of the battery budget in [0, 1) (got {freedom!r})")
+    assigned = _reserving(domain, freedom)
     t0 = time.perf_counter()
     generated = {}
     t = time.perf_counter()
     if columns == "generate":
         options, generated = generate_shares(
-            domain,
+            assigned,  # its pool and master LP admit only the shares the assignment can take
             lambda quotas: _price_all(domain, sorted(quotas), through, workers),
             makespan_weight=makespan_weight,
             fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
-            choose=lambda pool: assign(domain, pool, makespan_weight),
+            choose=lambda pool: assign(assigned, pool, makespan_weight),
         )
         sets = generated["shares_priced"]
     elif columns == "enumerate":
@@ -226,10 +234,10 @@ def compose(
         raise ValueError(f"columns: 'enumerate' or 'generate' (got {columns!r})")
     timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
     t = time.perf_counter()
-    chosen = assign(domain, options, makespan_weight)
+    chosen = assign(assigned, options, makespan_weight)
     timings["assignment"] = time.perf_counter() - t
     t = time.perf_counter()
-    binding = None if chosen is None else binding_bounds(domain, options, chosen, makespan_weight)
+    binding = None if chosen is None else binding_bounds(assigned, options, chosen, makespan_weight)
     timings["binding"] = time.perf_counter() - t
     out = Composition(
         domain,
@@ -255,6 +263,15 @@ def compose(
         timings["masks"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     return out
+
+
+def _reserving(domain: Domain, freedom: float) -> Domain:
+    """``domain`` with C2 tightened so that a plan leaves ``freedom`` of the battery budget
+    unused: the budget ``(1 - c2) x capacity`` becomes ``(1 - freedom)`` of itself."""
+    if freedom == 0.0:
+        return domain
+    c2 = 1.0 - (1.0 - freedom) * (1.0 - domain.constraints.c2_battery)
+    return domain.with_constraints(c2=c2)
 
 
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:

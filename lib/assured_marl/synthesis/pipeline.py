@@ -296,6 +296,7 @@ def stage2_for(
     config: SynthesisConfig | None = None,
     compare_with_storm: bool = False,
     makespan_weight: float = 0.0,
+    freedom: float = 0.0,
     check_monolithic: bool = False,
     workers: int = WORKERS,
 ) -> Stage2Result:
@@ -303,13 +304,15 @@ def stage2_for(
     ``max_states`` estimated states), otherwise the compositional one.
 
     ``config``, ``mask_mode`` and ``compare_with_storm`` are the joint path's;
-    ``makespan_weight`` and ``check_monolithic`` (replay the composed plans on the joint model,
+    ``makespan_weight``, ``freedom`` (:func:`~.composition.compose`) and ``check_monolithic`` (replay the composed plans on the joint model,
     :func:`~.robot_masks.verify_on_monolithic`) the compositional one's.
     """
     if compositional is None:
         compositional = needs_composition(domain, max_states)
     if compositional:
-        comp = compose(domain, workers=workers, makespan_weight=makespan_weight, **composition_limits(domain))
+        comp = compose(
+            domain, workers=workers, makespan_weight=makespan_weight, freedom=freedom, **composition_limits(domain)
+        )
         if comp.feasible and check_monolithic:
             amdp = build_amdp(domain, max_states=max_states)
             values, unmapped = verify_on_monolithic(amdp, comp)
