@@ -167,6 +167,31 @@ def test_greedy_rollouts_of_an_episode_do_not_depend_on_how_often_they_run(paper
             ExperimentConfig(greedy_every=bad)
 
 
+def test_the_tables_hold_only_what_the_learners_learned_from(paper_mask_json):
+    # learning never depends on the rollouts or the evaluation, and they add no observation to
+    # the tables (coverage counts the tables' observations as met)
+    base = dict(conditions=("unconstrained", "constrained"), seeds=2, q=QConfig(episodes=6))
+    *_, watched = run_experiment(
+        PAPER_DOMAIN,
+        ExperimentConfig(**base, evaluation_episodes=20, greedy_rollouts=3, greedy_every=1),
+        paper_mask_json,
+        workers=1,
+        keep_tables=True,
+    )
+    *_, alone = run_experiment(
+        PAPER_DOMAIN,
+        ExperimentConfig(**base, evaluation_episodes=0, greedy_rollouts=0, shield=False),
+        paper_mask_json,
+        workers=1,
+        keep_tables=True,
+    )
+    assert watched.keys() == alone.keys()
+    for run in watched:
+        for mine, other in zip(watched[run], alone[run]):
+            assert mine.keys() == other.keys()
+            assert all(np.array_equal(mine[o], other[o]) for o in mine)
+
+
 def test_the_default_mask_leaves_every_robot_a_choice(paper_mask_json, paper_domain):
     from assured_marl.learning.analysis import mask_freedom_in_simulator
 

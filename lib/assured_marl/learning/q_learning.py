@@ -46,8 +46,11 @@ class QLearner:
         return q
 
     def greedy(self, state: tuple, allowed: np.ndarray) -> int:
-        """The allowed action of largest Q-value (ties broken at random)."""
-        q = self.values(state)[allowed]
+        """The allowed action of largest Q-value (ties broken at random). A state never learned
+        from stays out of the table: greedy rollouts and evaluations add nothing the learner
+        met (what certification's coverage counts)."""
+        known = self.q.get(state)
+        q = known[allowed] if known is not None else np.zeros(len(allowed))
         best = np.flatnonzero(q == q.max())
         return int(allowed[best[0] if len(best) == 1 else best[self.rng.integers(len(best))]])
 
