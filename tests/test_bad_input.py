@@ -283,10 +283,15 @@ def test_synthesise_refuses_a_bad_risk_weight(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "value, words", [("1.5", ["--freedom", "<= 0.99"]), ("0.1", ["--freedom", "joint path", "--compositional"])]
+    "args, words",
+    [
+        (["1.5"], ["--freedom", "<= 0.99"]),
+        (["0.1"], ["--freedom", "joint path", "--compositional"]),
+        (["0.1", "--compositional", "--robust", "cal.json"], ["--freedom", "not with --robust"]),
+    ],
 )
-def test_synthesise_refuses_a_freedom_it_cannot_use(tmp_path, value, words):
-    _one_line_error(_cli("synthesise", HALLWAYS, "--freedom", value, "-o", tmp_path / "s"), *words)
+def test_synthesise_refuses_a_freedom_it_cannot_use(tmp_path, args, words):
+    _one_line_error(_cli("synthesise", HALLWAYS, "--freedom", *args, "-o", tmp_path / "s"), *words)
     assert not (tmp_path / "s").exists()
     assert not (tmp_path / "s").exists()
 

@@ -154,7 +154,15 @@ def test_freedom_keeps_a_share_of_every_battery_out_of_the_assignment():
     split = compose(d, freedom=0.2)  # 6 > 0.8 x 6.5 = 5.2: the triangle goes to two robots, 2 + 4, as much in all
     assert split.partition == {"robot_1": {0: 1, 1: 1}, "robot_2": {2: 1}}
     assert split.values["energy_per_run"] == pytest.approx([2.0, 4.0]) and split.energy == pytest.approx(6.0)
-    assert not compose(d, freedom=0.4).feasible  # room 2 alone costs 4 > 0.6 x 6.5 = 3.9
+    assert split.report()["battery_reserve"] == 0.2
+    assert split.report()["assignment_energy_budget"] == pytest.approx(5.2)
+    assert "20% of each robot's battery budget kept out of the assignment" in split.summary()[-1]
+    none = compose(d, freedom=0.4)  # room 2 alone costs 4 > 0.6 x 6.5 = 3.9
+    assert not none.feasible and "40% of each robot's battery budget" in none.summary()[0]
+    from assured_marl.synthesis.pipeline import stage2_for
+
+    with pytest.raises(ValueError, match="freedom: splits a team's budgets on the compositional path"):
+        stage2_for(d, compositional=False, freedom=0.2)
     _, meets = check_composition_mask(d, split.mask_json(), "mask.json")  # Storm, from the file, the whole budget
     assert all(meets.values())
     for bad in (1.0, -0.1):

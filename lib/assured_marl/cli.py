@@ -164,6 +164,8 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
     _finite("--risk-weight", args.risk_weight, minimum=0.0)
     _finite("--makespan-weight", args.makespan_weight, minimum=0.0, maximum=1.0)
     _finite("--freedom", args.freedom, minimum=0.0, maximum=0.99)
+    if args.freedom and args.robust:
+        raise UsageError("--freedom: not with --robust (robust synthesis runs on the joint model)")
     if args.freedom and not (args.compositional or needs_composition(d, args.max_states)):
         raise UsageError(
             f"--freedom: splits a team's budgets on the compositional path; {d.name} takes the joint path "

@@ -98,6 +98,8 @@ class Composition(Stage2Result):
     monolithic_check: dict | None = None
     column_generation: dict | None = None
     binding: dict | None = None
+    battery_reserve: float = 0.0
+    """``compose``'s ``freedom``: the fraction of each robot's C2 budget kept out of the assignment."""
 
     @property
     def feasible(self) -> bool:
@@ -164,8 +166,16 @@ class Composition(Stage2Result):
         """What ``assured-marl synthesise`` prints on this path (each robot's plan is
         deterministic already, so ``deterministic`` adds nothing)."""
         d, v, w = self.domain, self.values, self.worst
+        reserve = (
+            f" with {self.battery_reserve:.0%} of each robot's battery budget kept out of the assignment (--freedom; "
+            f"assigned plans within {(1 - self.battery_reserve) * d.energy_budget:.4g} of {d.energy_budget:g})"
+            if self.battery_reserve
+            else ""
+        )
         if not self.feasible:
-            return [f"infeasible: no assignment of rooms to robots among {self.options} plans meets the bounds"]
+            return [
+                f"infeasible: no assignment of rooms to robots among {self.options} plans meets the bounds{reserve}"
+            ]
         lines = [
             f"compositional: {self.sets} shares, {self.options} plans priced by Storm; {len(self.parts)} of {d.robots} robots "
             f"at work, partition {self.partition}",
@@ -173,7 +183,7 @@ class Composition(Stage2Result):
             f"  P(all finish) {v['finished']:.6g} (mask worst case {w['finished']:.6g}, bound {d.constraints.c1_finished:g})",
             f"  joint risk {v['risk']:.6g} (mask worst case {w['risk']:.6g}, bound {d.constraints.c3_risk:g})",
             f"  battery on every run {[round(x, 4) for x in v['energy_per_run']]} (mask worst case "
-            f"{[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g})",
+            f"{[round(x, 4) for x in w['energy_per_run']]}, budget {d.energy_budget:g}){reserve}",
         ]
         if self.monolithic_check:
             mono = self.monolithic_check
@@ -247,6 +257,7 @@ def compose(
         sets=sets,
         column_generation=generated or None,
         binding=binding,
+        battery_reserve=freedom,
     )
     if chosen is None:
         timings["total"] = time.perf_counter() - t0

@@ -304,8 +304,9 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
     values (total energy and the busiest robot's) and worst case with the composed guarantee,
     each robot's rooms and quota, values (P(finished), risk, expected energy and energy on every
     run), slack bounds, mask worst case, freedom and sub-model size, the number of room sets and
-    plans priced, whether C1 and C3 bind (:func:`binding_bounds`), the check on the joint model,
-    and timings."""
+    plans priced, whether C1 and C3 bind (:func:`binding_bounds`, at the assignment's battery
+    budget), the fraction of each budget kept out of the assignment (``compose``'s ``freedom``)
+    and that budget, the check on the joint model, and timings."""
     return {
         "domain": comp.domain.name,
         "bounds": bounds(comp.domain),
@@ -336,7 +337,9 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         "sets": comp.sets,
         "options": comp.options,
         "column_generation": comp.column_generation,
-        "binding": comp.binding,
+        "binding": comp.binding,  # at the assignment's budget, below
+        "battery_reserve": comp.battery_reserve,
+        "assignment_energy_budget": (1.0 - comp.battery_reserve) * comp.domain.energy_budget,
         "monolithic_check": monolithic,
         "timings": comp.timings,
     }

@@ -309,6 +309,10 @@ def stage2_for(
     """
     if compositional is None:
         compositional = needs_composition(domain, max_states)
+    if freedom and not compositional:
+        raise ValueError(
+            f"freedom: splits a team's budgets on the compositional path; {domain.name} takes the joint path"
+        )
     if compositional:
         comp = compose(
             domain, workers=workers, makespan_weight=makespan_weight, freedom=freedom, **composition_limits(domain)
