@@ -37,7 +37,7 @@ def test_table_1_risks(paper_domain):
 
 
 def test_room_4_is_the_only_radioactive_room(paper_domain):
-    assert paper_domain.radioactive == [4]
+    assert paper_domain.radioactive == (4,)
     assert paper_domain.robots == 2 and paper_domain.visits == 3
 
 

@@ -222,21 +222,21 @@ class Domain:
         """Room ids, in file order."""
         return [r.id for r in self.rooms]
 
-    @property
-    def radioactive(self) -> list[int]:
-        """Ids of the radioactive rooms."""
-        return [r.id for r in self.rooms if r.radioactive]
+    @cached_property
+    def radioactive(self) -> tuple[int, ...]:
+        """Ids of the radioactive rooms (cached, as :attr:`moves` is)."""
+        return tuple(r.id for r in self.rooms if r.radioactive)
 
     def room(self, rid: int) -> Room:
         """The room with id ``rid``."""
         return next(r for r in self.rooms if r.id == rid)
 
-    @property
-    def hallways(self) -> list[str]:
+    @cached_property
+    def hallways(self) -> tuple[str, ...]:
         """Hallway names of routes that touch a radioactive room, in a stable order (index + 1 is
-        the value of the AMDP's entry variable)."""
-        names = {rt.via for rt in self.routes if rt.a in self.radioactive or rt.b in self.radioactive}
-        return sorted(names)
+        the value of the AMDP's entry variable; cached, as :attr:`moves` is)."""
+        rad = set(self.radioactive)
+        return tuple(sorted({rt.via for rt in self.routes if rt.a in rad or rt.b in rad}))
 
     @cached_property
     def moves(self) -> tuple[Move, ...]:

@@ -231,7 +231,12 @@ class AMDP:
         self._check_names(formula, target)
         try:
             with storm_log_off():  # Storm logs a parse error over several lines of its own
-                props = stormpy.parse_properties(formula, self.program)
+                # a model handed to Storm as a matrix (direct_build) has no program: labels are names
+                props = (
+                    stormpy.parse_properties(formula, self.program)
+                    if self.program
+                    else stormpy.parse_properties(formula)
+                )
         except RuntimeError as exc:
             raise CheckError(f"property {formula!r}: {_parse_problem(str(exc))}") from None
         if not props:

@@ -8,19 +8,22 @@ option per robot so that the visits are covered exactly once and the composed bo
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import build_amdp
+from assured_marl.abstraction.direct_build import build_share_amdp, supports
+from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.domain import Domain
 from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.sub_domains import sub_domain
 from assured_marl.synthesis.team_columns import team_objective, team_values
 from assured_marl.synthesis.verification import verify_plan
-from assured_marl.workers import capped_workers, worker_pool
+from assured_marl.workers import capped_workers, stop_workers, worker_pool
 
 SHARE_MAX_STATES = 200_000
 """The largest sub-model (estimated states) column generation prices: a share as large as the
@@ -66,9 +69,11 @@ class Option:
 
 
 def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
-    """Storm's plans for one share of the visits (run in a worker process; returns plain values)."""
+    """Storm's plans for one share of the visits (run in a worker process; returns plain values).
 
-    amdp = build_amdp(sub_domain(domain, quota, through))
+    A pass-through share's sub-model is handed to Storm as a matrix (:func:`share_model`)."""
+
+    amdp = share_model(sub_domain(domain, quota, through))
     quota = tuple(sorted(dict(quota).items()))
     pricer = _Pricer(amdp)
     out, seen = [], set()
@@ -85,13 +90,41 @@ def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
     return out
 
 
+def share_model(sub: Domain) -> AMDP:
+    """The sub-model a share is priced on: built directly when
+    :func:`~assured_marl.abstraction.direct_build.supports` it (a tenth of the time; see that
+    module), from its PRISM text otherwise."""
+    return build_share_amdp(sub) if supports(sub) else build_amdp(sub)
+
+
+@contextmanager
+def share_pricer(
+    domain: Domain, through: bool, workers: int | None
+) -> Iterator[Callable[[Iterable], list[list[Option]]]]:
+    """A function from a batch of shares to their options (:func:`options_for` of each), over one
+    process pool kept for the whole search when ``workers > 1``: column generation prices a
+    batch per round, and a pool per batch would fork its workers anew every round."""
+    if not workers or workers <= 1:
+        yield lambda quotas: [options_for(domain, q, through) for q in quotas]
+        return
+    with worker_pool(capped_workers(workers)) as ex:
+
+        def price(quotas: Iterable) -> list[list[Option]]:
+            quotas = list(quotas)
+            # one share a task: shares differ a hundredfold in cost, and the cheapest takes milliseconds
+            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas)))
+
+        try:
+            yield price
+        except BaseException:
+            stop_workers(ex)  # an error or Ctrl-C: do not wait for the shares still being priced
+            raise
+
+
 def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:
     """:func:`options_for` of every share, in a process pool when ``workers > 1``."""
-    if workers and workers > 1 and len(quotas) > 1:
-        with worker_pool(capped_workers(workers)) as ex:
-            chunk = max(1, len(quotas) // (4 * workers))
-            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas), chunksize=chunk))
-    return [options_for(domain, q, through) for q in quotas]
+    with share_pricer(domain, through, workers) as price:
+        return price(quotas)
 
 
 def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:

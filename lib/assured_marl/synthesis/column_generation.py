@@ -131,12 +131,16 @@ class _Pricer:
         priced = with_rewards(m.transition_matrix, m.labeling, {PRICE: w.tolist()})
         res = stormpy.model_checking(priced, self.prop, extract_scheduler=True, environment=self.amdp.env)
         sch = res.get_scheduler()
+        # a deterministic memoryless plan's support is one choice per state, in state order
+        chosen = np.fromiter(sch.compute_action_support(m.nondeterministic_choice_indices), dtype=np.int64)
+        self.calls += 1
+        if len(chosen) == m.nr_states:
+            return chosen
         offsets = np.fromiter(
             (sch.get_choice(s).get_deterministic_choice() for s in range(m.nr_states)),
             dtype=np.int64,
             count=m.nr_states,
         )
-        self.calls += 1
         return self.amdp.row_groups[:-1] + offsets
 
 

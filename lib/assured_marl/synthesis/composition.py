@@ -42,11 +42,19 @@ from typing import ClassVar
 
 import numpy as np
 
+from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, supports
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
 from assured_marl.synthesis import files
-from assured_marl.synthesis.assignment import SHARE_MAX_STATES, Option, _price_all, assign, binding_bounds
+from assured_marl.synthesis.assignment import (
+    SHARE_MAX_STATES,
+    Option,
+    _price_all,
+    assign,
+    binding_bounds,
+    share_pricer,
+)
 from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.masks import Mask
 from assured_marl.synthesis.result import Stage2Result
@@ -226,13 +234,14 @@ def compose(
     generated = {}
     t = time.perf_counter()
     if columns == "generate":
-        options, generated = generate_shares(
-            assigned,  # its pool and master LP admit only the shares the assignment can take
-            lambda quotas: _price_all(domain, sorted(quotas), through, workers),
-            makespan_weight=makespan_weight,
-            fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
-            choose=lambda pool: assign(assigned, pool, makespan_weight),
-        )
+        with share_pricer(domain, through, workers) as price:
+            options, generated = generate_shares(
+                assigned,  # its pool and master LP admit only the shares the assignment can take
+                lambda quotas: price(sorted(quotas)),
+                makespan_weight=makespan_weight,
+                fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
+                choose=lambda pool: assign(assigned, pool, makespan_weight),
+            )
         sets = generated["shares_priced"]
     elif columns == "enumerate":
         sets = candidate_sets(domain, max_rooms, min_rooms, through)
@@ -285,11 +294,38 @@ def _reserving(domain: Domain, freedom: float) -> Domain:
     return domain.with_constraints(c2=c2)
 
 
+AGREEMENT = 1e-7
+"""Largest difference, relative to the value's size, between a share's priced values and Storm's
+values of the same plan on the model built from the share's PRISM text (solver precision is 1e-10)."""
+
+
 def _part(domain: Domain, robot: int, o: Option) -> RobotPart:
-    """Robot ``robot``'s sub-model for option ``o``, its plan and Storm's values of the plan."""
-    amdp = build_amdp(sub_domain(domain, o.quota, o.through))
-    plan = _Pricer(amdp).plan(o.weights)
-    return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
+    """Robot ``robot``'s sub-model for option ``o``, built from its PRISM text, its plan and
+    Storm's values of the plan there.
+
+    A share priced on a directly built model (:func:`~.assignment.share_model`) keeps the very
+    plan it was priced with, carried over state by state, and Storm's values of it on the PRISM
+    model must equal the priced ones: the assignment chose it for them.
+    """
+    sub = sub_domain(domain, o.quota, o.through)
+    amdp = build_amdp(sub)
+    if not supports(sub):
+        plan = _Pricer(amdp).plan(o.weights)
+        return RobotPart(robot, o, amdp, plan, verify_plan(amdp, plan))
+    direct = build_share_amdp(sub)
+    plan = plan_on(direct, _Pricer(direct).plan(o.weights), amdp)
+    values = verify_plan(amdp, plan)
+    priced = {"finished": o.finished, "risk": o.risk, "energy": o.energy, "energy_per_run": o.energy_per_run}
+    storm = {
+        "finished": values.finished,
+        "risk": values.risk,
+        "energy": values.energy,
+        "energy_per_run": values.energy_per_run[0],
+    }
+    off = {k: (priced[k], storm[k]) for k in priced if abs(priced[k] - storm[k]) > AGREEMENT * max(1.0, abs(storm[k]))}
+    if off:
+        raise RuntimeError(f"robot {robot}'s share {dict(o.quota)}: priced and PRISM-built values differ: {off}")
+    return RobotPart(robot, o, amdp, plan, values)
 
 
 def _composed(values: list[Values], robots: int) -> dict:

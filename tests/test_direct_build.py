@@ -1,0 +1,92 @@
+"""The share sub-models handed to Storm as matrices (``abstraction.direct_build``) against Storm's
+own build of the same shares' PRISM text: the same states, choices and transitions, and the same
+values of the same plans, by hand on a small example and on shares of the shipped plants."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from assured_marl import load_domain
+from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, supports
+from assured_marl.abstraction.model import build_amdp
+from assured_marl.paths import ROOT
+from assured_marl.synthesis.assignment import WEIGHTS, Option, options_for
+from assured_marl.synthesis.column_generation import _Pricer
+from assured_marl.synthesis.composition import _part
+from assured_marl.synthesis.sub_domains import sub_domain
+from assured_marl.synthesis.verification import verify_plan
+from tests.conftest import example
+
+PLANT = load_domain(ROOT / "data" / "nuclear_plant.yaml")
+TWELVE = load_domain(ROOT / "data" / "plant_12rooms_4robots.yaml")
+
+
+def _values(v) -> list[float]:
+    return [v.finished, v.risk, v.energy, v.energy_per_run[0]]
+
+
+def assert_same_as_storms_build(domain, quota) -> None:
+    """Both builds of one pass-through share: equal sizes, and for every pricing weight the
+    direct model's optimal plan has, carried over, the same values on Storm's build, whose own
+    optimum has the same weighted value."""
+    sub = sub_domain(domain, quota, through=True)
+    direct, storm = build_share_amdp(sub), build_amdp(sub)
+    for attr in ("nr_states", "nr_choices", "nr_transitions"):
+        assert getattr(direct.model, attr) == getattr(storm.model, attr), attr
+    for w in WEIGHTS:
+        mine = verify_plan(direct, _Pricer(direct).plan(w))
+        carried = verify_plan(storm, plan_on(direct, _Pricer(direct).plan(w), storm))
+        assert _values(carried) == pytest.approx(_values(mine), rel=1e-9, abs=1e-12)
+        own = verify_plan(storm, _Pricer(storm).plan(w))
+
+        def weighted(v):
+            return v.energy + w.get("fail", 0.0) * (1 - v.finished) + w.get("risk", 0.0) * v.risk
+
+        assert weighted(own) == pytest.approx(weighted(mine), rel=1e-9, abs=1e-12)
+
+
+def test_a_reactor_pass_by_hand():
+    d = example("reactor_corridor")  # 0 -> 1 -> 0: energy 1 + 1, risk 0.1, damage 0.1
+    sub = sub_domain(d, ((0, 1), (1, 1)), through=True)
+    assert supports(sub)
+    direct = build_share_amdp(sub)
+    v = verify_plan(direct, _Pricer(direct).plan(WEIGHTS[0]))
+    assert (v.finished, v.energy, v.risk, v.energy_per_run[0]) == pytest.approx((0.9, 2.0, 0.1, 2.0))
+    # states: start, in the reactor (entered by A), back at the dock finished, failed in the reactor
+    assert direct.model.nr_states == build_amdp(sub).model.nr_states == 4
+    assert_same_as_storms_build(d, ((0, 1), (1, 1)))
+
+
+def test_only_pass_through_shares_are_built_directly():
+    assert not supports(PLANT)  # the joint model
+    assert not supports(sub_domain(PLANT, ((1, 3),), through=False))  # a share kept to its own rooms
+    with pytest.raises(ValueError, match="the direct build takes one robot's pass-through share only"):
+        build_share_amdp(PLANT)
+
+
+@pytest.mark.parametrize(
+    "quota",
+    [((1, 3),), ((4, 3),), ((3, 2), (4, 1)), ((1, 3), (2, 3), (5, 1)), ((0, 3), (4, 2), (5, 3))],
+    ids=str,
+)
+def test_shares_of_the_paper_plant_through_its_reactor(quota):
+    assert_same_as_storms_build(PLANT, quota)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(TWELVE.room_ids), st.integers(1, TWELVE.visits), min_size=1, max_size=3))
+def test_random_shares_of_the_12_room_plant(share):
+    assert_same_as_storms_build(TWELVE, tuple(sorted(share.items())))
+
+
+def test_a_delivered_share_must_have_the_values_it_was_priced_with():
+    quota = ((3, 2), (4, 1))
+    priced = options_for(PLANT, quota, through=True)[0]
+    part = _part(PLANT, 1, priced)  # rebuilt from its PRISM text, the priced plan carried over
+    assert _values(part.values) == pytest.approx([priced.finished, priced.risk, priced.energy, priced.energy_per_run])
+    assert part.amdp.program is not None  # masks are derived on Storm's build of the text
+    wrong = Option(quota, priced.finished, priced.risk, priced.energy * 0.9, priced.energy_per_run, priced.weights, True)
+    with pytest.raises(RuntimeError, match=r"robot 1's share \{3: 2, 4: 1\}: priced and PRISM-built values differ"):
+        _part(PLANT, 1, wrong)
