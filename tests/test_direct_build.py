@@ -5,9 +5,6 @@ values of the same plans, by hand on a small example and on shares of the shippe
 from __future__ import annotations
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from assured_marl import load_domain
 from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, supports
 from assured_marl.abstraction.model import build_amdp
@@ -17,6 +14,9 @@ from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.composition import _part
 from assured_marl.synthesis.sub_domains import sub_domain
 from assured_marl.synthesis.verification import verify_plan
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from tests.conftest import example
 
 PLANT = load_domain(ROOT / "data" / "nuclear_plant.yaml")
@@ -40,11 +40,12 @@ def assert_same_as_storms_build(domain, quota) -> None:
         carried = verify_plan(storm, plan_on(direct, _Pricer(direct).plan(w), storm))
         assert _values(carried) == pytest.approx(_values(mine), rel=1e-9, abs=1e-12)
         own = verify_plan(storm, _Pricer(storm).plan(w))
+        assert _weighted(own, w) == pytest.approx(_weighted(mine, w), rel=1e-9, abs=1e-12)
 
-        def weighted(v):
-            return v.energy + w.get("fail", 0.0) * (1 - v.finished) + w.get("risk", 0.0) * v.risk
 
-        assert weighted(own) == pytest.approx(weighted(mine), rel=1e-9, abs=1e-12)
+def _weighted(v, w: dict) -> float:
+    """A plan's priced objective: every plan here ends its runs (each move costs battery)."""
+    return v.energy + w.get("fail", 0.0) * (1 - v.finished) + w.get("risk", 0.0) * v.risk
 
 
 def test_a_reactor_pass_by_hand():
@@ -87,6 +88,8 @@ def test_a_delivered_share_must_have_the_values_it_was_priced_with():
     part = _part(PLANT, 1, priced)  # rebuilt from its PRISM text, the priced plan carried over
     assert _values(part.values) == pytest.approx([priced.finished, priced.risk, priced.energy, priced.energy_per_run])
     assert part.amdp.program is not None  # masks are derived on Storm's build of the text
-    wrong = Option(quota, priced.finished, priced.risk, priced.energy * 0.9, priced.energy_per_run, priced.weights, True)
+    wrong = Option(
+        quota, priced.finished, priced.risk, priced.energy * 0.9, priced.energy_per_run, priced.weights, True
+    )
     with pytest.raises(RuntimeError, match=r"robot 1's share \{3: 2, 4: 1\}: priced and PRISM-built values differ"):
         _part(PLANT, 1, wrong)

@@ -718,6 +718,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     _at_least("--rooms", args.rooms, 3)
     _at_least("--radioactive", args.radioactive, 0)
     _finite("--battery", args.battery, above=0.0)
+    _finite("--radius", args.radius, above=0.0)
     bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
     for k, v in bounds.items():
         _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
@@ -732,6 +733,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
             radioactive=args.radioactive,
             battery=args.battery,
             force=args.force,
+            **({"radius": args.radius} if args.radius is not None else {}),
             **bounds,
         )
     except ValueError as exc:
@@ -961,6 +963,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rooms", type=int, required=True)
     p.add_argument("--radioactive", type=int, default=1)
     p.add_argument("--battery", type=float, default=None)
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=None,
+        help="ring radius in metres (default 12); a larger ring keeps the hallways long on a plant with more rooms",
+    )
     p.add_argument(
         "--c1", type=float, help="lower bound on P(F finished) (default: the paper's, data/nuclear_plant.yaml)"
     )
