@@ -11,6 +11,7 @@ import time
 
 import pandas as pd
 import pytest
+from assured_marl import vocabulary as vocab
 from assured_marl.domain_loader import load_domain, parse_domain
 from assured_marl.generator import generate_plant, team_bound
 from assured_marl.paths import DATA, anchored
@@ -209,6 +210,21 @@ def test_the_12_room_plant_needs_and_uses_its_whole_team(plant_12):
     assert all(meets.values())
     assert values["finished"] == pytest.approx(comp.worst["finished"], abs=1e-9)
     assert values["risk"] == pytest.approx(comp.worst["risk"], abs=1e-9)
+
+
+def test_the_12_room_plant_splits_its_slack_by_need(plant_12):
+    """Each team bound's slack goes to the robots that can use it (max-min fair by need), the
+    shares add up to it, and no robot gets less than an equal part of what it needs."""
+    d, comp = plant_12
+    split = comp.worst["slack_split"]
+    for b in vocab.TEAM_BOUNDS:
+        slack = b.team_bound(d) - sum(b.team_value(p.values.value_for(b)) for p in comp.parts)
+        need, share = split[b.name]["need"], split[b.name]["share"]
+        assert sum(share) == pytest.approx(slack, abs=1e-9)
+        for n, s in zip(need, share):
+            assert abs(s) >= min(abs(n), abs(slack) / len(need)) - 1e-12
+        for p, s in zip(comp.parts, share):  # each mask's worst case within its own share
+            assert b.holds(p.mask.worst.value_for(b), b.share(p.values.value_for(b), s, 1))
 
 
 def test_c3_binds_on_the_12_room_plant_and_c1_binds_when_it_is_the_tighter(plant_12):

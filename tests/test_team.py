@@ -12,6 +12,8 @@ from assured_marl.domain_loader import parse_domain
 from assured_marl.generator import generate_plant, team_bound
 from assured_marl.synthesis.assignment import Option, assign
 from assured_marl.synthesis.sub_domains import sub_domain
+from hypothesis import given
+from hypothesis import strategies as st
 
 from .conftest import example
 
@@ -168,3 +170,29 @@ def test_freedom_keeps_a_share_of_every_battery_out_of_the_assignment():
     for bad in (1.0, -0.1):
         with pytest.raises(ValueError, match=r"freedom: must be a fraction of the battery budget in \[0, 1\)"):
             compose(d, freedom=bad)
+
+
+def test_fair_shares_by_hand():
+    from assured_marl.synthesis.robot_masks import fair_shares
+
+    assert fair_shares([1.0, 2.0, 10.0], 6.0) == pytest.approx([1.0, 2.0, 3.0])  # the level is 3
+    assert fair_shares([1.0, 1.0], 4.0) == pytest.approx([2.0, 2.0])  # needs met, the rest split equally
+    # C1's scale: log P, the slack and the needs negative
+    assert fair_shares([-0.1, 0.0], -0.3) == pytest.approx([-0.2, -0.1])
+    assert fair_shares([-0.5, -0.5, -0.5], -0.3) == pytest.approx([-0.1, -0.1, -0.1])
+    assert fair_shares([0.2, 0.0], math.inf) == [math.inf, math.inf]
+    assert fair_shares([], 1.0) == []
+
+
+@given(
+    st.lists(st.floats(0.0, 1.0), min_size=1, max_size=8),
+    st.floats(0.0, 2.0),
+    st.sampled_from([1.0, -1.0]),
+)
+def test_fair_shares_use_the_whole_slack_and_beat_an_equal_split_where_it_is_needed(need, slack, sign):
+    from assured_marl.synthesis.robot_masks import fair_shares
+
+    shares = fair_shares([sign * x for x in need], sign * slack)
+    assert sum(shares) == pytest.approx(sign * slack, abs=1e-9)
+    for x, got in zip(need, shares):
+        assert sign * got >= min(x, slack / len(need)) - 1e-12  # never less than an equal part of what it needs

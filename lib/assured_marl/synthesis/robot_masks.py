@@ -4,6 +4,7 @@ composed plans on the joint model.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,21 +22,34 @@ if TYPE_CHECKING:
 
 
 def derive_robot_masks(domain: Domain, comp: Composition) -> None:
-    """Per-robot masks with C1's and C3's slack shared equally between the working robots."""
+    """Per-robot masks, with C1's and C3's slack split between the working robots by need.
+
+    The slack of a team bound is what the robots' plans leave of it, on the scale where their
+    values add (:meth:`~assured_marl.vocabulary.Bound.team_value`). Each robot's need is what
+    its mask spends of the whole slack when it has it alone. The slack is then split max-min
+    fairly (:func:`fair_shares`): a robot that needs less than an equal part gets its need, and
+    the others share the rest equally. An equal split would leave a robot whose battery closes
+    its mask holding slack it cannot use, while a robot next to the reactor, whose risk closes
+    its mask, had too little to keep any choice. Every mask is checked by Storm against its own
+    share, and the shares add up to the team's slack, so the composed worst case meets C1 and C3.
+    """
     parts = comp.parts
-    k = len(parts)
-    # each team bound's slack on the scale where the robots' values add (C1 = 0: no slack to share)
     slack = {
         b: b.team_bound(domain) - sum(b.team_value(p.values.value_for(b)) for p in parts) for b in vocab.TEAM_BOUNDS
     }
-    for p in parts:
-        own = {b: b.share(p.values.value_for(b), slack[b], k) for b in vocab.TEAM_BOUNDS}
-        p.bounds = {b.field: own[b] for b in vocab.BOUNDS if b in own}
-        d = p.amdp.domain.with_constraints(c1=min(1.0, own[vocab.C1]), c3=max(0.0, own[vocab.C3]))
-        p.mask = derive_mask(p.amdp, p.plan, vocab.CERTIFIED, domain=d)
+    alone = [_robot_mask(p, {b: slack[b] for b in vocab.TEAM_BOUNDS}) for p in parts]
+    need = {b: [_spent(b, p, m) for p, m in zip(parts, alone)] for b in vocab.TEAM_BOUNDS}
+    shares = {b: fair_shares(need[b], slack[b]) for b in vocab.TEAM_BOUNDS}
+    for i, p in enumerate(parts):
+        own = {b: shares[b][i] for b in vocab.TEAM_BOUNDS}
+        # a robot whose share covers its need keeps the mask it grew alone: it was checked
+        # against the whole slack and spends no more than its share of it
+        enough = all(abs(need[b][i]) <= abs(own[b]) + vocab.TOLERANCE for b in vocab.TEAM_BOUNDS)
+        p.mask = alone[i] if enough else _robot_mask(p, own)
+        p.bounds = {b.field: b.share(p.values.value_for(b), own[b], 1) for b in vocab.BOUNDS if b in own}
     worst = [p.mask.worst for p in parts]
     finished, risk = float(np.prod([w.finished for w in worst])), float(sum(w.risk for w in worst))
-    per_run = [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - k)
+    per_run = [w.energy_per_run[0] for w in worst] + [0.0] * (domain.robots - len(parts))
     meets = vocab.meets(domain, finished=finished, risk=risk, energy_per_run=per_run)
     comp.worst = {
         "finished": finished,
@@ -43,7 +57,44 @@ def derive_robot_masks(domain: Domain, comp: Composition) -> None:
         "energy_per_run": per_run,
         "meets": meets,
         "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
+        "slack_split": {b.name: {"need": need[b], "share": shares[b]} for b in vocab.TEAM_BOUNDS},
     }
+
+
+def _robot_mask(p, slack: dict):
+    """Robot part ``p``'s mask with ``slack`` of each team bound (on its team-value scale) as its own."""
+    own = {b: b.share(p.values.value_for(b), slack[b], 1) for b in vocab.TEAM_BOUNDS}
+    d = p.amdp.domain.with_constraints(c1=min(1.0, own[vocab.C1]), c3=max(0.0, own[vocab.C3]))
+    return derive_mask(p.amdp, p.plan, vocab.CERTIFIED, domain=d)
+
+
+def _spent(b: vocab.Bound, p, mask) -> float:
+    """What ``mask``'s worst case spends of team bound ``b`` beyond robot part ``p``'s plan."""
+    return b.team_value(mask.worst.value_for(b)) - b.team_value(p.values.value_for(b))
+
+
+def fair_shares(need: list[float], slack: float) -> list[float]:
+    """Max-min fair shares of ``slack`` by ``need`` (all of one sign, the slack's): each robot
+    gets ``min(need, level)``, the level such that the shares use the whole slack; when the
+    needs fit, each gets its need and an equal part of what is left. An infinite slack (a bound
+    that asks nothing) is every robot's."""
+    if not need:
+        return []
+    if math.isinf(slack):
+        return [slack] * len(need)
+    sign = -1.0 if slack < 0 else 1.0
+    mag = [max(0.0, sign * x) for x in need]
+    total = abs(slack)
+    if sum(mag) <= total:
+        rest = (total - sum(mag)) / len(mag)
+        return [sign * (x + rest) for x in mag]
+    level, left, todo = 0.0, total, sorted(mag)
+    for j, x in enumerate(todo):  # raise the level until the next need is above it
+        if x * (len(todo) - j) >= left:
+            level = left / (len(todo) - j)
+            break
+        left -= x
+    return [sign * min(x, level) for x in mag]
 
 
 def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
