@@ -233,12 +233,48 @@ def bench_team_learning(episodes: int = 200) -> list[dict]:
     return rows
 
 
+def _team_freedom(name: str, freedom: float) -> dict:
+    """One team plant at one ``--freedom``: stage 2, then each working robot's share of its own
+    decisions with a choice, as the simulator meets the masks (200 episodes of random allowed
+    actions, :func:`~assured_marl.learning.analysis.mask_freedom_in_simulator`)."""
+    from assured_marl.domain_loader import load_domain
+    from assured_marl.learning.analysis import mask_freedom_in_simulator
+    from assured_marl.synthesis.pipeline import stage2_for
+
+    d = load_domain(DATA / name)
+    t = time.perf_counter()
+    result = stage2_for(d, freedom=freedom)
+    seconds = time.perf_counter() - t
+    row = {"domain": name, "freedom": freedom, "stage2_s": seconds, "feasible": result.feasible}
+    if not result.feasible:
+        return row
+    sim = mask_freedom_in_simulator(d, result.mask_json(), episodes=200)
+    working = [int(p.robot) for p in result.parts]
+    share = [float(sim.loc[sim.robot == f"robot_{i}", "choice share"].iloc[0]) for i in working]
+    return {**row, "energy": result.energy, "choice_share": [round(x, 3) for x in share], "lowest_share": min(share)}
+
+
+def bench_team_freedom() -> list[dict]:
+    """The team plants at the energy-optimal assignment and with 5 % of each battery kept out of
+    it: choice per working robot, and the energy that freedom costs."""
+    rows = []
+    for name in ("plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml"):
+        base = None
+        for f in (0.0, 0.05):
+            r = _in_fresh_process(_team_freedom, name, f)
+            base = r.get("energy") if f == 0.0 else base
+            r["energy_over_optimal"] = r["energy"] / base - 1.0 if base and r.get("energy") else None
+            rows.append(r)
+            print(f"  freedom {f:g} {name}: {r.get('choice_share')}, {r['stage2_s']:.1f} s", file=sys.stderr)
+    return rows
+
+
 def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
     """The issue's goals for the two team plants, against the largest model Storm built here in
     the same run (by states, sparse or dd): absolute seconds and GB, and the ratio of times."""
     built = scaling[scaling.path.isin(["monolithic", "symbolic (dd)"]) & scaling.states.notna()]
     largest = built.loc[built.states.idxmax()] if len(built) else None
-    goals = {"plant_12rooms_4robots.yaml": (60.0, 2.0, 4), "plant_24rooms_8robots.yaml": (300.0, None, 6)}
+    goals = {"plant_12rooms_4robots.yaml": (60.0, 2.0, 4), "plant_24rooms_8robots.yaml": (60.0, None, 7)}
     rows = []
     for name, (seconds, gb, working) in goals.items():
         r = scaling[(scaling.domain == name) & (scaling.path == "compositional")]
@@ -254,6 +290,7 @@ def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
                 "goal_gb": gb,
                 "working_robots": r.working_robots,
                 "goal_working": working,
+                "lp_gap": r.get("lp_gap"),
                 "masks_pass_storm": r.mask_ok,
                 "largest_storm_build": None
                 if largest is None
@@ -302,7 +339,9 @@ def main(argv=None) -> int:
     ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
     ap.add_argument(
-        "--only", default="stage2,scaling,stage3,learning_run,robust", help="which tables to measure, comma-separated"
+        "--only",
+        default="stage2,scaling,freedom,stage3,learning_run,robust",
+        help="which tables to measure, comma-separated",
     )
     args = ap.parse_args(argv)
     only = set(args.only.split(","))
@@ -330,6 +369,9 @@ def main(argv=None) -> int:
             bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
         )
         tables["scale_goals"] = scale_goals(tables["scaling"])
+    if "freedom" in only:
+        print("team freedom ...", file=sys.stderr)
+        tables["team_freedom"] = pd.DataFrame(bench_team_freedom())
     if "stage3" in only:
         print("stage 3 ...", file=sys.stderr)
         tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))

@@ -89,6 +89,16 @@ def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
         "energy_max": comp.values.get("energy_max"),
         "working_robots": len(comp.parts),
         **_result_columns(comp),
+        **_lp_gap(comp),
         "report": comp.report(),
         "result": comp,
     }
+
+
+def _lp_gap(comp) -> dict:
+    """Column generation's LP bound (its relaxation over the shares found) and how far above it
+    the team's energy is; empty where the shares were enumerated."""
+    lp = (comp.column_generation or {}).get("lp_value")
+    if lp is None or comp.energy is None:
+        return {}
+    return {"lp_bound": lp, "lp_gap": comp.energy / lp - 1.0}
