@@ -369,7 +369,7 @@ def main(argv=None) -> int:
             bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
         )
         tables["scale_goals"] = scale_goals(tables["scaling"])
-    if "freedom" in only:
+    if "freedom" in only and not args.quick:  # four team stage-2 runs, two of them on the 24-room plant
         print("team freedom ...", file=sys.stderr)
         tables["team_freedom"] = pd.DataFrame(bench_team_freedom())
     if "stage3" in only:

@@ -35,6 +35,12 @@ def assert_same_as_storms_build(domain, quota) -> None:
     direct, storm = build_share_amdp(sub), build_amdp(sub)
     for attr in ("nr_states", "nr_choices", "nr_transitions"):
         assert getattr(direct.model, attr) == getattr(storm.model, attr), attr
+    # Storm's own state order and matrix, entry for entry (a branch of probability 0 is none)
+    assert direct.row_groups.tolist() == storm.row_groups.tolist()
+    assert direct.matrix.nnz == storm.matrix.nnz and (direct.matrix != storm.matrix).nnz == 0
+    assert direct.choice_labels == storm.choice_labels
+    for name in ("energy", "risk", "fail"):
+        assert direct.reward_vector(name) == pytest.approx(storm.reward_vector(name), rel=1e-15, abs=1e-18)
     for w in WEIGHTS:
         mine = verify_plan(direct, _Pricer(direct).plan(w))
         carried = verify_plan(storm, plan_on(direct, _Pricer(direct).plan(w), storm))
@@ -58,6 +64,16 @@ def test_a_reactor_pass_by_hand():
     # states: start, in the reactor (entered by A), back at the dock finished, failed in the reactor
     assert direct.model.nr_states == build_amdp(sub).model.nr_states == 4
     assert_same_as_storms_build(d, ((0, 1), (1, 1)))
+
+
+def test_a_move_that_fails_for_certain_has_no_success_branch():
+    sure = example("reactor_corridor").with_(damage_per_risk=10.0)  # leaving the reactor: damage 10 x 0.1 = 1
+    sub = sub_domain(sure, ((0, 1), (1, 1)), through=True)
+    direct = build_share_amdp(sub)
+    assert direct.model.nr_states == build_amdp(sub).model.nr_states == 3  # start, reactor, failed
+    v = verify_plan(direct, _Pricer(direct).plan(WEIGHTS[0]))
+    assert v.finished == 0.0 and v.energy == pytest.approx(2.0)
+    assert_same_as_storms_build(sure, ((0, 1), (1, 1)))
 
 
 def test_only_pass_through_shares_are_built_directly():

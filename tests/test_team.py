@@ -182,6 +182,9 @@ def test_fair_shares_by_hand():
     assert fair_shares([-0.5, -0.5, -0.5], -0.3) == pytest.approx([-0.1, -0.1, -0.1])
     assert fair_shares([0.2, 0.0], math.inf) == [math.inf, math.inf]
     assert fair_shares([], 1.0) == []
+    # the needs add up to a hair above the slack in floating point: still each its need, no more in all
+    tight = fair_shares([0.2, 0.4, 0.06], 0.66)
+    assert tight == pytest.approx([0.2, 0.4, 0.06]) and sum(tight) <= 0.66
 
 
 @given(

@@ -27,7 +27,7 @@ import stormpy
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, with_rewards
-from assured_marl.abstraction.prism import _commands, _hall_index, actions
+from assured_marl.abstraction.prism import _commands, _hall_index, _num, actions
 from assured_marl.domain import Domain
 
 DS = stormpy.datastructures
@@ -119,6 +119,8 @@ class _Steps:
     cap: np.ndarray  # the destination's quota: its counter stops there
     new_entry: np.ndarray  # the entry variable after the move, -1: unchanged
     p_fail: np.ndarray
+    p_ok: np.ndarray  # 1 - p_fail, rounded once from the exact fraction, as Storm reads the text
+    fail_reward: np.ndarray  # p_fail as the text's ``fail`` reward writes it (a decimal)
     energy: np.ndarray
     risk: np.ndarray
     by_room: np.ndarray
@@ -141,13 +143,23 @@ def _steps(domain: Domain, layout: _Layout) -> _Steps:
         cols["cap"].append(layout.quota[k])
         cols["new_entry"].append(_hall_index(domain, m.via) if m.dst in rad else (0 if m.src in rad else -1))
         cols["p_fail"].append(float(c.p_fail))
-        cols["energy"].append(m.energy)
-        cols["risk"].append(domain.exposure(m.src, c.entry, m.via).risk if c.entry else 0.0)
+        cols["p_ok"].append(float(1 - c.p_fail))
+        cols["energy"].append(_as_storm_reads(m.energy))
+        cols["risk"].append(_as_storm_reads(domain.exposure(m.src, c.entry, m.via).risk) if c.entry else 0.0)
+        cols["fail_reward"].append(_as_storm_reads(float(c.p_fail)))
     by_room = np.full((layout.rooms, max(map(len, rooms.values()), default=1)), -1, dtype=np.int64)
     for r, idx in rooms.items():
         by_room[r, : len(idx)] = idx
     arrays = {f: np.array(v, dtype=object if f == "label" else None) for f, v in cols.items()}
     return _Steps(**arrays, by_room=by_room)
+
+
+def _as_storm_reads(x: float) -> float:
+    """A reward as Storm reads the PRISM text's decimal: a rational, then a double, which is not
+    always the nearest double (``2.297`` becomes ``2.2969999999999997``). Energies then equal
+    Storm's to the bit; some risk and fault rewards still differ by a unit in the last place
+    (Storm's reward arithmetic is its own), which moves plan values by about 1e-16."""
+    return float(stormpy.Rational(_num(x)))
 
 
 def _strides(quota: list[int]) -> tuple[int, ...]:
@@ -179,18 +191,27 @@ def _moves(keys: np.ndarray, layout: _Layout, steps: _Steps, full: int, rad: np.
 
 
 def _reachable(start: int, layout: _Layout, steps: _Steps, full: int, rad: np.ndarray) -> np.ndarray:
-    """The keys reachable from ``start``, sorted: breadth first, one level at a time (a Python
-    set of ints keeps the seen keys: cheaper here than NumPy's set routines, which sort)."""
+    """The keys reachable from ``start``, in the order Storm's builder numbers the states:
+    breadth first, each state's successors in the order of its commands and, within a
+    command, of its updates as the text writes them (the failure first). The same order gives the
+    very matrix of Storm's build of the text, so Storm's solvers add up the same numbers in the
+    same order (values still differ in the last bit where a reward does, see :func:`_as_storm_reads`)."""
     seen = {start}
+    order = [start]
     frontier = np.array([start], dtype=np.int64)
     while frontier.size:
         _, c, success, failure = _moves(frontier, layout, steps, full, rad)
-        found = set(success.tolist())
-        found.update(failure[steps.p_fail[c] > 0].tolist())
-        found -= seen
-        seen |= found
-        frontier = np.fromiter(found, dtype=np.int64, count=len(found))
-    return np.sort(np.fromiter(seen, dtype=np.int64, count=len(seen)))
+        # a branch of probability 0 (a move that fails for certain succeeds never) is not one
+        branches = np.stack(
+            [np.where(steps.p_fail[c] > 0, failure, -1), np.where(steps.p_ok[c] > 0, success, -1)], axis=1
+        ).ravel()
+        branches = branches[branches >= 0]
+        keys, first = np.unique(branches, return_index=True)
+        found = [k for k in keys[np.argsort(first)].tolist() if k not in seen]
+        seen.update(found)
+        order += found
+        frontier = np.array(found, dtype=np.int64)
+    return np.array(order, dtype=np.int64)
 
 
 def build_share_amdp(domain: Domain) -> DirectAMDP:
@@ -220,10 +241,15 @@ def build_share_amdp(domain: Domain) -> DirectAMDP:
     groups = np.concatenate([[0], np.cumsum(per_state)])
     n_choices = int(groups[-1])
     row = groups[state] + (np.arange(len(state)) - np.concatenate([[0], np.cumsum(enabled)])[state])
-    risky = steps.p_fail[c] > 0
-    entries_row = np.concatenate([row, row[risky], groups[loops]])
-    entries_col = np.concatenate([np.searchsorted(keys, success), np.searchsorted(keys, failure[risky]), loops])
-    entries_val = np.concatenate([1.0 - steps.p_fail[c], steps.p_fail[c][risky], np.ones(len(loops))])
+    risky, sure = steps.p_fail[c] > 0, steps.p_ok[c] > 0
+    entries_row = np.concatenate([row[sure], row[risky], groups[loops]])
+    by_key = np.argsort(keys)
+
+    def index(k: np.ndarray) -> np.ndarray:
+        return by_key[np.searchsorted(keys, k, sorter=by_key)]
+
+    entries_col = np.concatenate([index(success[sure]), index(failure[risky]), loops])
+    entries_val = np.concatenate([steps.p_ok[c][sure], steps.p_fail[c][risky], np.ones(len(loops))])
     order = np.lexsort((entries_col, entries_row))
     builder = DS.SparseMatrixBuilder[float](
         rows=n_choices, columns=n, entries=len(order), force_dimensions=True, has_custom_row_grouping=True, row_groups=n
@@ -234,7 +260,7 @@ def build_share_amdp(domain: Domain) -> DirectAMDP:
     labels = np.full(n_choices, "", dtype=object)
     labels[row] = steps.label[c]
     per_choice = {}
-    for name in ("energy", "risk", "p_fail"):
+    for name in ("energy", "risk", "fail_reward"):
         per_choice[name] = np.zeros(n_choices)
         per_choice[name][row] = getattr(steps, name)[c]
     energy, risk = per_choice["energy"], per_choice["risk"]
@@ -243,14 +269,14 @@ def build_share_amdp(domain: Domain) -> DirectAMDP:
         vocab.energy_reward(1): energy,
         vocab.RISK: risk,
         vocab.risk_reward(1): risk,
-        vocab.FAIL: per_choice["p_fail"],
+        vocab.FAIL: per_choice["fail_reward"],
     }
 
     counters, room = np.divmod(keys // 2 // layout.entries, layout.rooms)
     finished = np.flatnonzero((counters == full) & ~rad[room])
     failed = np.flatnonzero(keys % 2 == 1)
     labeling = stormpy.models.StateLabeling(n)
-    marks = {"init": [int(np.searchsorted(keys, start))], vocab.FINISHED: finished, vocab.FAILED: failed}
+    marks = {"init": [0], vocab.FINISHED: finished, vocab.FAILED: failed}
     marks[vocab.DONE] = np.union1d(finished, failed)
     for name, where in marks.items():
         labeling.add_label(name)

@@ -9,6 +9,7 @@ option per robot so that the visits are covered exactly once and the composed bo
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_EXCEPTION, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
@@ -110,9 +111,10 @@ def share_pricer(
     with worker_pool(capped_workers(workers)) as ex:
 
         def price(quotas: Iterable) -> list[list[Option]]:
-            quotas = list(quotas)
             # one share a task: shares differ a hundredfold in cost, and the cheapest takes milliseconds
-            return list(ex.map(options_for, [domain] * len(quotas), quotas, [through] * len(quotas)))
+            futures = [ex.submit(options_for, domain, q, through) for q in quotas]
+            wait(futures, return_when=FIRST_EXCEPTION)  # a failing share ends the batch at once
+            return [f.result() for f in futures]
 
         try:
             yield price

@@ -57,7 +57,11 @@ def derive_robot_masks(domain: Domain, comp: Composition) -> None:
         "energy_per_run": per_run,
         "meets": meets,
         "states_with_choice": [p.mask.freedom.get("with_choice", 0) for p in parts],
-        "slack_split": {b.name: {"need": need[b], "share": shares[b]} for b in vocab.TEAM_BOUNDS},
+        # an infinite share (a bound that asks nothing) is written as null: JSON has no infinity
+        "slack_split": {
+            b.name: {"need": need[b], "share": [x if math.isfinite(x) else None for x in shares[b]]}
+            for b in vocab.TEAM_BOUNDS
+        },
     }
 
 
@@ -88,13 +92,15 @@ def fair_shares(need: list[float], slack: float) -> list[float]:
     if sum(mag) <= total:
         rest = (total - sum(mag)) / len(mag)
         return [sign * (x + rest) for x in mag]
-    level, left, todo = 0.0, total, sorted(mag)
+    level, left, todo = max(mag), total, sorted(mag)
     for j, x in enumerate(todo):  # raise the level until the next need is above it
         if x * (len(todo) - j) >= left:
             level = left / (len(todo) - j)
             break
         left -= x
-    return [sign * min(x, level) for x in mag]
+    shares = [min(x, level) for x in mag]
+    scale = min(1.0, total / sum(shares)) if sum(shares) > 0 else 1.0  # rounding never hands out more than the slack
+    return [sign * x * scale for x in shares]
 
 
 def verify_on_monolithic(amdp: AMDP, comp: Composition) -> tuple[Values, int]:
