@@ -19,7 +19,7 @@ PR_SET_PDEATHSIG = 1
 """``prctl`` option: the signal a process gets when its parent dies (linux/prctl.h)."""
 
 
-def _die_with_parent(parent: int) -> None:
+def _die_with_parent(parent: int, forked: bool) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent turns Ctrl-C into a clean stop
     if sys.platform.startswith("linux"):
@@ -29,7 +29,7 @@ def _die_with_parent(parent: int) -> None:
             ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         except (OSError, AttributeError):
             pass
-    if os.getppid() != parent:  # the parent died before prctl took hold
+    if forked and os.getppid() != parent:  # the parent died before prctl took hold
         os._exit(1)
 
 
@@ -46,10 +46,17 @@ def capped_workers(requested: int | None, flag: str = "--workers") -> int:
 
 def worker_pool(workers: int, context: str | None = None) -> ProcessPoolExecutor:
     """A process pool of ``workers`` processes that die with this one (see the module docstring);
-    ``context`` names a start method (``"fork"``: the workers inherit the parent's memory)."""
-    mp_context = multiprocessing.get_context(context) if context else None
+    ``context`` names a start method (``"fork"``: the workers inherit the parent's memory).
+
+    On Linux the default is ``fork``, named rather than left to ``multiprocessing``: a process
+    that was itself started by a fork server or by spawning has that method as its default, and
+    its workers would then be the server's children, not its own (``make bench`` runs each case
+    so, and its compositional rows died at their first pool)."""
+    method = context or ("fork" if sys.platform.startswith("linux") else None)
+    mp_context = multiprocessing.get_context(method) if method else None
+    forked = (mp_context or multiprocessing.get_context()).get_start_method() == "fork"
     return ProcessPoolExecutor(
-        max_workers=workers, mp_context=mp_context, initializer=_die_with_parent, initargs=(os.getpid(),)
+        max_workers=workers, mp_context=mp_context, initializer=_die_with_parent, initargs=(os.getpid(), forked)
     )
 
 
