@@ -8,7 +8,6 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
-
 from assured_marl.workers import worker_pool
 
 pytestmark = pytest.mark.guard
