@@ -6,6 +6,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 NOTEBOOKS := $(wildcard notebooks/*.ipynb)
 EXECUTED := $(patsubst notebooks/%.ipynb,build/notebooks/%.ipynb,$(NOTEBOOKS))
+# make -j2 starts its goals in order: the two longest notebooks first, so that the short ones
+# fill in beside them instead of leaving 05 to run alone at the end
+LONGEST := $(filter build/notebooks/05_% build/notebooks/03_%,$(EXECUTED))
+FIGURE_ORDER := $(sort $(LONGEST)) $(filter-out $(LONGEST),$(EXECUTED))
 export MPLBACKEND := Agg
 export PYTHONHASHSEED := 0
 
@@ -30,11 +34,11 @@ test: $(STAMP) ## lint, check formatting, and run the fast tests (everything but
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -m "not slow" -n auto
 
-test-slow: $(STAMP) ## the slow tests: every notebook with quick=True, the scale path, sweeps on Dask
-	$(BIN)/python -m pytest -m slow
+test-slow: $(STAMP) ## the slow tests: every notebook with quick=True, the scale path, sweeps on Dask, one process per core
+	$(BIN)/python -m pytest -m slow -n auto --dist worksteal
 
 figures: $(STAMP) ## run every notebook with the paper's parameters (two at a time) and write figures/
-	@$(MAKE) --no-print-directory -j2 $(EXECUTED)
+	@$(MAKE) --no-print-directory -j2 $(FIGURE_ORDER)
 
 # one line per notebook with its time; the executed copy lands in build/notebooks/ only if it ran whole
 build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(shell find lib/assured_marl -name '*.py') $(wildcard data/*.yaml)

@@ -36,18 +36,63 @@ def test_masked_learner_never_leaves_the_mask(paper_mask_json, paper_domain, see
     table = MaskTable(paper_domain, paper_mask_json)
     env = make_env(paper_domain, mask=table)
     learners = [QLearner(env.n_actions, QConfig(epsilon=0.9), np.random.default_rng(seed + i)) for i in range(2)]
-    step = env.step
+    advance = env.advance
+    moves = []
 
-    def checked(actions):
-        key = env.abstract_key()
-        for i, a in enumerate(env.possible_agents):
-            if actions[a] != 0:
-                assert actions[a] in table.table[key][i + 1]
-        return step(actions)
+    def checked(action):
+        i = env.deciding_robot()
+        if action != 0:
+            assert action in table.table[env.abstract_key()][i + 1]
+            moves.append(action)
+        return advance(action)
 
-    env.step = checked
+    env.advance = checked
     for ep in range(5):
         run_episode(env, learners, seed=seed + ep)
+    assert len(moves) >= 5 * 2 * paper_domain.visits  # every move of every episode went through the check
+
+
+def _episode_through_step(env, learners, seed, learn=True):
+    """run_episode as the PettingZoo API has it: observations, masks, rewards and infos from
+    step()'s dictionaries (what run_episode computed before it read the simulator directly)."""
+    obs, infos = env.reset(seed=seed)
+    total, steps = 0.0, 0
+    while env.agents:
+        actions = {}
+        for i, a in enumerate(env.possible_agents):
+            if infos[a]["deciding"]:
+                allowed = np.flatnonzero(obs[a]["action_mask"])
+                actions[a] = learners[i].decide(tuple(obs[a]["observation"]), allowed, explore=learn, now=env.time)
+            else:
+                actions[a] = 0
+        obs, rewards, _, _, infos = env.step(actions)
+        steps += 1
+        for i, a in enumerate(env.possible_agents):
+            for t, r in infos[a]["earned"]:
+                learners[i].collect(r, t)
+            total += rewards[a]
+    for lr in learners:
+        lr.end_episode(learn)
+    return total, steps, env.time, dict(env.visits), list(env.battery), env.failure
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_run_episode_is_the_parallel_api_loop(paper_domain, paper_mask_json, masked):
+    """The learning loop reads the simulator directly; it must learn exactly what the same
+    learners learn through step()'s dictionaries: same rewards, times, outcomes and Q-tables."""
+    mask = paper_mask_json if masked else None
+    fast_env, api_env = make_env(paper_domain, mask=mask), make_env(paper_domain, mask=mask)
+    fast = [QLearner(fast_env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
+    api = [QLearner(api_env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
+    for ep in range(40):
+        learn = ep % 4 != 3
+        row = run_episode(fast_env, fast, seed=ep, learn=learn)
+        total, steps, time, visits, battery, failure = _episode_through_step(api_env, api, ep, learn)
+        assert (row["return"], row["steps"], row["sim_time"]) == (total, steps, time)
+        assert (dict(fast_env.visits), list(fast_env.battery), fast_env.failure) == (visits, battery, failure)
+    for f, a in zip(fast, api):
+        assert f.q.keys() == a.q.keys() and all(np.array_equal(f.q[k], a.q[k]) for k in f.q)
+        assert f.epsilon == a.epsilon
 
 
 def _tiny(conditions=("unconstrained", "constrained")):

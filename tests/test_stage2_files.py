@@ -73,8 +73,10 @@ def test_the_reader_refuses_a_policy_and_junk(tmp_path, paper_stage2):
 
 def test_both_paths_give_one_result_shape_on_the_3_robot_plant(tmp_path):
     # the 3-robot plant still fits the joint model, so both paths run on it: the command line,
-    # the notebooks and scaling ask these members and never which path made the result
-    d = load_domain(DATA / "nuclear_plant_3robots.yaml")
+    # the notebooks and scaling ask these members and never which path made the result. Two
+    # visits a room instead of three: the joint model is then built and checked in seconds, not
+    # minutes (make bench times the full one), and nothing below depends on the visit count
+    d = load_domain(DATA / "nuclear_plant_3robots.yaml").with_(visits=2)
     joint = stage2_for(d, compositional=False)
     comp = stage2_for(d, compositional=True)
     assert (joint.path, comp.path) == ("joint", "compositional")

@@ -36,8 +36,10 @@ MODULES = {
         "the simulator's mask enforcement and its abstraction function (low-level state to AMDP state)",
         [
             "PatrolEnv.step",
+            "PatrolEnv.advance",
             "PatrolEnv._done",
             "PatrolEnv._allowed",
+            "PatrolEnv._allowed_uncached",
             "PatrolEnv._abstract_finished",
             "PatrolEnv._commit",
             "PatrolEnv.abstract_state",

@@ -193,6 +193,7 @@ class PatrolEnv(ParallelEnv):
         drift = domain.simulator.fault_factor
         self._fault = {m: min(1.0, drift * float(domain.fault_probability(m))) for m in self.moves}
         self._mask_cache: dict[tuple, np.ndarray] = {}
+        self._allowed_cache: dict[tuple, np.ndarray] = {}
         self._rngs = [np.random.default_rng() for _ in range(domain.robots)]
         sim = domain.simulator
         self._single_file = set(sim.single_file)
@@ -259,21 +260,53 @@ class PatrolEnv(ParallelEnv):
         """Commit the deciding robot's action and advance the simulation to the next decision."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
+        decider = self._decider()
+        chosen = [int(actions.get(a, 0)) for a in self.possible_agents]
+        truncated = self.advance(chosen[decider] if decider is not None else 0)
+        if any(a != 0 for i, a in enumerate(chosen) if i != decider):
+            self.illegal = True  # ignored: only the deciding robot acts this step
+        obs, infos = self._observations(), self._infos()
+        rewards = {a: self._pending[i] for i, a in enumerate(self.possible_agents)}
+        ended = not self.agents
+        terms = {a: ended and not truncated for a in self.possible_agents}
+        truncs = {a: truncated for a in self.possible_agents}
+        return obs, rewards, terms, truncs, infos
+
+    def deciding_robot(self) -> int | None:
+        """The index of the robot that decides this step, or None while every robot is busy."""
+        return self._decider()
+
+    def allowed_actions(self, i: int) -> np.ndarray:
+        """Robot ``i``'s allowed actions now, ascending: ``np.flatnonzero`` of its ``action_mask``."""
+        allowed = self._allowed(i) if self._decider() == i else (0,)
+        a = self._allowed_cache.get(allowed)
+        if a is None:
+            a = self._allowed_cache[allowed] = np.flatnonzero(self.action_mask(i))
+            a.flags.writeable = False  # shared by every call with the same allowed set
+        return a
+
+    def advance(self, action: int) -> bool:
+        """:meth:`step` without the dictionaries: the deciding robot takes ``action`` (an action
+        outside its mask idles it), and the simulation runs to the next decision.
+
+        Learning loops call this, read :meth:`observe` and :meth:`allowed_actions`, and find each
+        robot's rewards of the step in ``rewards_earned``; the dynamics are :meth:`step`'s own.
+
+        Returns:
+            True if the episode was truncated at the time limit. ``agents`` is empty once the
+            episode has ended.
+        """
         n = self.domain.robots
         self._pending = [0.0] * n
         self._earned = [[] for _ in range(n)]
         decider = self._decider()
         self.illegal = False
-        for i in range(n):
-            a = int(actions.get(self.possible_agents[i], 0))
-            if i == decider:
-                if a in self._allowed(i):
-                    self._commit(i, self.moves[a - 1])
-                else:
-                    self._wait(i)
-            elif a != 0:
-                self.illegal = True  # ignored: only the deciding robot acts this step
-        self.decisions += 1 if decider is not None else 0
+        if decider is not None:
+            if action in self._allowed(decider):
+                self._commit(decider, self.moves[action - 1])
+            else:
+                self._wait(decider)
+            self.decisions += 1
         while not self._done() and self._decider() is None and self._events:
             self._arrive()
         if not self._done() and self._decider() is None and not self._events:
@@ -286,14 +319,19 @@ class PatrolEnv(ParallelEnv):
         if self.failure and self.failure != "time":
             for i in range(n):
                 self._earn(i, self.reward_config.failure_penalty)
-        obs, infos = self._observations(), self._infos()
-        rewards = {a: self._pending[i] for i, a in enumerate(self.possible_agents)}
-        ended = self._done() or truncated
-        terms = {a: ended and not truncated for a in self.possible_agents}
-        truncs = {a: truncated for a in self.possible_agents}
-        if ended:
+        if self._done() or truncated:
             self.agents = []
-        return obs, rewards, terms, truncs, infos
+        return truncated
+
+    @property
+    def rewards_earned(self) -> list[list[tuple[float, float]]]:
+        """Per robot, the ``(time, reward)`` pairs of the last step (``infos["earned"]``)."""
+        return self._earned
+
+    @property
+    def step_rewards(self) -> list[float]:
+        """Per robot, its reward of the last step (``step()``'s ``rewards``)."""
+        return self._pending
 
     def _done(self) -> bool:
         return self.success or (self.failure is not None)
@@ -314,11 +352,19 @@ class PatrolEnv(ParallelEnv):
         """Forget cached views: who decides (after any event) and the abstract state (after a
         commit)."""
         self._dec = _STALE
+        self._allowed_now = [None] * len(self._ready)
         if abstract:
             self._key = None
             self._abstract = None
 
     def _allowed(self, i: int) -> tuple[int, ...]:
+        """Robot ``i``'s allowed actions (cached, as who decides is, until the state changes)."""
+        allowed = self._allowed_now[i]
+        if allowed is None:
+            allowed = self._allowed_now[i] = self._allowed_uncached(i)
+        return allowed
+
+    def _allowed_uncached(self, i: int) -> tuple[int, ...]:
         if not self._ready[i] or self.out[i] or self._done():
             return (0,)
         physical = self._from[self.room[i]]

@@ -50,8 +50,12 @@ class QLearner:
         from stays out of the table: greedy rollouts and evaluations add nothing the learner
         met (what certification's coverage counts)."""
         known = self.q.get(state)
-        q = known[allowed] if known is not None else np.zeros(len(allowed))
-        best = np.flatnonzero(q == q.max())
+        if known is None:
+            best = range(len(allowed))
+        else:
+            q = known[allowed].tolist()  # a handful of values: Python's max is quicker than NumPy's
+            top = max(q)
+            best = [k for k, v in enumerate(q) if v == top]
         return int(allowed[best[0] if len(best) == 1 else best[self.rng.integers(len(best))]])
 
     def act(self, state: tuple, allowed: np.ndarray, explore: bool = True) -> int:
@@ -98,34 +102,32 @@ class QLearner:
 def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn: bool = True) -> dict:
     """One episode of ``env`` with ``learners``; returns the episode's summary (see
     :func:`episode_summary`), with the learners' summed reward and how often they had a choice."""
-    obs, infos = env.reset(seed=seed)
+    env.reset(seed=seed)
     agents = env.possible_agents
     steps = 0
     total = 0.0
-    decisions = np.zeros(len(agents), dtype=np.int64)
-    choices = np.zeros(len(agents), dtype=np.int64)
+    decisions = [0] * len(agents)
+    choices = [0] * len(agents)
+    # the simulator's own views, not step()'s dictionaries: the same dynamics, a third of the time
     while env.agents:
-        actions = {}
-        for i, a in enumerate(agents):
-            o = obs[a]
-            if infos[a]["deciding"]:
-                allowed = np.flatnonzero(o["action_mask"])
-                decisions[i] += 1
-                choices[i] += len(allowed) >= 2
-                actions[a] = learners[i].decide(tuple(o["observation"]), allowed, explore=learn, now=env.time)
-            else:
-                actions[a] = 0
-        obs, rewards, _terms, _truncs, infos = env.step(actions)
+        i = env.deciding_robot()
+        action = 0
+        if i is not None:
+            allowed = env.allowed_actions(i)
+            decisions[i] += 1
+            choices[i] += len(allowed) >= 2
+            action = learners[i].decide(env.observe(i), allowed, explore=learn, now=env.time)
+        env.advance(action)
         steps += 1
-        for i, a in enumerate(agents):
-            for t, r in infos[a]["earned"]:  # each reward at the time it was earned
-                learners[i].collect(r, t)
-            total += rewards[a]
+        for lr, earned, reward in zip(learners, env.rewards_earned, env.step_rewards):
+            for t, r in earned:  # each reward at the time it was earned
+                lr.collect(r, t)
+            total += reward
     for lr in learners:
         lr.end_episode(learn)
     row = episode_summary(env, steps)
     row["return"] = total
-    row["choice_share"] = float(choices.sum() / decisions.sum()) if decisions.sum() else 0.0
+    row["choice_share"] = sum(choices) / sum(decisions) if sum(decisions) else 0.0
     for i in range(len(agents)):
         row[f"choice_share_robot_{i + 1}"] = float(choices[i] / decisions[i]) if decisions[i] else 0.0
     return row
