@@ -396,3 +396,55 @@ def test_partition_candidates_of_a_plan_with_an_idle_robot_by_hand():
     }
     assert moves == {(1, 0, 1, "A"), (1, 1, 0, "B"), (2, 1, 0, "B")}
     assert part[[c for c, lab in enumerate(labels) if lab == ""]].all()  # done states keep their loop
+
+
+def _runs_by_loop(model, names):
+    """worst_run_mdp as it was first written, one entry at a time: the reference it must equal."""
+    import stormpy
+    from assured_marl.abstraction.model import action_rewards, row_groups, sparse_matrix, with_rewards
+
+    P, groups = sparse_matrix(model), row_groups(model)
+    builder = stormpy.datastructures.SparseMatrixBuilder[float](
+        rows=P.nnz,
+        columns=model.nr_states,
+        entries=P.nnz,
+        force_dimensions=True,
+        has_custom_row_grouping=True,
+        row_groups=model.nr_states,
+    )
+    per_choice = {n: action_rewards(model, n) for n in names}
+    rewards = {n: [] for n in names}
+    row = 0
+    for s in range(model.nr_states):
+        builder.new_row_group(row)
+        for c in range(groups[s], groups[s + 1]):
+            for t in sorted(P.indices[P.indptr[c] : P.indptr[c + 1]]):
+                builder.add_next_value(row, int(t), 1.0)
+                for n in names:
+                    rewards[n].append(float(per_choice[n][c]))
+                row += 1
+    return with_rewards(builder.build(), model.labeling, rewards)
+
+
+def test_the_run_model_and_the_restricted_matrix_equal_storms_entry_by_entry(paper_amdp, paper_stage2):
+    """worst_case's two shortcuts change nothing Storm is given: the sub-MDP's matrix cut from
+    the AMDP's equals Storm's own, and the run model built in one call equals the model built
+    entry by entry, with the same rewards and the same Rmax on every run."""
+    from assured_marl.abstraction.model import action_rewards, row_groups, sparse_matrix
+    from assured_marl.synthesis.verification import restrict, restricted_matrix, worst_run_mdp
+    from assured_marl.vocabulary import energy_rewards, total
+
+    amdp, allowed = paper_amdp, paper_stage2.mask.allowed
+    amdp.matrix  # noqa: B018 -- read out of Storm, as derive_mask has it
+    sub, states, old = restrict(amdp, allowed)
+    cut, own = restricted_matrix(amdp, sub, states, old), sparse_matrix(sub)
+    assert cut.shape == own.shape and cut.nnz == own.nnz > 0
+    assert (cut.indptr == own.indptr).all() and (cut.indices == own.indices).all() and (cut.data == own.data).all()
+    names = energy_rewards(amdp.domain.robots)
+    fast, slow = worst_run_mdp(sub, names, cut), _runs_by_loop(sub, names)
+    a, b = sparse_matrix(fast), sparse_matrix(slow)
+    assert (a.indptr == b.indptr).all() and (a.indices == b.indices).all() and (a.data == b.data).all()
+    assert (row_groups(fast) == row_groups(slow)).all()
+    for n in names:
+        assert (action_rewards(fast, n) == action_rewards(slow, n)).all()
+        assert amdp.check(total(n, "max"), fast) == amdp.check(total(n, "max"), slow) > 0

@@ -24,7 +24,7 @@ MD = stormpy.models
 
 def bitvector(mask: np.ndarray) -> DS.BitVector:
     """A Storm BitVector from a boolean array."""
-    return DS.BitVector(len(mask), [int(i) for i in np.flatnonzero(mask)])
+    return DS.BitVector(len(mask), np.flatnonzero(mask).tolist())
 
 
 def restrict(amdp: AMDP, allowed: np.ndarray):
@@ -46,26 +46,47 @@ def restrict(amdp: AMDP, allowed: np.ndarray):
     return res.model, np.asarray(res.new_to_old_state_index_mapping), np.asarray(res.new_to_old_action_index_mapping)
 
 
-def worst_run_mdp(model, reward_names: list[str]) -> MD.SparseMdp:
-    """Split every probabilistic branch into its own choice (see the module docstring)."""
-    P = sparse_matrix(model)
+def restricted_matrix(amdp: AMDP, sub, states: np.ndarray, old: np.ndarray) -> sp.csr_matrix:
+    """The transition matrix of ``sub`` (:func:`restrict`'s sub-MDP), cut from the AMDP's when
+    that is already read out of Storm (reading a matrix entry by entry is the slow part);
+    otherwise read from ``sub`` itself.
+
+    A sub-MDP keeps its choices' rows whole and numbers its states in their old order, so its
+    row ``k`` is the AMDP's row ``old[k]`` with columns renumbered; the entry count is checked
+    against Storm's.
+    """
+    if "matrix" not in amdp.__dict__:
+        return sparse_matrix(sub)
+    rows = amdp.matrix[old]
+    renumber = np.full(amdp.model.nr_states, -1, dtype=np.int64)
+    renumber[states] = np.arange(len(states))
+    cols = renumber[rows.indices]
+    if rows.nnz != sub.nr_transitions or (cols < 0).any():
+        return sparse_matrix(sub)
+    P = sp.csr_matrix((rows.data, cols, rows.indptr), shape=(len(old), len(states)))
+    P.sort_indices()
+    return P
+
+
+def worst_run_mdp(model, reward_names: list[str], matrix: sp.csr_matrix | None = None) -> MD.SparseMdp:
+    """Split every probabilistic branch into its own choice (see the module docstring).
+
+    Row ``k`` of the result is the ``k``-th entry of ``model``'s matrix in row order (columns
+    ascending within a choice), with probability 1 and its choice's rewards; each state keeps
+    its choices' branches together. ``matrix`` is ``model``'s own, if the caller has it.
+    """
+    P = sparse_matrix(model) if matrix is None else matrix
+    if not P.has_sorted_indices:
+        P = P.copy()
+        P.sort_indices()
     groups = row_groups(model)
     n = model.nr_states
-    rewards = {name: action_rewards(model, name) for name in reward_names}
     builder = DS.SparseMatrixBuilder[float](
         rows=P.nnz, columns=n, entries=P.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n
     )
-    new_rewards = {name: [] for name in reward_names}
-    row = 0
-    for s in range(n):
-        builder.new_row_group(row)
-        for c in range(groups[s], groups[s + 1]):
-            lo, hi = P.indptr[c], P.indptr[c + 1]
-            for t in sorted(P.indices[lo:hi]):
-                builder.add_next_value(row, int(t), 1.0)
-                for name in reward_names:
-                    new_rewards[name].append(float(rewards[name][c]))
-                row += 1
+    builder.add_next_values(list(range(P.nnz)), P.indices.tolist(), [1.0] * P.nnz, P.indptr[groups[:-1]].tolist())
+    choice_of_row = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
+    new_rewards = {name: action_rewards(model, name)[choice_of_row].tolist() for name in reward_names}
     return with_rewards(builder.build(), model.labeling, new_rewards)
 
 
@@ -115,9 +136,9 @@ class Values:
 
 def worst_case(amdp: AMDP, allowed: np.ndarray) -> Values:
     """Worst case over every scheduler (randomised, history-dependent) that keeps to ``allowed``."""
-    sub, _, _ = restrict(amdp, allowed)
+    sub, states, old = restrict(amdp, allowed)
     names = energy_rewards(amdp.domain.robots)
-    runs = worst_run_mdp(sub, names)
+    runs = worst_run_mdp(sub, names, restricted_matrix(amdp, sub, states, old))
     return Values(
         finished=amdp.check(vocab.reach(vocab.FINISHED, "min"), sub),
         risk=amdp.check(vocab.total(vocab.RISK, "max"), sub),
