@@ -167,7 +167,9 @@ def bench_scaling(teams: list[int], symbolic: bool = True) -> list[dict]:
 
 
 def bench_stage3(episodes: int = 3000) -> list[dict]:
-    """Joint steps per second, one core: learners against bare random allowed actions."""
+    """Joint steps per second, one core, with random allowed actions through PettingZoo's
+    ``step()`` (what a user's own loop gets) and through ``advance()`` (the simulator alone, on
+    the path the learners take), and with learners (``run_episode``)."""
     import json
 
     from assured_marl.learning.env import make_env
@@ -192,6 +194,19 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
                         acts[a] = 0
                 obs, _, _, _, infos = env.step(acts)
                 steps += 1
+        api = steps / (time.perf_counter() - t)
+        steps = 0
+        t = time.perf_counter()
+        for ep in range(episodes):
+            env.reset(seed=ep)
+            while env.agents:
+                i = env.deciding_robot()
+                action = 0
+                if i is not None:
+                    allowed = env.allowed_actions(i)
+                    action = int(allowed[rng.integers(len(allowed))])
+                env.advance(action)
+                steps += 1
         bare = steps / (time.perf_counter() - t)
         learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
         steps = 0
@@ -202,6 +217,7 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
         rows.append(
             {
                 "condition": label,
+                "api_steps_per_s": api,
                 "bare_steps_per_s": bare,
                 "learning_steps_per_s": learn,
                 "learning_cost_ratio": bare / learn,

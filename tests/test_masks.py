@@ -448,3 +448,58 @@ def test_the_run_model_and_the_restricted_matrix_equal_storms_entry_by_entry(pap
     for n in names:
         assert (action_rewards(fast, n) == action_rewards(slow, n)).all()
         assert amdp.check(total(n, "max"), fast) == amdp.check(total(n, "max"), slow) > 0
+
+
+def _same_sub_mdp(amdp, allowed):
+    """The cut sub-MDP equals Storm's: states, choices, matrix, row groups, every label, every
+    reward, and Storm's worst-case values on it."""
+    from assured_marl.abstraction.model import action_rewards, row_groups, sparse_matrix
+    from assured_marl.synthesis.verification import restrict, storm_submodel
+    from assured_marl.vocabulary import FINISHED, RISK, reach, total
+
+    amdp.matrix  # noqa: B018 -- read out of Storm: restrict cuts from it
+    cut, states, old = restrict(amdp, allowed)
+    ref, ref_states, ref_old = storm_submodel(amdp, allowed)
+    assert np.array_equal(states, ref_states) and np.array_equal(old, ref_old)
+    a, b = sparse_matrix(cut), sparse_matrix(ref)
+    assert a.shape == b.shape and (a.indptr == b.indptr).all() and (a.indices == b.indices).all()
+    assert (a.data == b.data).all()
+    assert (row_groups(cut) == row_groups(ref)).all()
+    assert list(cut.initial_states) == list(ref.initial_states)
+    assert set(cut.labeling.get_labels()) == set(ref.labeling.get_labels())
+    for label in ref.labeling.get_labels():
+        assert list(cut.labeling.get_states(label)) == list(ref.labeling.get_states(label)), label
+    assert set(cut.reward_models) == set(ref.reward_models)
+    for name in ref.reward_models:
+        assert (action_rewards(cut, name) == action_rewards(ref, name)).all(), name
+    for prop in (reach(FINISHED, "min"), total(RISK, "max")):
+        assert amdp.check(prop, cut) == amdp.check(prop, ref)
+    return len(states)
+
+
+@pytest.mark.parametrize(
+    "name", ["drift_corridor", "junction", "two_hallways", "two_robots_three_rooms", "one_robot_two_rooms"]
+)
+def test_the_cut_sub_mdp_is_storms_on_random_masks(name):
+    """restrict cuts the sub-MDP from the AMDP's matrix instead of asking Storm's sub-system
+    builder: on random masks (every state keeps a choice) the two are the same model. A
+    reachable state left without a choice is refused by Storm, as before."""
+    from assured_marl.synthesis.masks import reachable_states
+
+    amdp = build_amdp(example(name))
+    groups, rng = amdp.row_groups, np.random.default_rng(7)
+    for _ in range(25):
+        allowed = rng.random(amdp.model.nr_choices) < rng.uniform(0.05, 1.0)
+        allowed[groups[:-1]] |= np.add.reduceat(allowed, groups[:-1]) == 0
+        assert _same_sub_mdp(amdp, allowed) >= 1
+    allowed[groups[amdp.initial_state] : groups[amdp.initial_state + 1]] = False
+    with pytest.raises(RuntimeError, match="at least one action is selected"):
+        reachable_states(amdp, allowed)
+
+
+def test_the_cut_sub_mdp_is_storms_on_the_paper_mask_and_plan(paper_amdp, paper_stage2):
+    plan = np.zeros(paper_amdp.model.nr_choices, dtype=bool)
+    plan[plan_choices(paper_stage2.synthesis.deterministic.probs)] = True
+    plan[paper_amdp.state_mask("done")[paper_amdp.choice_state]] = True
+    assert _same_sub_mdp(paper_amdp, plan) > 1
+    assert _same_sub_mdp(paper_amdp, paper_stage2.mask.allowed) >= paper_stage2.mask.freedom["states"] > 30_000

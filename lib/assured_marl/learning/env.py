@@ -282,8 +282,7 @@ class PatrolEnv(ParallelEnv):
         a = self._allowed_cache.get(allowed)
         if a is None:
             a = self._allowed_cache[allowed] = np.flatnonzero(self.action_mask(i))
-            a.flags.writeable = False  # shared by every call with the same allowed set
-        return a
+        return a.copy()  # the caller's own: a policy may shuffle it
 
     def advance(self, action: int) -> bool:
         """:meth:`step` without the dictionaries: the deciding robot takes ``action`` (an action
@@ -296,12 +295,15 @@ class PatrolEnv(ParallelEnv):
             True if the episode was truncated at the time limit. ``agents`` is empty once the
             episode has ended.
         """
+        if not self.agents:
+            raise RuntimeError("advance() called on a finished episode; call reset()")
         n = self.domain.robots
         self._pending = [0.0] * n
         self._earned = [[] for _ in range(n)]
         decider = self._decider()
         self.illegal = False
         if decider is not None:
+            action = int(action)
             if action in self._allowed(decider):
                 self._commit(decider, self.moves[action - 1])
             else:

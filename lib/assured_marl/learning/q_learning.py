@@ -102,8 +102,10 @@ class QLearner:
 def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn: bool = True) -> dict:
     """One episode of ``env`` with ``learners``; returns the episode's summary (see
     :func:`episode_summary`), with the learners' summed reward and how often they had a choice."""
-    env.reset(seed=seed)
     agents = env.possible_agents
+    if len(learners) != len(agents):
+        raise ValueError(f"learners: one per robot ({len(agents)}), got {len(learners)}")
+    env.reset(seed=seed)
     steps = 0
     total = 0.0
     decisions = [0] * len(agents)

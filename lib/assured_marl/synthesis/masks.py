@@ -44,7 +44,7 @@ from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, with_rewards
 from assured_marl.errors import MaskError
 from assured_marl.synthesis.mask_checks import model_fingerprint
-from assured_marl.synthesis.verification import Values, restrict, worst_case
+from assured_marl.synthesis.verification import Values, reachable, restrict, worst_case
 from assured_marl.vocabulary import DEFAULT_MASK_MODE as DEFAULT_MODE
 from assured_marl.vocabulary import MASK_MODES as MODES
 
@@ -112,9 +112,9 @@ def _plan_per_run(amdp: AMDP, choice: np.ndarray, reward: np.ndarray, nxt: np.nd
 
 def freedom(amdp: AMDP, allowed: np.ndarray) -> dict:
     """Allowed actions per reachable non-done state under the mask."""
-    sub, states, _ = restrict(amdp, allowed)
+    states = reachable_states(amdp, allowed)
     done = amdp.state_mask(vocab.DONE)[states]
-    counts = np.diff(np.asarray(list(sub.nondeterministic_choice_indices)))[~done]
+    counts = np.add.reduceat(allowed.astype(np.int64), amdp.row_groups[:-1])[states][~done]
     if counts.size == 0:
         return {"states": 0, "with_choice": 0, "mean_actions": 0.0, "max_actions": 0, "log10_plans": 0.0}
     return {
@@ -365,9 +365,14 @@ def _offending_choices(amdp: AMDP, allowed: np.ndarray, worst: Values, d) -> np.
 
 
 def reachable_states(amdp: AMDP, allowed: np.ndarray) -> np.ndarray:
-    """States reachable from the initial state through allowed choices."""
-    _, states, _ = restrict(amdp, allowed)
-    return states
+    """States reachable from the initial state through allowed choices, ascending (the states
+    of :func:`~assured_marl.synthesis.verification.restrict`'s sub-MDP, in its order), without
+    building that sub-MDP once the AMDP's matrix is read."""
+    if "matrix" in amdp.__dict__:
+        states = reachable(amdp, allowed)
+        if np.add.reduceat(allowed, amdp.row_groups[:-1])[states].all():
+            return states
+    return restrict(amdp, allowed)[1]  # Storm's builder refuses a reachable deadlock, as before
 
 
 def mask_to_json(amdp: AMDP, mask: Mask) -> dict:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import stormpy
+from scipy.sparse.csgraph import breadth_first_order
 
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import AMDP, action_rewards, row_groups, sparse_matrix, with_rewards
@@ -30,9 +31,25 @@ def bitvector(mask: np.ndarray) -> DS.BitVector:
 def restrict(amdp: AMDP, allowed: np.ndarray):
     """The sub-MDP reachable from the initial state using only ``allowed`` choices.
 
+    Once the AMDP's matrix has been read out of Storm (``amdp.matrix``), the sub-MDP is cut
+    from it (:func:`_cut_submodel`): Storm's sub-system builder copies every state's valuation
+    and choice label, which costs seconds on the paper's plant and minutes on a 3-robot team,
+    while the checks need only the matrix, the state labels and the rewards. Otherwise, and for
+    a mask that leaves a reachable state without a choice (which Storm refuses), Storm builds it.
+
     Returns:
         (submodel, new_to_old_state, new_to_old_choice)
     """
+    if "matrix" in amdp.__dict__:
+        cut = _cut_submodel(amdp, allowed)
+        if cut is not None:
+            return cut
+    return storm_submodel(amdp, allowed)
+
+
+def storm_submodel(amdp: AMDP, allowed: np.ndarray):
+    """:func:`restrict`'s sub-MDP as Storm's sub-system builder makes it (the reference the cut
+    sub-MDP is tested against)."""
     opts = stormpy.transformations.SubsystemBuilderOptions()
     opts.build_state_mapping = True
     opts.build_action_mapping = True
@@ -44,6 +61,53 @@ def restrict(amdp: AMDP, allowed: np.ndarray):
         options=opts,
     )
     return res.model, np.asarray(res.new_to_old_state_index_mapping), np.asarray(res.new_to_old_action_index_mapping)
+
+
+def reachable(amdp: AMDP, allowed: np.ndarray) -> np.ndarray:
+    """States reachable from the initial state through ``allowed`` choices, ascending (Storm's
+    sub-MDP keeps them in this order), by breadth-first search over ``amdp.matrix``."""
+    choices = np.flatnonzero(allowed)
+    P = amdp.matrix[choices]
+    n = amdp.model.nr_states
+    src = np.repeat(amdp.choice_state[choices], np.diff(P.indptr))
+    graph = sp.csr_matrix((np.ones(P.nnz, dtype=np.int32), (src, P.indices)), shape=(n, n))
+    return np.sort(breadth_first_order(graph, amdp.initial_state, directed=True, return_predecessors=False))
+
+
+def _cut_submodel(amdp: AMDP, allowed: np.ndarray):
+    """:func:`restrict`'s sub-MDP built from ``amdp.matrix``: the reachable states in their old
+    order, each with its allowed choices in their old order, every state label and every reward
+    model of the AMDP (None if a reachable state has no allowed choice)."""
+    groups = amdp.row_groups
+    states = reachable(amdp, allowed)
+    if not np.add.reduceat(allowed, groups[:-1])[states].all():
+        return None
+    keep = np.zeros(amdp.model.nr_states, dtype=bool)
+    keep[states] = True
+    old = np.flatnonzero(allowed & keep[amdp.choice_state])
+    rows = amdp.matrix[old]
+    renumber = np.full(amdp.model.nr_states, -1, dtype=np.int64)
+    renumber[states] = np.arange(len(states))
+    cols = renumber[rows.indices]
+    if (cols < 0).any():  # cannot happen for a reachable set; refuse rather than cut wrongly
+        return None
+    n = len(states)
+    starts = np.searchsorted(old, groups[states])  # each state's first kept choice
+    builder = DS.SparseMatrixBuilder[float](
+        rows=len(old), columns=n, entries=rows.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n
+    )
+    builder.add_next_values(
+        np.repeat(np.arange(len(old)), np.diff(rows.indptr)).tolist(),
+        cols.tolist(),
+        rows.data.tolist(),
+        starts.tolist(),
+    )
+    labeling = stormpy.models.StateLabeling(n)
+    for label in amdp.model.labeling.get_labels():
+        labeling.add_label(label)
+        labeling.set_states(label, DS.BitVector(n, np.flatnonzero(amdp.state_mask(label)[states]).tolist()))
+    rewards = {name: amdp.reward_vector(name)[old] for name in amdp.model.reward_models}
+    return with_rewards(builder.build(), labeling, rewards), states, old
 
 
 def restricted_matrix(amdp: AMDP, sub, states: np.ndarray, old: np.ndarray) -> sp.csr_matrix:
@@ -76,11 +140,15 @@ def worst_run_mdp(model, reward_names: list[str], matrix: sp.csr_matrix | None =
     its choices' branches together. ``matrix`` is ``model``'s own, if the caller has it.
     """
     P = sparse_matrix(model) if matrix is None else matrix
+    groups = row_groups(model)
+    n = model.nr_states
+    if P.shape != (model.nr_choices, n) or P.nnz != model.nr_transitions:
+        raise ValueError(f"matrix: {P.shape} with {P.nnz} entries is not the model's ({model.nr_choices}, {n})")
+    if (np.diff(groups) == 0).any():
+        raise ValueError(f"model: state {int(np.flatnonzero(np.diff(groups) == 0)[0])} has no choice")
     if not P.has_sorted_indices:
         P = P.copy()
         P.sort_indices()
-    groups = row_groups(model)
-    n = model.nr_states
     builder = DS.SparseMatrixBuilder[float](
         rows=P.nnz, columns=n, entries=P.nnz, force_dimensions=True, has_custom_row_grouping=True, row_groups=n
     )
