@@ -48,8 +48,17 @@ MODULES = {
         ],
     ),
     "synthesis/verification.py": (
-        "worst case over a mask, the induced DTMC, battery on every run",
-        ["restrict", "worst_run_mdp", "worst_case", "verify_plan", "Values.meets"],
+        "worst case over a mask (the sub-MDP it is checked on), the induced DTMC, battery on every run",
+        [
+            "restrict",
+            "reachable",
+            "_cut_submodel",
+            "restricted_matrix",
+            "worst_run_mdp",
+            "worst_case",
+            "verify_plan",
+            "Values.meets",
+        ],
     ),
     "synthesis/masks.py": (
         "mask derivation and refinement",
