@@ -485,3 +485,21 @@ def test_a_robot_that_visits_one_room_twice_counts_both_visits_under_its_mask():
         assert not any(term.values())
         assert obs["robot_1"]["action_mask"].tolist() == only(then), stem
     assert env.own_visits[0] == {0: 1, 1: 2, 2: 0}
+
+
+def test_the_learning_loop_refuses_what_step_refuses(paper_domain):
+    env = make_env(paper_domain)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.advance(1)  # before any episode
+    from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
+
+    learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
+    run_episode(env, learners, seed=3)
+    with pytest.raises(RuntimeError, match=r"advance\(\) called on a finished episode"):
+        env.advance(1)  # after it: no second failure penalty, no endless loop
+    with pytest.raises(ValueError, match=r"learners: one per robot \(2\), got 1"):
+        run_episode(env, learners[:1], seed=3)
+    env.reset(seed=3)
+    allowed = env.allowed_actions(env.deciding_robot())
+    allowed[:] = allowed[::-1]  # the caller's own copy: the next call is unchanged
+    assert list(env.allowed_actions(env.deciding_robot())) == sorted(allowed)

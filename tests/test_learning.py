@@ -326,19 +326,3 @@ def test_triangles_mark_only_what_they_distinguish():
     assert [t.get_text() for t in greedy.texts] == ["constrained: meets C1-C3 at every rolled-out episode"]
     assert [list(ln.get_xdata()) for ln in greedy.lines if ln.get_label() == "constrained"] == [[0, 5, 10]]
     plots.plt.close(axes[0].figure)
-
-
-def test_the_learning_loop_refuses_what_step_refuses(paper_domain):
-    env = make_env(paper_domain)
-    with pytest.raises(RuntimeError, match="call reset"):
-        env.advance(1)  # before any episode
-    learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
-    run_episode(env, learners, seed=3)
-    with pytest.raises(RuntimeError, match=r"advance\(\) called on a finished episode"):
-        env.advance(1)  # after it: no second failure penalty, no endless loop
-    with pytest.raises(ValueError, match=r"learners: one per robot \(2\), got 1"):
-        run_episode(env, learners[:1], seed=3)
-    env.reset(seed=3)
-    allowed = env.allowed_actions(env.deciding_robot())
-    allowed[:] = allowed[::-1]  # the caller's own copy: the next call is unchanged
-    assert list(env.allowed_actions(env.deciding_robot())) == sorted(allowed)

@@ -503,3 +503,18 @@ def test_the_cut_sub_mdp_is_storms_on_the_paper_mask_and_plan(paper_amdp, paper_
     plan[paper_amdp.state_mask("done")[paper_amdp.choice_state]] = True
     assert _same_sub_mdp(paper_amdp, plan) > 1
     assert _same_sub_mdp(paper_amdp, paper_stage2.mask.allowed) >= paper_stage2.mask.freedom["states"] > 30_000
+
+
+def test_the_run_model_refuses_a_matrix_that_is_not_its_models_and_a_state_without_choice():
+    import scipy.sparse as sp
+    from assured_marl.abstraction.model import sparse_matrix
+    from assured_marl.synthesis.verification import restrict, worst_run_mdp
+
+    amdp = build_amdp(example("two_robots_three_rooms"))
+    sub, _, _ = restrict(amdp, np.ones(amdp.model.nr_choices, dtype=bool))
+    P = sparse_matrix(sub)
+    with pytest.raises(ValueError, match=r"matrix: .* is not the model's"):
+        worst_run_mdp(sub, ["energy"], P[:-1])
+    with pytest.raises(ValueError, match=r"matrix: .* is not the model's"):
+        worst_run_mdp(sub, ["energy"], sp.csr_matrix(P.shape))
+    assert worst_run_mdp(sub, ["energy"], P).nr_choices == P.nnz
