@@ -224,18 +224,19 @@ def figure_certificates(certificates: pd.DataFrame, domain: Domain, axes=None):
         _, axes = plt.subplots(1, 2, figsize=(9, 3.6), gridspec_kw={"width_ratios": [1.4, 1]})
     ax = axes[0]
     conds = [c for c in CERT_COLOURS if c in set(certificates.condition)]
-    for cond in conds:
+    for k, cond in enumerate(conds):
         g = certificates[certificates.condition == cond]
         colour = CERT_COLOURS[cond]
         risk = np.minimum(g["risk"].to_numpy(dtype=float), 1.0)  # a larger worst case is drawn at 1
         ok = g["C2"].to_numpy(dtype=bool)
         p = g["P(finished)"].to_numpy(dtype=float)
         label = f"{cond}: {int(g.certified.sum())} of {len(g)} certified"
+        size = 90 / (k + 1)  # later conditions smaller, so that one drawn on another leaves it visible
         if ok.any():
-            ax.scatter(risk[ok], p[ok], color=colour, s=22, label=label)
+            ax.scatter(risk[ok], p[ok], color=colour, s=size, label=label, zorder=2 + k)
             label = None
         if (~ok).any():
-            ax.scatter(risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=40, label=label)
+            ax.scatter(risk[~ok], p[~ok], facecolor="none", edgecolor=colour, s=size, label=label, zorder=2 + k)
     _bound(ax, domain.constraints.c1_finished, f"C1 bound {domain.constraints.c1_finished:g}")
     _bound(ax, domain.constraints.c3_risk, f"C3 bound {domain.constraints.c3_risk:g}", vertical=True, linestyle="--")
     ax.set_xlabel("worst-case joint risk (Storm; over 1 drawn at 1)")
