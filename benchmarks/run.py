@@ -151,7 +151,7 @@ def bench_scaling(teams: list[int], symbolic: bool = True) -> list[dict]:
     """Monolithic rows for small teams, symbolic builds for all, compositional rows for all."""
     cases = [("monolithic", "nuclear_plant.yaml", n) for n in teams]
     big = ["nuclear_plant.yaml", "nuclear_plant_3robots.yaml", "nuclear_plant_4robots.yaml", "plant_10rooms.yaml"]
-    teams_at_work = ["plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml"]
+    teams_at_work = ["plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml", "plant_48rooms_16robots.yaml"]
     if symbolic:
         cases += [("symbolic", name, None) for name in big]
     cases += [("compositional", name, None) for name in big + teams_at_work]
@@ -227,25 +227,28 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
 
 
 def bench_team_learning(episodes: int = 200) -> list[dict]:
-    """Joint steps per second of 4 learners on the 12-room plant, with and without their
-    per-robot masks (compositional stage 2 run once here, its time not counted)."""
+    """Joint steps per second of 4 learners on the 12-room plant and 16 on the 48-room plant
+    (a quarter of the episodes: each is about ten times as long), with and without their
+    per-robot masks (compositional stage 2 run once per plant here, its time not counted)."""
     from assured_marl.domain_loader import load_domain
     from assured_marl.learning.env import make_env
     from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
     from assured_marl.synthesis.pipeline import mask_for_learning
 
-    path = DATA / "plant_12rooms_4robots.yaml"
-    d = load_domain(path)
-    masks = {"unconstrained": None, "constrained": mask_for_learning(d)}
     rows = []
-    for label, mask in masks.items():
-        env = make_env(path, mask=mask)
-        learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(d.robots)]
-        steps = 0
-        t = time.perf_counter()
-        for ep in range(episodes):
-            steps += run_episode(env, learners, seed=ep)["steps"]
-        rows.append({"condition": label, "agents": d.robots, "learning_steps_per_s": steps / (time.perf_counter() - t)})
+    for name, n_episodes in (("plant_12rooms_4robots.yaml", episodes), ("plant_48rooms_16robots.yaml", episodes // 4)):
+        path = DATA / name
+        d = load_domain(path)
+        masks = {"unconstrained": None, "constrained": mask_for_learning(d)}
+        for label, mask in masks.items():
+            env = make_env(path, mask=mask)
+            learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(d.robots)]
+            steps = 0
+            t = time.perf_counter()
+            for ep in range(n_episodes):
+                steps += run_episode(env, learners, seed=ep)["steps"]
+            rate = steps / (time.perf_counter() - t)
+            rows.append({"domain": name, "condition": label, "agents": d.robots, "learning_steps_per_s": rate})
     return rows
 
 
@@ -274,7 +277,7 @@ def bench_team_freedom() -> list[dict]:
     """The team plants at the energy-optimal assignment and with 5 % of each battery kept out of
     it: choice per working robot, and the energy that freedom costs."""
     rows = []
-    for name in ("plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml"):
+    for name in ("plant_12rooms_4robots.yaml", "plant_24rooms_8robots.yaml", "plant_48rooms_16robots.yaml"):
         base = None
         for f in (0.0, 0.05):
             r = _in_fresh_process(_team_freedom, name, f)
@@ -290,9 +293,13 @@ def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
     the same run (by states, sparse or dd): absolute seconds and GB, and the ratio of times."""
     built = scaling[scaling.path.isin(["monolithic", "symbolic (dd)"]) & scaling.states.notna()]
     largest = built.loc[built.states.idxmax()] if len(built) else None
-    goals = {"plant_12rooms_4robots.yaml": (60.0, 2.0, 4), "plant_24rooms_8robots.yaml": (60.0, None, 7)}
+    goals = {
+        "plant_12rooms_4robots.yaml": (60.0, 2.0, 4, None),
+        "plant_24rooms_8robots.yaml": (60.0, None, 7, 0.03),
+        "plant_48rooms_16robots.yaml": (300.0, 4.0, 14, 0.05),
+    }
     rows = []
-    for name, (seconds, gb, working) in goals.items():
+    for name, (seconds, gb, working, gap) in goals.items():
         r = scaling[(scaling.domain == name) & (scaling.path == "compositional")]
         if r.empty:
             continue
@@ -307,6 +314,7 @@ def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
                 "working_robots": r.working_robots,
                 "goal_working": working,
                 "lp_gap": r.get("lp_gap"),
+                "goal_lp_gap": gap,
                 "masks_pass_storm": r.mask_ok,
                 "largest_storm_build": None
                 if largest is None

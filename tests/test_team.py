@@ -8,14 +8,14 @@ import math
 import pytest
 from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.model import build_amdp
-from assured_marl.domain_loader import parse_domain
-from assured_marl.generator import generate_plant, team_bound
+from assured_marl.domain_loader import load_domain, parse_domain
+from assured_marl.generator import generate_plant, team_bound, team_comment
 from assured_marl.synthesis.assignment import Option, assign
 from assured_marl.synthesis.sub_domains import sub_domain
 from hypothesis import given
 from hypothesis import strategies as st
 
-from .conftest import example
+from .conftest import DATA, example
 
 pytestmark = pytest.mark.guard
 
@@ -78,6 +78,58 @@ def test_polishing_finds_the_share_next_to_the_chosen_team():
     assert [o.quota for o in team(pool)] == [((0, 1), (1, 1), (2, 1))] and stats["polish_rounds"] == 1
 
 
+def test_surplus_trimmed_by_hand():
+    """Three visits a room of the triangle: a team visiting room 1 five times and room 2 four
+    times has a surplus of 2 and 1 there. Each member serving a surplus room loses one to all of
+    the surplus there (never more than its own visits), and a member serving both loses both
+    surpluses at once."""
+    from assured_marl.synthesis.team_columns import surplus_trimmed
+
+    d = example("two_robots_three_rooms").with_(visits=3)
+    team = [_option({0: 3, 1: 2, 2: 1}, 1.0), _option({1: 3, 2: 3}, 1.0)]
+    assert surplus_trimmed(d, team) == {
+        ((0, 3), (1, 1), (2, 1)),  # the first: one of room 1's surplus
+        ((0, 3), (2, 1)),  # both of it (its two visits there)
+        ((0, 3), (1, 2)),  # room 2's surplus (its one visit)
+        ((0, 3),),  # both rooms' surplus at once
+        ((1, 2), (2, 3)),  # the second: the same cuts
+        ((1, 1), (2, 3)),
+        ((1, 3), (2, 2)),
+        ((1, 1), (2, 2)),
+    }
+    assert surplus_trimmed(d, [_option({0: 3, 1: 3}, 1.0), _option({2: 3}, 1.0)]) == set()  # exact: nothing
+
+
+def test_repair_finds_an_exact_team_when_only_a_surplus_one_is_priced():
+    """The triangle with two visits a room and two robots; only shares of exactly two rooms have
+    a plan, at 1 a visit plus 0.5 a room served. The first shares' two-room ones make four visits
+    each, so two robots make 8 of the 6 visits: no exact team. The MILP that lets a room be
+    visited more often than it needs picks two of them; trimming the room both visit gives shares of three visits,
+    two of which cover every room exactly (3 + 1 + 3 + 1 = 8)."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d = example("two_robots_three_rooms").with_(visits=2)
+
+    def price(quotas):
+        return [[_option(dict(q), sum(v for _, v in q) + 0.5 * len(q))] if len(q) == 2 else [] for q in quotas]
+
+    def team(pool):
+        return assign(d, pool)
+
+    def covering(pool):
+        return assign(d, pool, at_least=True)
+
+    pool, stats = generate(d, price, max_rounds=0, choose=team)
+    assert team(pool) is None and stats["repair_rounds"] == 0
+    surplus = covering(pool)
+    assert len(surplus) == 2 and sum(o.energy for o in surplus) == 10.0  # 8 visits for 6
+    pool, stats = generate(d, price, max_rounds=0, choose=team, cover=covering)
+    chosen = team(pool)
+    assert stats["repair_rounds"] == 1 and sum(o.energy for o in chosen) == 8.0
+    assert {r: sum(o.visits(r) for o in chosen) for r in d.room_ids} == {0: 2, 1: 2, 2: 2}
+    assert sorted(sum(q for _, q in o.quota) for o in chosen) == [3, 3]
+
+
 def test_binding_bounds_by_hand():
     """C1 = 0.9 and C3 = 0.2 on the triangle. One robot for every room costs 5 but finishes
     with 0.85 only; a safer one-robot plan finishes with 0.95 for 5.5 but risks 0.25; two
@@ -121,6 +173,23 @@ def test_team_bound_by_hand():
     assert b["budget"] == pytest.approx(0.65 * 28.0)
     assert b["max_visits_per_robot"] == 11  # floor(18.2 / 1.552)
     assert b["total_visits"] == 36 and b["robots_needed"] == 4  # ceil(36 / 11)
+
+
+def test_the_48_room_plant_team_bound_by_hand():
+    # a 48-room ring of radius 16: neighbours are 2 x 16 x sin(3.75 deg) = 2.09 m apart, 0.522
+    # battery; C2 leaves 0.65 x 20 = 13, so at most floor(13 / 0.522) = 24 visits a robot
+    # (25 x 0.522 = 13.05) and ceil(144 / 24) = 6 robots at least
+    path = DATA / "plant_48rooms_16robots.yaml"
+    d = load_domain(path)
+    b = team_bound(d)
+    assert 32 * math.sin(math.pi / 48) == pytest.approx(2.09, abs=0.005)
+    assert b["cheapest_entry"] == 0.522 and b["budget"] == pytest.approx(13.0)
+    assert b["max_visits_per_robot"] == 24 and b["total_visits"] == 144 and b["robots_needed"] == 6
+    assert d.robots == 16 and len(d.rooms) == 48
+    # the file is the generator's, and its comment gives these numbers
+    assert team_comment(d) in path.read_text()
+    made = parse_domain(generate_plant(16, 48, radius=16.0, battery=20.0), "made.yaml")
+    assert (made.rooms, made.moves, made.battery, made.constraints) == (d.rooms, d.moves, d.battery, d.constraints)
 
 
 def test_column_generation_never_prices_a_share_that_does_not_fit():

@@ -31,6 +31,11 @@ SHARE_MAX_STATES = 200_000
 whole plant (one robot making nearly every visit of a 10-room map: about 16 M estimated states)
 would cost what the composition exists to avoid, and Storm's build alone takes minutes there."""
 
+COVERING_SECONDS = 20
+"""Time HiGHS gets for the MILP with surplus visits allowed (``assign(at_least=True)``), whose
+best team found in that time is taken: on the 48-room plant it had the same covering team (170.9
+of energy) after 20 s as after 60 s, without proving it best, and the repair trims it anyway."""
+
 WEIGHTS = (
     {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
     {vocab.ENERGY: 1.0, vocab.FAIL: 100.0, vocab.RISK: 30.0},
@@ -129,8 +134,13 @@ def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None)
         return price(quotas)
 
 
-def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) -> list[Option] | None:
+def assign(
+    domain: Domain, options: list[Option], makespan_weight: float = 0.0, *, at_least: bool = False
+) -> list[Option] | None:
     """The MILP: one option per working robot, rooms covered exactly once, bounds composed.
+
+    With ``at_least``, each room gets at least its visits instead of exactly them: the repair
+    step of :func:`~.team_columns.generate` starts from such a team and trims its surplus.
 
     The objective is ``(1 - w) x total expected energy + w x the largest robot's expected
     energy`` with ``w = makespan_weight``: 0 (the default) minimises the team's battery, 1 the
@@ -147,7 +157,7 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
     energy = np.array([o.energy for o in ok])
     cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
     rows = [
-        (cover, domain.visits, domain.visits),  # every visit made by exactly one robot
+        (cover, domain.visits, np.inf if at_least else domain.visits),  # every visit made by exactly one robot
         (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
     ] + [  # risks add, P multiplies (logs add)
         (team_values(b, ok)[None, :], *b.interval(b.team_bound(domain))) for b in vocab.TEAM_BOUNDS
@@ -160,9 +170,10 @@ def assign(domain: Domain, options: list[Option], makespan_weight: float = 0.0) 
         constraints=cons,
         integrality=np.append(np.ones(n), 0),
         bounds=Bounds(np.zeros(n + 1), np.append(np.ones(n), np.inf)),
-        options={"time_limit": 60},
+        options={"time_limit": COVERING_SECONDS if at_least else 60},
     )
-    if res.x is None or res.status not in (0,):
+    # a covering team only seeds the repair, so the best one found in time will do
+    if res.x is None or not (res.status == 0 or (at_least and res.status == 1)):
         return None
     return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
 

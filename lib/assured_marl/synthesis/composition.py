@@ -241,6 +241,7 @@ def compose(
                 makespan_weight=makespan_weight,
                 fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
                 choose=lambda pool: assign(assigned, pool, makespan_weight),
+                cover=lambda pool: assign(assigned, pool, makespan_weight, at_least=True),
             )
         sets = generated["shares_priced"]
     elif columns == "enumerate":

@@ -125,6 +125,23 @@ def neighbours(domain: Domain, quota: Quota) -> set[Quota]:
     return {tuple(sorted((r, q) for r, q in s.items() if q > 0)) for s in out if any(s.values())}
 
 
+def surplus_trimmed(domain: Domain, team: list) -> set[Quota]:
+    """Shares of ``team`` with surplus visits taken away: for each room the team visits more often
+    than it needs, every member's share with one to all of the surplus removed there, and each
+    member's share with the whole surplus removed from every such room it serves."""
+    surplus = {r: sum(o.visits(r) for o in team) - domain.visits_of(r) for r in domain.room_ids}
+    surplus = {r: s for r, s in surplus.items() if s > 0}
+    out: list[dict[int, int]] = []
+    for o in team:
+        share = dict(o.quota)
+        served = [r for r in surplus if share.get(r, 0) > 0]
+        for r in served:
+            out += [{**share, r: share[r] - cut} for cut in range(1, min(surplus[r], share[r]) + 1)]
+        if len(served) > 1:
+            out.append({**share, **{r: max(0, share[r] - surplus[r]) for r in served}})
+    return {tuple(sorted((r, q) for r, q in s.items() if q > 0)) for s in out if any(s.values())}
+
+
 def first_shares(domain: Domain) -> list[Quota]:
     """One share per room (all of its visits), and one per pair of neighbouring rooms (all of
     both rooms' visits, made by going back and forth: every move is a visit)."""
@@ -144,6 +161,8 @@ def generate(
     fits: Callable[[Quota], bool] = lambda quota: True,
     choose: Callable[[list], list | None] | None = None,
     max_polish: int = 10,
+    cover: Callable[[list], list | None] | None = None,
+    max_repair: int = 10,
 ) -> tuple[list, dict]:
     """Shares and Storm's options for them, by column generation; returns the options and stats.
 
@@ -158,6 +177,12 @@ def generate(
     solved again, until the team's objective (:func:`team_objective`) stops falling or after ``max_polish`` rounds. The LP's
     duals lead to shares that mix well fractionally; the whole team needs shares that fit
     together exactly, and those are next to the ones it already has.
+
+    When no team of the shares found covers the visits exactly (on a large plant the LP can be
+    covered by fractions of shares that no whole team matches), ``cover`` (the MILP with
+    each room visited at least as often as it needs) picks a team with surplus visits, and the repair step
+    (:func:`surplus_trimmed`) prices its shares with the surplus taken away, until ``choose``
+    finds an exact team or ``max_repair`` rounds have passed.
     """
     seen: set[Quota] = set()
     pool: list = []
@@ -191,9 +216,17 @@ def generate(
         add(proposals)
         # no improving share among the likeliest: price the next ones before giving up
         idle = 0 if any(reduced_cost(m, o) < -REDUCED_COST_TOLERANCE for o in pool[before:]) else idle + 1
-    polish_rounds = 0
+    polish_rounds = repair_rounds = 0
     if choose is not None:
         chosen = choose(pool)
+        while chosen is None and cover is not None and repair_rounds < max_repair:
+            covering = cover(pool)
+            trimmed = set() if covering is None else surplus_trimmed(domain, covering) - seen
+            if not trimmed:
+                break
+            repair_rounds += 1
+            add(sorted(trimmed))
+            chosen = choose(pool)
         while chosen is not None and polish_rounds < max_polish:
             before = team_objective(chosen, makespan_weight)
             near = {q for o in chosen for q in neighbours(domain, o.quota)} - seen
@@ -204,9 +237,12 @@ def generate(
             chosen = choose(pool)
             if chosen is None or team_objective(chosen, makespan_weight) >= before - vocab.TOLERANCE * max(1.0, before):
                 break
+    if m is not None and len(pool) > len(m.weights):
+        m = master(domain, pool, makespan_weight)  # the bound over every share priced, polish and repair included
     stats = {
         "rounds": rounds,
         "polish_rounds": polish_rounds,
+        "repair_rounds": repair_rounds,
         "shares_priced": len(seen) - too_large,
         "shares_too_large": too_large,
         "options": len(pool),
