@@ -226,29 +226,42 @@ def bench_stage3(episodes: int = 3000) -> list[dict]:
     return rows
 
 
-def bench_team_learning(episodes: int = 200) -> list[dict]:
-    """Joint steps per second of 4 learners on the 12-room plant and 16 on the 48-room plant
-    (a quarter of the episodes: each is about ten times as long), with and without their
-    per-robot masks (compositional stage 2 run once per plant here, its time not counted)."""
+def _team_learning_rates(name: str, episodes: int) -> list[dict]:
+    """Joint steps per second of one team plant's learners, with and without their per-robot
+    masks (compositional stage 2 run once here, its time not counted)."""
     from assured_marl.domain_loader import load_domain
     from assured_marl.learning.env import make_env
     from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
     from assured_marl.synthesis.pipeline import mask_for_learning
 
+    path = DATA / name
+    d = load_domain(path)
+    mask = mask_for_learning(d)
+    if mask is None:
+        raise RuntimeError(f"{name}: stage 2 found no mask to learn in")
     rows = []
-    for name, n_episodes in (("plant_12rooms_4robots.yaml", episodes), ("plant_48rooms_16robots.yaml", episodes // 4)):
-        path = DATA / name
-        d = load_domain(path)
-        masks = {"unconstrained": None, "constrained": mask_for_learning(d)}
-        for label, mask in masks.items():
-            env = make_env(path, mask=mask)
-            learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(d.robots)]
-            steps = 0
-            t = time.perf_counter()
-            for ep in range(n_episodes):
-                steps += run_episode(env, learners, seed=ep)["steps"]
-            rate = steps / (time.perf_counter() - t)
-            rows.append({"domain": name, "condition": label, "agents": d.robots, "learning_steps_per_s": rate})
+    for label, m in (("unconstrained", None), ("constrained", mask)):
+        env = make_env(path, mask=m)
+        learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(d.robots)]
+        steps = 0
+        t = time.perf_counter()
+        for ep in range(episodes):
+            steps += run_episode(env, learners, seed=ep)["steps"]
+        rate = steps / (time.perf_counter() - t)
+        rows.append({"domain": name, "condition": label, "agents": d.robots, "learning_steps_per_s": rate})
+    return rows
+
+
+def bench_team_learning(episodes: int = 200, quick: bool = False) -> list[dict]:
+    """Joint steps per second of 4 learners on the 12-room plant and, unless ``quick``, 16 on the
+    48-room plant (a quarter of the episodes: each is several times as long), each plant in a
+    fresh process."""
+    plants = [("plant_12rooms_4robots.yaml", episodes)]
+    if not quick:
+        plants.append(("plant_48rooms_16robots.yaml", episodes // 4))
+    rows = []
+    for name, n in plants:
+        rows += _in_fresh_process(_team_learning_rates, name, n)
     return rows
 
 
@@ -289,7 +302,7 @@ def bench_team_freedom() -> list[dict]:
 
 
 def scale_goals(scaling: pd.DataFrame) -> pd.DataFrame:
-    """The issue's goals for the two team plants, against the largest model Storm built here in
+    """The goals for the three team plants, against the largest model Storm built here in
     the same run (by states, sparse or dd): absolute seconds and GB, and the ratio of times."""
     built = scaling[scaling.path.isin(["monolithic", "symbolic (dd)"]) & scaling.states.notna()]
     largest = built.loc[built.states.idxmax()] if len(built) else None
@@ -393,13 +406,13 @@ def main(argv=None) -> int:
             bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
         )
         tables["scale_goals"] = scale_goals(tables["scaling"])
-    if "freedom" in only and not args.quick:  # four team stage-2 runs, two of them on the 24-room plant
+    if "freedom" in only and not args.quick:  # six team stage-2 runs, four of them on the 24- and 48-room plants
         print("team freedom ...", file=sys.stderr)
         tables["team_freedom"] = pd.DataFrame(bench_team_freedom())
     if "stage3" in only:
         print("stage 3 ...", file=sys.stderr)
         tables["stage3"] = pd.DataFrame(bench_stage3(500 if args.quick else 3000))
-        tables["team_learning"] = pd.DataFrame(bench_team_learning(50 if args.quick else 200))
+        tables["team_learning"] = pd.DataFrame(bench_team_learning(50 if args.quick else 200, quick=args.quick))
     if "robust" in only:
         print("robust ...", file=sys.stderr)
         summary, per_seed = bench_robust(args.quick)

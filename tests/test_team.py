@@ -106,7 +106,7 @@ def test_repair_finds_an_exact_team_when_only_a_surplus_one_is_priced():
     each, so two robots make 8 of the 6 visits: no exact team. The MILP that lets a room be
     visited more often than it needs picks two of them; trimming the room both visit gives shares of three visits,
     two of which cover every room exactly (3 + 1 + 3 + 1 = 8)."""
-    from assured_marl.synthesis.team_columns import generate
+    from assured_marl.synthesis.team_columns import generate, master
 
     d = example("two_robots_three_rooms").with_(visits=2)
 
@@ -128,6 +128,51 @@ def test_repair_finds_an_exact_team_when_only_a_surplus_one_is_priced():
     assert stats["repair_rounds"] == 1 and sum(o.energy for o in chosen) == 8.0
     assert {r: sum(o.visits(r) for o in chosen) for r in d.room_ids} == {0: 2, 1: 2, 2: 2}
     assert sorted(sum(q for _, q in o.quota) for o in chosen) == [3, 3]
+    # the LP bound is over every share priced, the repaired ones included; it mixes 1.5 of the
+    # four-visit shares (6 visits for 7.5), below the whole team's 8
+    assert stats["lp_value"] == pytest.approx(master(d, pool).value) == pytest.approx(7.5)
+    assert stats["lp_value"] <= sum(o.energy for o in chosen)
+
+
+def test_repair_stops_when_trimming_gives_nothing_new():
+    """As above, but the trimmed three-visit shares have no plan either: one repair round
+    prices them, the covering team is the same, nothing new is left to trim, and no team is
+    found (a covering team is never the answer)."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d = example("two_robots_three_rooms").with_(visits=2)
+    calls = []
+
+    def price(quotas):
+        return [[_option(dict(q), 5.0)] if len(q) == 2 and sum(v for _, v in q) == 4 else [] for q in quotas]
+
+    def covering(pool):
+        calls.append(len(pool))
+        return assign(d, pool, at_least=True)
+
+    pool, stats = generate(d, price, max_rounds=0, choose=lambda pool: assign(d, pool), cover=covering)
+    assert stats["repair_rounds"] == 1 and len(calls) == 2 and calls[0] == calls[1]
+    assert assign(d, pool) is None
+
+
+def test_only_the_covering_milp_takes_a_solution_found_at_its_limit(monkeypatch):
+    """HiGHS stopped at a limit with a team in hand (status 1): the covering MILP takes that
+    team, since the repair trims it anyway, while the exact MILP, whose team is the answer,
+    refuses it."""
+    import assured_marl.synthesis.assignment as assignment
+    import scipy.optimize
+
+    d = example("two_robots_three_rooms")
+    options = [_option({0: 1, 1: 1}, 3.0), _option({2: 1}, 3.0)]
+
+    def stopped(*args, **kwargs):
+        res = scipy.optimize.milp(*args, **kwargs)
+        res.status = 1
+        return res
+
+    monkeypatch.setattr(assignment, "milp", stopped)
+    assert assign(d, options) is None
+    assert sorted(o.quota for o in assign(d, options, at_least=True)) == sorted(o.quota for o in options)
 
 
 def test_binding_bounds_by_hand():

@@ -31,10 +31,11 @@ SHARE_MAX_STATES = 200_000
 whole plant (one robot making nearly every visit of a 10-room map: about 16 M estimated states)
 would cost what the composition exists to avoid, and Storm's build alone takes minutes there."""
 
-COVERING_SECONDS = 20
-"""Time HiGHS gets for the MILP with surplus visits allowed (``assign(at_least=True)``), whose
-best team found in that time is taken: on the 48-room plant it had the same covering team (170.9
-of energy) after 20 s as after 60 s, without proving it best, and the repair trims it anyway."""
+COVERING_NODES = 500
+"""Branch-and-bound nodes HiGHS gets for the MILP with surplus visits allowed
+(``assign(at_least=True)``), whose best team found within them is taken: the repair trims that
+team's surplus anyway, and a node limit, unlike a time limit, gives the same team on a slower or
+busier machine (a time limit of 300 s stays as a backstop)."""
 
 WEIGHTS = (
     {vocab.ENERGY: 1.0, vocab.FAIL: 100.0},
@@ -157,7 +158,7 @@ def assign(
     energy = np.array([o.energy for o in ok])
     cover = np.array([[float(o.visits(k)) for o in ok] for k in ids])
     rows = [
-        (cover, domain.visits, np.inf if at_least else domain.visits),  # every visit made by exactly one robot
+        (cover, domain.visits, np.inf if at_least else domain.visits),  # each room's visits, exactly (or at least)
         (np.ones((1, n)), 0.0, domain.robots),  # at most one set per robot
     ] + [  # risks add, P multiplies (logs add)
         (team_values(b, ok)[None, :], *b.interval(b.team_bound(domain))) for b in vocab.TEAM_BOUNDS
@@ -170,9 +171,9 @@ def assign(
         constraints=cons,
         integrality=np.append(np.ones(n), 0),
         bounds=Bounds(np.zeros(n + 1), np.append(np.ones(n), np.inf)),
-        options={"time_limit": COVERING_SECONDS if at_least else 60},
+        options={"node_limit": COVERING_NODES, "time_limit": 300} if at_least else {"time_limit": 60},
     )
-    # a covering team only seeds the repair, so the best one found in time will do
+    # a covering team only seeds the repair, so the best one found within the limit will do
     if res.x is None or not (res.status == 0 or (at_least and res.status == 1)):
         return None
     return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]

@@ -8,7 +8,8 @@ added, taken away or moved to a neighbouring room), Storm prices each on the rob
 cost is negative. When no proposal improves, the MILP of
 :func:`~assured_marl.synthesis.assignment.assign` picks the team from every share priced, and
 the team is polished: the shares one step from its own are priced and the MILP solved again,
-while the team's energy falls.
+while the team's energy falls. When no team of the shares found covers the visits exactly, a
+repair step first finds one: a team that covers them at least, with its surplus visits trimmed.
 
 The proposals are a neighbourhood, not an exact pricing problem (that would be one robot's MDP
 over every room's counter, as large as the problem composition avoids), so the result is the best
@@ -182,7 +183,8 @@ def generate(
     covered by fractions of shares that no whole team matches), ``cover`` (the MILP with
     each room visited at least as often as it needs) picks a team with surplus visits, and the repair step
     (:func:`surplus_trimmed`) prices its shares with the surplus taken away, until ``choose``
-    finds an exact team or ``max_repair`` rounds have passed.
+    finds an exact team, ``cover`` finds no team, no trimmed share is new, or ``max_repair``
+    rounds have passed. A covering team is never returned as the result: only ``choose``'s are.
     """
     seen: set[Quota] = set()
     pool: list = []
@@ -237,7 +239,7 @@ def generate(
             chosen = choose(pool)
             if chosen is None or team_objective(chosen, makespan_weight) >= before - vocab.TOLERANCE * max(1.0, before):
                 break
-    if m is not None and len(pool) > len(m.weights):
+    if pool and (m is None or len(pool) > len(m.weights)):
         m = master(domain, pool, makespan_weight)  # the bound over every share priced, polish and repair included
     stats = {
         "rounds": rounds,
