@@ -156,7 +156,7 @@ def test_repair_stops_when_trimming_gives_nothing_new():
 
 
 def test_only_the_covering_milp_takes_a_solution_found_at_its_limit(monkeypatch):
-    """HiGHS stopped at a limit with a team in hand (status 1): the covering MILP takes that
+    """HiGHS stopped at a limit with a team in hand: the covering MILP takes that
     team, since the repair trims it anyway, while the exact MILP, whose team is the answer,
     refuses it."""
     import assured_marl.synthesis.assignment as assignment
@@ -165,14 +165,16 @@ def test_only_the_covering_milp_takes_a_solution_found_at_its_limit(monkeypatch)
     d = example("two_robots_three_rooms")
     options = [_option({0: 1, 1: 1}, 3.0), _option({2: 1}, 3.0)]
 
-    def stopped(*args, **kwargs):
-        res = scipy.optimize.milp(*args, **kwargs)
-        res.status = 1
-        return res
+    for status in (1, 4):  # a time limit; a node limit (HiGHS's code that scipy does not name)
 
-    monkeypatch.setattr(assignment, "milp", stopped)
-    assert assign(d, options) is None
-    assert sorted(o.quota for o in assign(d, options, at_least=True)) == sorted(o.quota for o in options)
+        def stopped(*args, status=status, **kwargs):
+            res = scipy.optimize.milp(*args, **kwargs)
+            res.status = status
+            return res
+
+        monkeypatch.setattr(assignment, "milp", stopped)
+        assert assign(d, options) is None
+        assert sorted(o.quota for o in assign(d, options, at_least=True)) == sorted(o.quota for o in options)
 
 
 def test_binding_bounds_by_hand():

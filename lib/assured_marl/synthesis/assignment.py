@@ -174,7 +174,8 @@ def assign(
         options={"node_limit": COVERING_NODES, "time_limit": 300} if at_least else {"time_limit": 60},
     )
     # a covering team only seeds the repair, so the best one found within the limit will do
-    if res.x is None or not (res.status == 0 or (at_least and res.status == 1)):
+    # (scipy reports HiGHS's node limit as status 4, a time limit as 1)
+    if res.x is None or not (res.status == 0 or at_least):
         return None
     return [o for o, z in zip(ok, res.x[:n]) if z > 0.5]
 
