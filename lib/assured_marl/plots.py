@@ -407,10 +407,10 @@ def figure_scaling(table: pd.DataFrame, axes=None):
         ax.set_xscale("log")
         ax.set_yscale("log")
         _plain_log(ax.yaxis)
-        ax.xaxis.set_major_locator(FixedLocator([10, 20, 50, 100, 200]))
+        ax.xaxis.set_major_locator(FixedLocator([10, 20, 50, 100, 200, 500, 1000, 2000]))
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
         ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_xlim(9, 300)
+        ax.set_xlim(min(9, t["size"].min() / 1.3), max(300, t["size"].max() * 1.6))  # every plant, its label too
         ax.set_xlabel("robots x rooms")
         ax.set_ylabel(label)
     axes[0].legend(fontsize=7, loc="lower right")
