@@ -180,11 +180,11 @@ def generate(
     together exactly, and those are next to the ones it already has.
 
     When no team of the shares found covers the visits exactly (on a large plant the LP can be
-    covered by fractions of shares that no whole team matches), ``cover`` (the MILP with
-    each room visited at least as often as it needs) picks a team with surplus visits, and the repair step
-    (:func:`surplus_trimmed`) prices its shares with the surplus taken away, until ``choose``
-    finds an exact team, ``cover`` finds no team, no trimmed share is new, or ``max_repair``
-    rounds have passed. A covering team is never returned as the result: only ``choose``'s are.
+    covered by fractions of shares that no whole team matches), ``cover`` (the MILP with each
+    room visited at least as often as it needs) picks a team with surplus visits, and the repair
+    step (:func:`surplus_trimmed`) prices its shares with the surplus taken away, until
+    ``choose`` finds an exact team, ``cover`` finds no team, no trimmed share is new, or
+    ``max_repair`` rounds have passed. A covering team is never the result: only ``choose``'s is.
     """
     seen: set[Quota] = set()
     pool: list = []
