@@ -5,11 +5,13 @@ values of the same plans, by hand on a small example and on shares of the shippe
 from __future__ import annotations
 
 import pytest
+import stormpy
 from assured_marl import load_domain
 from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, supports
-from assured_marl.abstraction.model import build_amdp
+from assured_marl.abstraction.model import build_amdp, parsed_properties, set_bits
+from assured_marl.errors import CheckError
 from assured_marl.paths import ROOT
-from assured_marl.synthesis.assignment import WEIGHTS, Option, options_for
+from assured_marl.synthesis.assignment import WEIGHTS, Option, _counter_states, options_for, share_pricer
 from assured_marl.synthesis.column_generation import _Pricer
 from assured_marl.synthesis.composition import _part
 from assured_marl.synthesis.sub_domains import sub_domain
@@ -109,3 +111,50 @@ def test_a_delivered_share_must_have_the_values_it_was_priced_with():
     )
     with pytest.raises(RuntimeError, match=r"robot 1's share \{3: 2, 4: 1\}: priced and PRISM-built values differ"):
         _part(PLANT, 1, wrong)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 300).flatmap(lambda n: st.tuples(st.just(n), st.sets(st.integers(0, n - 1)))))
+def test_set_bits_reads_a_bitvector_as_iterating_it_does(case):
+    n, bits = case
+    bv = stormpy.datastructures.BitVector(n, sorted(bits))
+    assert set_bits(bv).tolist() == list(bv) == sorted(bits)
+
+
+def test_a_parsed_property_is_reused_and_a_bad_one_is_refused_each_time():
+    formula = 'R{"energy"}min=? [F "done"]'
+    assert parsed_properties(formula) is parsed_properties(formula)
+    sub = build_share_amdp(sub_domain(TWELVE, ((1, 2), (2, 1)), through=True))
+    # the cheapest run is 0 -> 1 -> 2 -> 1, three hops of 1.552, each made only if no fault
+    # (p = 0.001242 a hop) ended the run before it
+    hop, p = 1.552, 0.001242
+    by_hand = hop * (1 + (1 - p) + (1 - p) ** 2)
+    assert sub.check(formula) == pytest.approx(by_hand, rel=1e-9)
+    assert sub.check(formula) == pytest.approx(by_hand, rel=1e-9)  # the cached parse, checked again
+    for _ in range(2):
+        with pytest.raises(CheckError, match="unknown label 'nowhere'"):
+            sub.check('P=? [F "nowhere"]')
+
+
+def test_the_pool_prices_shares_largest_first_and_answers_in_their_order():
+    quotas = [((1, 1),), ((1, 3), (2, 3), (3, 2)), ((2, 1), (3, 1)), ((0, 2), (1, 3))]
+    serial = [options_for(TWELVE, q, True) for q in quotas]
+    with share_pricer(TWELVE, True, workers=2) as price:
+        assert [[(o.quota, o.energy, o.risk) for o in opts] for opts in price(quotas)] == [
+            [(o.quota, o.energy, o.risk) for o in opts] for opts in serial
+        ]
+    assert sorted(quotas, key=lambda q: -_counter_states(q))[0] == ((1, 3), (2, 3), (3, 2))  # 4 x 4 x 3 counters
+
+
+def test_weights_that_price_every_choice_alike_ask_storm_once(monkeypatch):
+    # a share away from the reactor (room 6) carries no risk: the first two weights differ only there
+    sub = build_share_amdp(sub_domain(TWELVE, ((1, 2), (2, 1)), through=True))
+    assert not sub.reward_vector("risk").any()
+    calls = []
+    plan = _Pricer.plan
+    monkeypatch.setattr(_Pricer, "plan", lambda self, w, banned=None: calls.append(w) or plan(self, w, banned))
+    opts = options_for(TWELVE, ((1, 2), (2, 1)), True)
+    assert len(calls) == len(WEIGHTS) - 1 and WEIGHTS[1] not in calls
+    # and the options are those of asking for every weight: each distinct plan once
+    each = {_Pricer(sub).plan(w).tobytes() for w in WEIGHTS}
+    assert len(opts) == len(each)

@@ -281,7 +281,8 @@ def build_share_amdp(domain: Domain) -> DirectAMDP:
     for name, where in marks.items():
         labeling.add_label(name)
         labeling.set_states(name, DS.BitVector(n, np.asarray(where, dtype=np.int64).tolist()))
-    model = with_rewards(builder.build(), labeling, {k: v.tolist() for k, v in rewards.items()})
+    as_lists = {id(v): v.tolist() for v in {id(v): v for v in rewards.values()}.values()}  # the robot's are the team's
+    model = with_rewards(builder.build(), labeling, {k: as_lists[id(v)] for k, v in rewards.items()})
     return DirectAMDP(
         domain,
         "",

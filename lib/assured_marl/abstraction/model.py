@@ -13,7 +13,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -52,12 +52,35 @@ def with_rewards(matrix, labeling, rewards: dict[str, Sequence[float]], *, dtmc:
     """A Storm model over ``matrix`` and ``labeling`` with the given reward vectors: per choice
     on an MDP, per state on a DTMC (``dtmc``). Every re-weighted or restricted model is built here."""
     kind = "optional_state_reward_vector" if dtmc else "optional_state_action_reward_vector"
+    # plain floats: pybind11 converts a list of NumPy scalars to a vector several times slower
     comps = stormpy.models.SparseModelComponents(
         transition_matrix=matrix,
         state_labeling=labeling,
-        reward_models={k: stormpy.models.SparseRewardModel(**{kind: list(v)}) for k, v in rewards.items()},
+        reward_models={
+            k: stormpy.models.SparseRewardModel(**{kind: v if isinstance(v, list) else np.asarray(v, float).tolist()})
+            for k, v in rewards.items()
+        },
     )
     return stormpy.models.SparseDtmc(comps) if dtmc else stormpy.models.SparseMdp(comps)
+
+
+def set_bits(bits: stormpy.datastructures.BitVector) -> np.ndarray:
+    """The indices of a Storm BitVector's set bits, ascending.
+
+    Read from its serialised form (the size, then 64-bit buckets, bit 0 the highest bit of the
+    first), one Python int a bucket: iterating the vector costs a Python call a set bit, which
+    was a fifth of pricing a share (the scheduler's support is one bit per choice)."""
+    size, *buckets = bits.store_as_string().split()
+    words = np.array([int(b) for b in buckets], dtype=np.uint64)
+    return np.flatnonzero(np.unpackbits(words.astype(">u8").view(np.uint8))[: int(size)])
+
+
+@lru_cache(maxsize=256)
+def parsed_properties(formula: str) -> tuple:
+    """Storm's parse of a property on no program (a model handed to Storm as a matrix): the
+    same few formulas are checked on thousands of share sub-models, and parsing costs a
+    millisecond each time. A formula Storm refuses raises, and is not cached."""
+    return tuple(stormpy.parse_properties(formula))
 
 
 def parse_program(prism_text: str) -> stormpy.PrismProgram:
@@ -232,11 +255,7 @@ class AMDP:
         try:
             with storm_log_off():  # Storm logs a parse error over several lines of its own
                 # a model handed to Storm as a matrix (direct_build) has no program: labels are names
-                props = (
-                    stormpy.parse_properties(formula, self.program)
-                    if self.program
-                    else stormpy.parse_properties(formula)
-                )
+                props = stormpy.parse_properties(formula, self.program) if self.program else parsed_properties(formula)
         except RuntimeError as exc:
             raise CheckError(f"property {formula!r}: {_parse_problem(str(exc))}") from None
         if not props:

@@ -8,8 +8,9 @@ option per robot so that the visits are covered exactly once and the composed bo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_EXCEPTION, wait
+from concurrent.futures import FIRST_EXCEPTION, Future, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
@@ -83,9 +84,12 @@ def options_for(domain: Domain, quota, through: bool = False) -> list[Option]:
     amdp = share_model(sub_domain(domain, quota, through))
     quota = tuple(sorted(dict(quota).items()))
     pricer = _Pricer(amdp)
-    out, seen = [], set()
+    out, seen, plans = [], set(), {}
     for w in WEIGHTS:
-        choice = pricer.plan(w)
+        # weights that differ only where the share's rewards are 0 (no risk to price) weigh every
+        # choice alike: Storm would return the same plan, so it is not asked twice
+        same = pricer.weighted(w).tobytes()
+        choice = plans[same] if same in plans else plans.setdefault(same, pricer.plan(w))
         key = choice.tobytes()
         if key in seen:
             continue
@@ -117,16 +121,26 @@ def share_pricer(
     with worker_pool(capped_workers(workers)) as ex:
 
         def price(quotas: Iterable) -> list[list[Option]]:
-            # one share a task: shares differ a hundredfold in cost, and the cheapest takes milliseconds
-            futures = [ex.submit(options_for, domain, q, through) for q in quotas]
-            wait(futures, return_when=FIRST_EXCEPTION)  # a failing share ends the batch at once
-            return [f.result() for f in futures]
+            # one share a task: shares differ a hundredfold in cost, and the cheapest takes
+            # milliseconds; the largest go first, so that no worker is left with one at the end
+            quotas = list(quotas)
+            futures: dict[int, Future] = {}
+            for i in sorted(range(len(quotas)), key=lambda i: -_counter_states(quotas[i])):
+                futures[i] = ex.submit(options_for, domain, quotas[i], through)
+            wait(futures.values(), return_when=FIRST_EXCEPTION)  # a failing share ends the batch at once
+            return [futures[i].result() for i in range(len(quotas))]
 
         try:
             yield price
         except BaseException:
             stop_workers(ex)  # an error or Ctrl-C: do not wait for the shares still being priced
             raise
+
+
+def _counter_states(quota) -> int:
+    """How many values a share's visit counters take together: its sub-model's size, up to
+    the rooms the robot can be in, which is what pricing it costs."""
+    return math.prod(q + 1 for q in dict(quota).values())
 
 
 def _price_all(domain: Domain, quotas: list, through: bool, workers: int | None) -> list[list[Option]]:

@@ -29,7 +29,7 @@ import stormpy
 from scipy.optimize import linprog
 
 from assured_marl import vocabulary as vocab
-from assured_marl.abstraction.model import AMDP, with_rewards
+from assured_marl.abstraction.model import AMDP, parsed_properties, set_bits, with_rewards
 from assured_marl.domain import Domain
 from assured_marl.errors import SynthesisError
 from assured_marl.synthesis.config import SynthesisConfig
@@ -118,21 +118,25 @@ class _Pricer:
         self.amdp = amdp
         names = [vocab.ENERGY, vocab.RISK, vocab.FAIL] + vocab.energy_rewards(amdp.domain.robots)
         self.vectors = {n: amdp.reward_vector(n) for n in names}
-        self.prop = stormpy.parse_properties(vocab.total(PRICE, "min"))[0]
+        self.prop = parsed_properties(vocab.total(PRICE, "min"))[0]
         self.calls = 0
+
+    def weighted(self, weights: dict[str, float]) -> np.ndarray:
+        """The reward of each choice that :meth:`plan` minimises for ``weights``."""
+        return sum(weights.get(n, 0.0) * v for n, v in self.vectors.items())
 
     def plan(self, weights: dict[str, float], banned: np.ndarray | None = None) -> np.ndarray:
         """Global choice index per state of the optimal plan for ``weights``; ``banned`` choices
         are priced out of reach."""
         m = self.amdp.model
-        w = sum(weights.get(n, 0.0) * v for n, v in self.vectors.items())
+        w = self.weighted(weights)
         if banned is not None:
             w = np.where(banned, BANNED_COST, w)
         priced = with_rewards(m.transition_matrix, m.labeling, {PRICE: w.tolist()})
         res = stormpy.model_checking(priced, self.prop, extract_scheduler=True, environment=self.amdp.env)
         sch = res.get_scheduler()
         # a deterministic memoryless plan's support is one choice per state, in state order
-        chosen = np.fromiter(sch.compute_action_support(m.nondeterministic_choice_indices), dtype=np.int64)
+        chosen = set_bits(sch.compute_action_support(m.nondeterministic_choice_indices))
         self.calls += 1
         if len(chosen) == m.nr_states:
             return chosen

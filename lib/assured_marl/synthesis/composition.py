@@ -233,6 +233,12 @@ def compose(
     t0 = time.perf_counter()
     generated = {}
     t = time.perf_counter()
+    last: dict = {}  # the search's last MILP, on its final pool: the team, without solving it again
+
+    def choose(pool: list) -> list | None:
+        last.update(pool=len(pool), team=assign(assigned, pool, makespan_weight))
+        return last["team"]
+
     if columns == "generate":
         with share_pricer(domain, through, workers) as price:
             options, generated = generate_shares(
@@ -240,7 +246,7 @@ def compose(
                 lambda quotas: price(sorted(quotas)),
                 makespan_weight=makespan_weight,
                 fits=lambda quota: estimated_states(sub_domain(domain, quota, through)) <= SHARE_MAX_STATES,
-                choose=lambda pool: assign(assigned, pool, makespan_weight),
+                choose=choose,
                 cover=lambda pool: assign(assigned, pool, makespan_weight, at_least=True),
             )
         sets = generated["shares_priced"]
@@ -254,7 +260,7 @@ def compose(
         raise ValueError(f"columns: 'enumerate' or 'generate' (got {columns!r})")
     timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
     t = time.perf_counter()
-    chosen = assign(assigned, options, makespan_weight)
+    chosen = last["team"] if last.get("pool") == len(options) else assign(assigned, options, makespan_weight)
     timings["assignment"] = time.perf_counter() - t
     t = time.perf_counter()
     binding = None if chosen is None else binding_bounds(assigned, options, chosen, makespan_weight)
