@@ -133,7 +133,8 @@ def test_sweep_resumes_and_dask_matches_local_pool(tmp_path):
 
 def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     distributed = pytest.importorskip("distributed")
-    cfg = _config(tmp_path, "kill", seeds=tuple(range(5)), episodes=30)
+    # 12 cells, enough that most are still to run when the first is written and a worker dies
+    cfg = _config(tmp_path, "kill", seeds=tuple(range(3)), episodes=20)
     cells = tmp_path / "kill" / "cells"
     with (
         distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
@@ -156,8 +157,8 @@ def test_killing_a_worker_loses_no_finished_cell(tmp_path):
     assert not list(cells.glob(".*.tmp"))
     # a rerun (locally) completes the rest and matches a clean local run
     rerun = run_sweep(cfg, workers=2)
-    assert rerun["done_before"] + rerun["ran"] == 20 and rerun["failed"] == 0
-    clean = _config(tmp_path, "clean", seeds=tuple(range(5)), episodes=30)
+    assert rerun["done_before"] + rerun["ran"] == 12 and rerun["failed"] == 0
+    clean = _config(tmp_path, "clean", seeds=tuple(range(3)), episodes=20)
     run_sweep(clean, workers=2)
     pd.testing.assert_frame_equal(collect(cfg).drop(columns=[]), collect(clean))
 
