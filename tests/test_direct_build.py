@@ -4,6 +4,9 @@ values of the same plans, by hand on a small example and on shares of the shippe
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import pytest
 import stormpy
 from assured_marl import load_domain
@@ -158,3 +161,25 @@ def test_weights_that_price_every_choice_alike_ask_storm_once(monkeypatch):
     # and the options are those of asking for every weight: each distinct plan once
     each = {_Pricer(sub).plan(w).tobytes() for w in WEIGHTS}
     assert len(opts) == len(each)
+
+
+def _slow_or_failing(domain, quota, through):
+    """Stands in for ``options_for`` in the pool's workers: the 3-room share fails at once, the
+    others take a second each and leave a file behind."""
+    if len(quota) == 3:
+        raise RuntimeError("this share fails")
+    time.sleep(1.0)
+    (Path(domain) / f"{len(list(Path(domain).iterdir()))}-{quota}").touch()
+    return []
+
+
+def test_a_failing_share_ends_the_batch_before_the_shares_queued_behind_it(tmp_path, monkeypatch):
+    import assured_marl.synthesis.assignment as assignment
+
+    monkeypatch.setattr(assignment, "options_for", _slow_or_failing)  # the workers are forked: they see it
+    # the failing share is the largest, so it goes first; the small one listed before it goes last
+    quotas = [((1, 1),), ((1, 3), (2, 3), (3, 3))] + [((1, 2), (k, 2)) for k in range(2, 8)]
+    with pytest.raises(RuntimeError, match="this share fails"):
+        with share_pricer(str(tmp_path), True, workers=2) as price:
+            price(quotas)
+    assert len(list(tmp_path.iterdir())) < 7  # not every other share was priced first

@@ -127,7 +127,12 @@ def share_pricer(
             futures: dict[int, Future] = {}
             for i in sorted(range(len(quotas)), key=lambda i: -_counter_states(quotas[i])):
                 futures[i] = ex.submit(options_for, domain, quotas[i], through)
-            wait(futures.values(), return_when=FIRST_EXCEPTION)  # a failing share ends the batch at once
+            done, _ = wait(futures.values(), return_when=FIRST_EXCEPTION)
+            # a failing share ends the batch at once: the shares before it in the batch may be the
+            # last submitted, so reading the results in order would wait for most of them first
+            failed = next((f for f in futures.values() if f in done and f.exception() is not None), None)
+            if failed is not None:
+                raise failed.exception()
             return [futures[i].result() for i in range(len(quotas))]
 
         try:

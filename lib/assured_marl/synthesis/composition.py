@@ -236,7 +236,7 @@ def compose(
     last: dict = {}  # the search's last MILP, on its final pool: the team, without solving it again
 
     def choose(pool: list) -> list | None:
-        last.update(pool=len(pool), team=assign(assigned, pool, makespan_weight))
+        last.update(pool=(id(pool), len(pool)), team=assign(assigned, pool, makespan_weight))
         return last["team"]
 
     if columns == "generate":
@@ -260,7 +260,8 @@ def compose(
         raise ValueError(f"columns: 'enumerate' or 'generate' (got {columns!r})")
     timings = {"candidate_sets": t - t0, "options": time.perf_counter() - t}
     t = time.perf_counter()
-    chosen = last["team"] if last.get("pool") == len(options) else assign(assigned, options, makespan_weight)
+    same_pool = last.get("pool") == (id(options), len(options))  # the pool only grows: its length tells
+    chosen = last["team"] if same_pool else assign(assigned, options, makespan_weight)
     timings["assignment"] = time.perf_counter() - t
     t = time.perf_counter()
     binding = None if chosen is None else binding_bounds(assigned, options, chosen, makespan_weight)
