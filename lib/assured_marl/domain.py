@@ -13,7 +13,7 @@ import math
 import re
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
-from functools import cached_property, lru_cache
+from functools import cached_property
 from typing import Any
 
 from assured_marl.errors import DomainError
@@ -303,10 +303,8 @@ EXACT_DENOMINATOR = 10**15
 float that is a simple fraction up to rounding (``1/3``) as that fraction."""
 
 
-@lru_cache(maxsize=4096)
 def exact(x: float) -> Fraction:
-    """The decimal a user wrote, as an exact fraction (``0.07`` -> ``7/100``); cached, because
-    every share sub-model's commands ask again for the same few lengths and rates."""
+    """The decimal a user wrote, as an exact fraction (``0.07`` -> ``7/100``)."""
     return Fraction(repr(float(x))).limit_denominator(EXACT_DENOMINATOR)
 
 
