@@ -41,7 +41,7 @@ figures: $(STAMP) ## run every notebook with the paper's parameters (two at a ti
 	@$(MAKE) --no-print-directory -j2 $(FIGURE_ORDER)
 
 # one line per notebook with its time; the executed copy lands in build/notebooks/ only if it ran whole
-build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(shell find lib/assured_marl -name '*.py') $(wildcard data/*.yaml)
+build/notebooks/%.ipynb: notebooks/%.ipynb $(STAMP) $(shell find lib/assured_marl -name '*.py') $(wildcard data/*.yaml) $(wildcard benchmarks/measured/*.csv)
 	@$(BIN)/python -m assured_marl.run_notebook $< -p figures_dir figures
 
 lab: $(STAMP) ## open JupyterLab in notebooks/

@@ -371,9 +371,13 @@ def bench_robust(quick: bool = False) -> tuple[list[dict], pd.DataFrame]:
     return [out["summary"]], out["table"]
 
 
+DEFAULT_TEAMS = "2,3"
+"""The joint model's team sizes; with them (and not ``--quick``) the run is notebook 05's record."""
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--teams", default="2,3", help="team sizes for the monolithic scaling rows")
+    ap.add_argument("--teams", default=DEFAULT_TEAMS, help="team sizes for the monolithic scaling rows")
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer episodes")
     ap.add_argument(
         "--only",
@@ -406,6 +410,11 @@ def main(argv=None) -> int:
             bench_scaling([int(x) for x in args.teams.split(",") if x], symbolic=not args.quick)
         )
         tables["scale_goals"] = scale_goals(tables["scaling"])
+        if not args.quick and args.teams == DEFAULT_TEAMS:  # every row notebook 05 plots, measured alone
+            from assured_marl.scale_record import RECORD, write_record
+
+            write_record(tables["scaling"])
+            print(f"scaling record: {RECORD}", file=sys.stderr)
     if "freedom" in only and not args.quick:  # six team stage-2 runs, four of them on the 24- and 48-room plants
         print("team freedom ...", file=sys.stderr)
         tables["team_freedom"] = pd.DataFrame(bench_team_freedom())

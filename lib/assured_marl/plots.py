@@ -378,10 +378,11 @@ def _plain_log(axis) -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
-def figure_scaling(table: pd.DataFrame, axes=None):
+def figure_scaling(table: pd.DataFrame, axes=None, source: str | None = None):
     """States and stage-2 seconds against the problem's size (robots x rooms), per path, on log
     axes. ``table`` has ``path``, ``robots``, ``rooms``, ``states`` and ``stage2_s`` (NaN where a
-    path did not run); compositional states are the sum of the robots' sub-models.
+    path did not run); compositional states are the sum of the robots' sub-models. ``source``,
+    if given, says under the time panel's title where the times were measured.
 
     Points are not joined: neighbouring sizes are different plants (3 x 6 and 2 x 10), not one
     series. Each point is labelled ``robots x rooms``."""
@@ -415,7 +416,7 @@ def figure_scaling(table: pd.DataFrame, axes=None):
         ax.set_ylabel(label)
     axes[0].legend(fontsize=7, loc="lower right")
     axes[0].set_title("Model size")
-    axes[1].set_title("Stage 2 time, masks checked by Storm")
+    axes[1].set_title("Stage 2 time, masks checked by Storm" + (f"\n{source}" if source else ""))
     return axes
 
 
