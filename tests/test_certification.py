@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from assured_marl.abstraction.model import build_amdp
+from assured_marl.learning.baselines import BASELINES
 from assured_marl.learning.certification import (
     certify_mask,
     certify_tables,
@@ -70,10 +71,54 @@ def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json)
     assert {"simulated P(finished) 95% low", "simulated P(finished) 95% high"} <= set(certs.columns)
 
 
-def test_cli_learn_then_certify(tmp_path):
+def test_cli_learn_with_baselines_then_certify(tmp_path):
+    """One ``learn`` run (learners and every baseline) on the paper's plant, its outputs read,
+    then ``certify`` and ``verify --mask`` on its policies: the real entry points, tiny budgets."""
     out = tmp_path / "results.csv"
-    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 4, "--greedy-rollouts", 1, "-o", out)
+    r = run_cli(
+        "learn",
+        DATA / "nuclear_plant.yaml",
+        *TINY_LEARN,
+        "--evaluate",
+        4,
+        "--greedy-rollouts",
+        1,
+        "--baselines",
+        "-o",
+        out,
+    )
     assert r.returncode == 0, r.stderr
+    df = pd.read_csv(out)
+    assert len(df) == 7 * 2 * 3  # two learner conditions and five baselines, 2 seeds x 3 episodes
+    assert set(df.condition) == {"constrained", "unconstrained", *BASELINES}
+    ev = pd.read_csv(out.with_name("results_evaluation.csv"))
+    assert "shielded" in set(ev.condition)
+    # the baselines inside the mask keep C2, as the mask guarantees
+    assert not df[df.condition.str.endswith("_constrained")].c2_ok.eq(False).any()
+    expected = {
+        "condition",
+        "seed",
+        "episode",
+        "battery_robot_1",
+        "battery_robot_2",
+        "battery_min",
+        "joint_risk",
+        "exposure_robot_1",
+        "visits_room_4",
+        "c1_ok",
+        "c2_ok",
+        "c3_ok",
+        "failure",
+        "decisions",
+        "sim_time",
+        "idleness_mean",
+        "idleness_max",
+        "mission_time",
+        "avg_idleness",
+        "worst_idleness",
+        "queue_seconds",
+    }
+    assert expected <= set(df.columns)
     files = sorted(p.name for p in policies_folder(out).glob("*_seed*.json"))
     assert files == [
         "constrained_seed0.json",

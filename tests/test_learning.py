@@ -6,15 +6,14 @@ import numpy as np
 import pandas as pd
 import pytest
 from assured_marl.learning.analysis import abstraction_gap, claims
-from assured_marl.learning.baselines import BASELINES
 from assured_marl.learning.env import make_env
 from assured_marl.learning.experiments import ExperimentConfig, run_experiment, save_results
 from assured_marl.learning.q_learning import QConfig, QLearner, run_episode
-from assured_marl.paths import DATA, PAPER_DOMAIN
+from assured_marl.paths import PAPER_DOMAIN
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from .conftest import TINY_LEARN, example, run_cli, trained_on_two_routes
+from .conftest import example, run_cli, trained_on_two_routes
 
 
 def test_q_values_converge_to_hand_computed_values():
@@ -124,43 +123,6 @@ def test_claims_and_gap_tables(paper_mask_json, paper_domain, paper_stage2):
     row = gap[(gap.condition == "constrained") & (gap.quantity == "P(finished)")].iloc[0]
     assert row.guarantee == pytest.approx(paper_stage2.mask.worst.finished)
     assert 0 <= row.ci_low <= row.estimate <= row.ci_high <= 1
-
-
-def test_cli_learn(tmp_path):
-    out = tmp_path / "results.csv"
-    r = run_cli("learn", DATA / "nuclear_plant.yaml", *TINY_LEARN, "--evaluate", 2, "--baselines", "-o", out)
-    assert r.returncode == 0, r.stderr
-    df = pd.read_csv(out)
-    assert len(df) == 7 * 2 * 3  # two learner conditions and five baselines, 2 seeds x 3 episodes
-    assert set(df.condition) == {"constrained", "unconstrained", *BASELINES}
-    ev = pd.read_csv(out.with_name("results_evaluation.csv"))
-    assert "shielded" in set(ev.condition)
-    # the baselines inside the mask keep C2, as the mask guarantees
-    assert not df[df.condition.str.endswith("_constrained")].c2_ok.eq(False).any()
-    expected = {
-        "condition",
-        "seed",
-        "episode",
-        "battery_robot_1",
-        "battery_robot_2",
-        "battery_min",
-        "joint_risk",
-        "exposure_robot_1",
-        "visits_room_4",
-        "c1_ok",
-        "c2_ok",
-        "c3_ok",
-        "failure",
-        "decisions",
-        "sim_time",
-        "idleness_mean",
-        "idleness_max",
-        "mission_time",
-        "avg_idleness",
-        "worst_idleness",
-        "queue_seconds",
-    }
-    assert expected <= set(df.columns)
 
 
 def test_cli_learn_bad_condition(tmp_path):

@@ -537,15 +537,16 @@ def _save_learn_outputs(
 
 def cmd_certify(args: argparse.Namespace) -> int:
     """``assured-marl certify``: Storm's worst case of every learned policy of a results CSV."""
-    from assured_marl.learning.certification import certify_results
     from assured_marl.output_set import certificates_path
 
     d = _domain(args)
     out = certificates_path(args.results)
     _check_overwrite(out, CERTIFICATES_MARKER, args.force, domain=args.domain, flag="results")
     _check_results(Path(args.results))
-    table = certify_results(d, args.results)
     from assured_marl.atomic import write_text
+    from assured_marl.learning.certification import certify_results  # after the checks: Storm takes a second to load
+
+    table = certify_results(d, args.results)
 
     write_text(out, table.to_csv(index=False, float_format="%.10g"))
     for cond, g in table.groupby("condition", sort=False):
@@ -748,7 +749,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``assured-marl sweep``: run a grid of domains, bounds and hyperparameters, resumably."""
-    from assured_marl.learning.experiments import quiet_by_default
+    from assured_marl.learning.configs import quiet_by_default
     from assured_marl.sweep import SweepError, run_sweep
 
     try:

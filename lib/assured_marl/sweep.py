@@ -38,12 +38,9 @@ from pathlib import Path
 from assured_marl.atomic import MANIFEST, write_json, write_text
 from assured_marl.domain import Domain, DomainError
 from assured_marl.domain_loader import load_domain, read_yaml
-from assured_marl.learning.configs import rolled_out_episodes
-from assured_marl.learning.experiments import CONDITIONS, ExperimentConfig, run_experiment
-from assured_marl.learning.q_learning import QConfig
+from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, QConfig, rolled_out_episodes
 from assured_marl.paths import anchored
 from assured_marl.size_limits import Limits, SizeError, check_cells, check_learn
-from assured_marl.synthesis.pipeline import mask_for_learning
 from assured_marl.workers import capped_workers, worker_pool
 
 _Q, _E = QConfig(), ExperimentConfig()  # a sweep's defaults are the dataclasses'
@@ -254,6 +251,9 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
         greedy_rollouts=cell.greedy_rollouts,
         greedy_every=cell.greedy_every,
     )
+    # imported here, not at the top: a bad config is refused before Storm and pandas load (a second)
+    from assured_marl.learning.experiments import run_experiment
+
     learning, _ = run_experiment(d, cfg, mask if "constrained" in cell.conditions else None, workers=1)
     for k, v in cell.key().items():
         if k not in ("conditions", "bounds"):
@@ -266,6 +266,8 @@ def run_cell(cell: Cell, mask: dict | None, out_dir: str) -> str:
 
 
 def _masks(cells: list[Cell]) -> dict[tuple, dict | None]:
+    """Stage 2 once per (domain, bounds) of the cells that learn inside a mask."""
+    from assured_marl.synthesis.pipeline import mask_for_learning
 
     out = {}
     for c in cells:

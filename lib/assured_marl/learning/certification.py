@@ -295,29 +295,38 @@ def read_evaluation(path: Path) -> pd.DataFrame:
     return df
 
 
+def _read_policy(f: Path, domain: Domain) -> dict:
+    """A learned policy file, parsed and checked against ``domain`` (:class:`MaskError` if not)."""
+    import json
+
+    try:
+        data = json.loads(f.read_text(encoding="utf-8"))
+    except (ValueError, RecursionError) as exc:
+        raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
+    try:
+        check_mask(data, domain, str(f))
+    except MaskFileError as exc:
+        raise MaskError(str(exc)) from None
+    return data
+
+
 def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
     """One row per learned policy of a results CSV: Storm's worst case, which of C1-C3 hold, and
     the Monte Carlo interval of the same seed's greedy evaluation beside it."""
-    import json
 
     folder = policies_folder(results)
     files = sorted(folder.glob("*_seed*.json")) if folder.is_dir() else []
     if not files:
         raise MaskError(f"{folder}: no learned policies (run `assured-marl learn ... -o {results}` first)")
-    amdp = build_amdp(domain)
     ev_path = Path(results).with_name(Path(results).stem + "_evaluation.csv")
     evaluation = read_evaluation(ev_path) if ev_path.exists() else pd.DataFrame(columns=list(EVALUATION_COLUMNS))
+    for f in files:  # every file read and checked before the joint model is built: a bad one fails at once
+        _read_policy(f, domain)
+    amdp = build_amdp(domain)
     rows = []
-    for f in files:
+    for f in files:  # read again (not held: a run's policies together can be large), and checked again
+        data = _read_policy(f, domain)
         condition, seed = f.stem.rsplit("_seed", 1)
-        try:
-            data = json.loads(f.read_text(encoding="utf-8"))
-        except (ValueError, RecursionError) as exc:
-            raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
-        try:
-            check_mask(data, domain, str(f))
-        except MaskFileError as exc:
-            raise MaskError(str(exc)) from None
         rows.append(
             {
                 "condition": condition,

@@ -126,3 +126,11 @@ def rolled_out(episode: int, episodes: int, every: int) -> bool:
 def rolled_out_episodes(episodes: int, every: int) -> int:
     """How many of ``episodes`` learning episodes are followed by greedy rollouts."""
     return len(range(0, episodes, every)) + ((episodes - 1) % every != 0)
+
+
+def quiet_by_default() -> bool:
+    """Progress bars stay off under CI and papermill, and when stderr is not a terminal."""
+    import os
+    import sys
+
+    return bool(os.environ.get("CI")) or bool(os.environ.get("PAPERMILL_EXECUTION")) or not sys.stderr.isatty()

@@ -21,7 +21,7 @@ from assured_marl.domain import Domain
 from assured_marl.domain_loader import load_domain
 from assured_marl.learning.adaptation import adapt_run
 from assured_marl.learning.baselines import BASELINES, baseline_uses_mask, make_policies
-from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, rolled_out
+from assured_marl.learning.configs import CONDITIONS, ExperimentConfig, quiet_by_default, rolled_out  # noqa: F401 -- quiet_by_default: its old home
 from assured_marl.learning.env import PatrolEnv
 from assured_marl.learning.mask_table import MaskTable
 from assured_marl.learning.q_learning import QLearner, greedy_rollouts, run_episode
@@ -226,13 +226,6 @@ def _progress(futures, show: bool):
     from tqdm.auto import tqdm
 
     return tqdm(futures, desc="runs", unit="run")
-
-
-def quiet_by_default() -> bool:
-    """Progress bars stay off under CI and papermill, and when stderr is not a terminal."""
-    import sys
-
-    return bool(os.environ.get("CI")) or bool(os.environ.get("PAPERMILL_EXECUTION")) or not sys.stderr.isatty()
 
 
 def save_results(df: pd.DataFrame, path: str | Path, config: dict) -> Path:
