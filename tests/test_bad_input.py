@@ -1394,3 +1394,29 @@ def test_a_path_the_system_refuses_is_one_line(tmp_path, command):
     too_long = "x" * 300  # longer than any file name the system takes
     line = _one_line_error(_cli(command[0], too_long, *command[1:]), "File name too long")
     assert len(line) < 300
+
+
+@pytest.mark.parametrize("recorded", [True, False])
+def test_a_policy_swapped_after_its_checks_is_never_certified(learned, tmp_path, monkeypatch, recorded):
+    """A policy replaced by another valid one of the same plant after every check (here, while
+    the joint model is built) is refused, not certified under the first one's name: certify
+    certifies the bytes it checked (learn's recorded SHA-256, or those of its first read)."""
+    import shutil
+
+    import assured_marl.learning.certification as certification
+    from assured_marl.errors import MaskError
+    from assured_marl.output_set import policies_folder
+
+    out = _copy_run(learned, tmp_path)
+    folder = policies_folder(out)
+    build = certification.build_amdp
+
+    def build_then_swap(domain):
+        amdp = build(domain)
+        shutil.copy(folder / "unconstrained_seed0.json", folder / "constrained_seed0.json")
+        return amdp
+
+    monkeypatch.setattr(certification, "build_amdp", build_then_swap)
+    expected = json.loads((folder / "run.json").read_text())["policies_sha256"] if recorded else None
+    with pytest.raises(MaskError, match=r"constrained_seed0.json: policies: changed while certify was reading it"):
+        certification.certify_results(load_domain(HALLWAYS), out, expected_sha256=expected)

@@ -542,11 +542,11 @@ def cmd_certify(args: argparse.Namespace) -> int:
     d = _domain(args)
     out = certificates_path(args.results)
     _check_overwrite(out, CERTIFICATES_MARKER, args.force, domain=args.domain, flag="results")
-    _check_results(Path(args.results))
+    recorded = _check_results(Path(args.results))
     from assured_marl.atomic import write_text
     from assured_marl.learning.certification import certify_results  # after the checks: Storm takes a second to load
 
-    table = certify_results(d, args.results)
+    table = certify_results(d, args.results, expected_sha256=recorded)
 
     write_text(out, table.to_csv(index=False, float_format="%.10g"))
     for cond, g in table.groupby("condition", sort=False):
@@ -558,9 +558,12 @@ def cmd_certify(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_results(results: Path) -> None:
+def _check_results(results: Path) -> dict[str, str] | None:
     """The results CSV ``certify`` is given: a regular file that ``learn`` wrote, of the same
-    run as every file beside it that ``certify`` reads (:data:`RUN_FILE` holds their hashes)."""
+    run as every file beside it that ``certify`` reads (:data:`RUN_FILE` holds their hashes).
+
+    Returns the policies' recorded SHA-256s (None when there is no policies folder), so that
+    certify reads the very bytes checked here."""
     import json
     import stat
 
@@ -569,7 +572,7 @@ def _check_results(results: Path) -> None:
 
     folder = policies_folder(results)
     if not folder.is_dir():
-        return  # certify_results says there are no learned policies, and how to make them
+        return None  # certify_results says there are no learned policies, and how to make them
     try:
         mode = results.stat().st_mode
     except OSError as exc:
@@ -618,6 +621,7 @@ def _check_results(results: Path) -> None:
             raise UsageError(
                 f"{p}: policies: edited since learn wrote it (its SHA-256 differs from {run.name}; run learn again)"
             )
+    return policies
 
 
 def _check_learn_arguments(args: argparse.Namespace, conditions: tuple[str, ...]) -> None:

@@ -295,24 +295,36 @@ def read_evaluation(path: Path) -> pd.DataFrame:
     return df
 
 
-def _read_policy(f: Path, domain: Domain) -> dict:
-    """A learned policy file, parsed and checked against ``domain`` (:class:`MaskError` if not)."""
+def _read_policy(f: Path, domain: Domain) -> tuple[dict, str]:
+    """A learned policy file, parsed and checked against ``domain`` (:class:`MaskError` if not),
+    and the SHA-256 of the bytes parsed."""
+    import hashlib
     import json
 
+    raw = f.read_bytes()
     try:
-        data = json.loads(f.read_text(encoding="utf-8"))
+        data = json.loads(raw.decode("utf-8"))
     except (ValueError, RecursionError) as exc:
         raise MaskError(f"{f}: cannot read policy ({str(exc)[:100]})") from None
     try:
         check_mask(data, domain, str(f))
     except MaskFileError as exc:
         raise MaskError(str(exc)) from None
-    return data
+    return data, hashlib.sha256(raw).hexdigest()
 
 
-def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
+def _same_bytes(f: Path, digest: str, digests: dict[str, str]) -> None:
+    if digests[f.name] != digest:
+        raise MaskError(f"{f}: policies: changed while certify was reading it (run certify again)")
+
+
+def certify_results(domain: Domain, results: str | Path, expected_sha256: dict[str, str] | None = None) -> pd.DataFrame:
     """One row per learned policy of a results CSV: Storm's worst case, which of C1-C3 hold, and
-    the Monte Carlo interval of the same seed's greedy evaluation beside it."""
+    the Monte Carlo interval of the same seed's greedy evaluation beside it.
+
+    Each policy is certified from the very bytes that were checked: ``expected_sha256`` (file
+    name to SHA-256, as ``learn`` recorded them) or, without it, the bytes of the first read; a
+    file that changes while this runs is refused."""
 
     folder = policies_folder(results)
     files = sorted(folder.glob("*_seed*.json")) if folder.is_dir() else []
@@ -320,12 +332,16 @@ def certify_results(domain: Domain, results: str | Path) -> pd.DataFrame:
         raise MaskError(f"{folder}: no learned policies (run `assured-marl learn ... -o {results}` first)")
     ev_path = Path(results).with_name(Path(results).stem + "_evaluation.csv")
     evaluation = read_evaluation(ev_path) if ev_path.exists() else pd.DataFrame(columns=list(EVALUATION_COLUMNS))
+    digests = dict(expected_sha256 or {})
     for f in files:  # every file read and checked before the joint model is built: a bad one fails at once
-        _read_policy(f, domain)
+        _, digest = _read_policy(f, domain)
+        digests.setdefault(f.name, digest)
+        _same_bytes(f, digest, digests)
     amdp = build_amdp(domain)
     rows = []
     for f in files:  # read again (not held: a run's policies together can be large), and checked again
-        data = _read_policy(f, domain)
+        data, digest = _read_policy(f, domain)
+        _same_bytes(f, digest, digests)
         condition, seed = f.stem.rsplit("_seed", 1)
         rows.append(
             {
