@@ -18,6 +18,10 @@ from assured_marl.paths import DATA, PAPER_DOMAIN, ROOT
 EXAMPLES = DATA / "examples"
 
 
+# Every test runs stage 2 whole: no search is taken from build/stage2-cache/ (a test of the cache
+# names a folder of its own), so a test that counts Storm's calls or breaks the search sees it run.
+os.environ["ASSURED_MARL_STAGE2_CACHE"] = "off"
+
 HEAVY_FIXTURES = {"paper_amdp", "paper_stage2"}
 """Fixtures that build the paper's joint model (seconds each time a test session starts)."""
 

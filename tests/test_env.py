@@ -135,6 +135,8 @@ def test_every_committed_move_is_one_the_mask_allows(paper_mask_json, paper_doma
             else:
                 actions = {a: int(rng.integers(env.n_actions)) for a in env.possible_agents}
             obs, _, _, _, infos = env.step(actions)
+            # the key the mask is looked up by is the abstract state, in Storm's variable order
+            assert env.abstract_key() == tuple(infos["robot_1"]["abstract_state"][v] for v in table.order)
             for i, a in enumerate(env.possible_agents):
                 if env.dest[i] != dest[i]:  # robot i committed a move this step
                     assert allowed[i] is not None and actions[a] in allowed[i]

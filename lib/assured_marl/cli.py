@@ -192,6 +192,7 @@ def cmd_synthesise(args: argparse.Namespace) -> int:
             makespan_weight=args.makespan_weight,
             freedom=args.freedom,
             check_monolithic=args.check_monolithic,
+            cache=not args.no_cache,
         )
         report = result.write(args.output, force=args.force)
     if not result.feasible:
@@ -877,6 +878,11 @@ def parser() -> argparse.ArgumentParser:
         "--check-monolithic",
         action="store_true",
         help="with --compositional: also check the composed plans on the joint model",
+    )
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="compositional path: run column generation even if build/stage2-cache/ holds its result for exactly these inputs",
     )
     p.add_argument(
         "--force",

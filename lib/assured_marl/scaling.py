@@ -67,8 +67,11 @@ def measure_symbolic(d: Domain) -> dict:
     }
 
 
-def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
+def measure_composition(d: Domain, workers: int = WORKERS, cache: bool = False) -> dict:
     """The compositional path: shares, assignment, plans and per-robot masks checked by Storm.
+    A measurement runs the search (``cache=False``); a caller that wants only the team may take
+    it from the search cache (:mod:`~assured_marl.synthesis.search_cache`), and the row's
+    ``stage2_s`` then times no search.
 
     The row's ``report`` is the compositional ``report.json`` (what
     :func:`assured_marl.plots.figure_work_split` draws) and its ``result`` the
@@ -77,7 +80,7 @@ def measure_composition(d: Domain, workers: int = WORKERS) -> dict:
     """
 
     t = time.perf_counter()
-    comp = compose(d, workers=workers, **composition_limits(d))
+    comp = compose(d, workers=workers, cache=cache, **composition_limits(d))
     return {
         "path": "compositional",
         "robots": d.robots,

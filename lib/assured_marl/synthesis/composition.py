@@ -46,7 +46,7 @@ from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, sup
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.abstraction.prism import estimated_states
 from assured_marl.domain import Domain
-from assured_marl.synthesis import files
+from assured_marl.synthesis import files, search_cache
 from assured_marl.synthesis.assignment import (
     SHARE_MAX_STATES,
     Option,
@@ -108,6 +108,8 @@ class Composition(Stage2Result):
     binding: dict | None = None
     battery_reserve: float = 0.0
     """``compose``'s ``freedom``: the fraction of each robot's C2 budget kept out of the assignment."""
+    cached_search: str | None = None
+    """The :mod:`.search_cache` entry that stood in for column generation (None: it ran)."""
 
     @property
     def feasible(self) -> bool:
@@ -213,6 +215,7 @@ def compose(
     columns: str = "enumerate",
     through: bool = False,
     freedom: float = 0.0,
+    cache: bool = False,
 ) -> Composition:
     """Options, assignment, per-robot plans and masks, and the composed guarantees.
 
@@ -226,11 +229,39 @@ def compose(
     ``freedom`` keeps that fraction of every robot's C2 budget out of the assignment: only a
     share whose plan uses at most ``(1 - freedom)`` of the budget on every run can be assigned,
     and the robot's mask (checked against the whole budget) may spend the rest on other moves.
+
+    With ``cache``, column generation's result (the team's shares and the search's facts) is
+    kept under a key of every input (:mod:`.search_cache`) and, when found, stands in for the
+    search; each robot's plan, values and mask are still Storm's, built again here.
     """
     if not (isinstance(freedom, (int, float)) and 0.0 <= freedom < 1.0):
         raise ValueError(f"freedom: must be a fraction of the battery budget in [0, 1) (got {freedom!r})")
     assigned = _reserving(domain, freedom)
     t0 = time.perf_counter()
+    entry = None
+    if cache and columns == "generate" and with_masks:
+        settings = {"makespan_weight": makespan_weight, "through": through, "freedom": freedom}
+        entry = search_cache.key(domain, settings)
+        found = search_cache.load(entry)
+        if found is not None:
+            try:
+                out = _finish(
+                    domain,
+                    found["chosen"],
+                    with_masks=with_masks,
+                    t0=t0,
+                    timings={},
+                    cached_search=entry,
+                    options=found["options"],
+                    sets=found["sets"],
+                    column_generation=found["column_generation"],
+                    binding=found["binding"],
+                    battery_reserve=freedom,
+                )
+                if _upheld(assigned, found["chosen"], out):
+                    return out
+            except RuntimeError:  # Storm does not reproduce the entry's values: search again
+                pass
     generated = {}
     t = time.perf_counter()
     last: dict = {}  # the search's last MILP, on its final pool: the team, without solving it again
@@ -266,9 +297,20 @@ def compose(
     t = time.perf_counter()
     binding = None if chosen is None else binding_bounds(assigned, options, chosen, makespan_weight)
     timings["binding"] = time.perf_counter() - t
-    out = Composition(
+    if entry is not None:
+        search_cache.store(
+            entry,
+            chosen=chosen,
+            options=len(options),
+            sets=sets,
+            column_generation=generated or None,
+            binding=binding,
+        )
+    return _finish(
         domain,
-        "infeasible" if chosen is None else "optimal",
+        chosen,
+        with_masks=with_masks,
+        t0=t0,
         timings=timings,
         options=len(options),
         sets=sets,
@@ -276,6 +318,25 @@ def compose(
         binding=binding,
         battery_reserve=freedom,
     )
+
+
+def _upheld(assigned: Domain, chosen: list | None, out: Composition) -> bool:
+    """Whether a cached team is one the assignment could have chosen, on Storm's values of this
+    run: at most one share per robot, the shares covering every room's visits exactly, each
+    robot's plan within the assignment's battery budget (``assigned``, with ``freedom`` kept out),
+    and the masks' composed worst case meeting C1 to C3. An infeasible entry stands as it is."""
+    if chosen is None:
+        return not out.feasible
+    covered = all(sum(o.visits(r) for o in chosen) == assigned.visits_of(r) for r in assigned.room_ids)
+    budget = assigned.energy_budget * (1.0 + 1e-9)
+    within = all(p.values.energy_per_run[0] <= budget for p in out.parts)
+    return len(chosen) <= assigned.robots and covered and within and out.mask_ok is True
+
+
+def _finish(domain: Domain, chosen: list | None, *, with_masks: bool, t0: float, timings: dict, **found) -> Composition:
+    """The :class:`Composition` of team ``chosen`` (None: infeasible): each robot's sub-model,
+    plan and values from Storm, and its mask."""
+    out = Composition(domain, "infeasible" if chosen is None else "optimal", timings=timings, **found)
     if chosen is None:
         timings["total"] = time.perf_counter() - t0
         return out

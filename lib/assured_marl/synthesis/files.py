@@ -342,4 +342,6 @@ def composition_report(comp: Composition, monolithic: dict | None = None) -> dic
         "assignment_energy_budget": (1.0 - comp.battery_reserve) * comp.domain.energy_budget,
         "monolithic_check": monolithic,
         "timings": comp.timings,
+        # the search's result came from build/stage2-cache/ (its plans, values and masks are Storm's of this run)
+        **({"search_cache": comp.cached_search} if getattr(comp, "cached_search", None) else {}),
     }

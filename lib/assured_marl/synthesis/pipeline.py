@@ -299,13 +299,16 @@ def stage2_for(
     freedom: float = 0.0,
     check_monolithic: bool = False,
     workers: int = WORKERS,
+    cache: bool = True,
 ) -> Stage2Result:
     """Stage 2 on whichever path fits: the joint model when it can be built here (at most
     ``max_states`` estimated states), otherwise the compositional one.
 
     ``config``, ``mask_mode`` and ``compare_with_storm`` are the joint path's;
     ``makespan_weight``, ``freedom`` (:func:`~.composition.compose`) and ``check_monolithic`` (replay the composed plans on the joint model,
-    :func:`~.robot_masks.verify_on_monolithic`) the compositional one's.
+    :func:`~.robot_masks.verify_on_monolithic`) the compositional one's. ``cache`` lets the
+    compositional path take column generation's result from ``build/stage2-cache/``
+    (:mod:`.search_cache`; plans, values and masks are Storm's of this run either way).
     """
     if compositional is None:
         compositional = needs_composition(domain, max_states)
@@ -315,7 +318,12 @@ def stage2_for(
         )
     if compositional:
         comp = compose(
-            domain, workers=workers, makespan_weight=makespan_weight, freedom=freedom, **composition_limits(domain)
+            domain,
+            workers=workers,
+            makespan_weight=makespan_weight,
+            freedom=freedom,
+            cache=cache,
+            **composition_limits(domain),
         )
         if comp.feasible and check_monolithic:
             amdp = build_amdp(domain, max_states=max_states)

@@ -1,0 +1,140 @@
+"""A content-addressed cache of the compositional path's search, under ``build/stage2-cache/``.
+
+Column generation prices thousands of shares to pick a team (minutes on the 24- and 48-room
+plants); what it finds is small: the chosen shares with their priced values, and the search's
+facts (the LP bound, which bounds bind, how many shares were priced). An entry holds exactly
+that, under a key that covers everything the search reads:
+
+* the domain itself (every field but the file name it came from), and ``compose``'s settings;
+* the SHA-256 of every source file of the package (any change of the code is another key);
+* the versions of Storm (stormpy), HiGHS (highspy, scipy) and NumPy.
+
+So a stale entry cannot be found: a different input is a different key. Nothing an entry holds
+is trusted as a guarantee. On a hit, ``compose`` builds each chosen share's sub-model again,
+Storm plans it again and its values must equal the entry's, and each robot's mask is derived and
+checked by Storm as after a search. An entry that does not read back whole, or whose values Storm
+does not reproduce, is ignored and the search runs again.
+
+``ASSURED_MARL_STAGE2_CACHE`` names another folder, or ``off`` to turn the cache off; the test
+suite gives each run its own folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import os
+from importlib import metadata
+from pathlib import Path
+
+from assured_marl.atomic import write_json
+from assured_marl.domain import Domain
+from assured_marl.paths import BUILD, ROOT
+from assured_marl.synthesis.assignment import Option
+
+ENV = "ASSURED_MARL_STAGE2_CACHE"
+FORMAT = 1
+
+
+def folder() -> Path | None:
+    """Where entries live: ``build/stage2-cache/``, or :data:`ENV`'s folder; None when it is ``off``."""
+    where = os.environ.get(ENV, "")
+    if where.lower() == "off":
+        return None
+    return Path(where) if where else BUILD / "stage2-cache"
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 over every ``.py`` file of the package, path and bytes, in sorted order."""
+    package = ROOT / "lib" / "assured_marl"
+    h = hashlib.sha256()
+    for p in sorted(package.rglob("*.py")):
+        h.update(str(p.relative_to(package)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in ("stormpy", "highspy", "scipy", "numpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def key(domain: Domain, settings: dict) -> str:
+    """The entry's name: SHA-256 of the domain (without its file name), ``settings``, the code
+    and the solvers' versions."""
+    text = json.dumps(
+        {
+            "format": FORMAT,
+            "domain": repr(dataclasses.replace(domain, source="")),
+            "settings": settings,
+            "code": code_digest(),
+            "versions": _versions(),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def load(name: str) -> dict | None:
+    """The entry ``name`` if there is one that reads back whole; None otherwise."""
+    where = folder()
+    if where is None:
+        return None
+    try:
+        entry = json.loads((where / f"{name}.json").read_text(encoding="utf-8"))
+        if entry.get("key") != name or entry.get("format") != FORMAT:
+            return None
+        entry["chosen"] = None if entry["chosen"] is None else [_option(o) for o in entry["chosen"]]
+        int(entry["options"]), int(entry["sets"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
+        return None
+    return entry
+
+
+def store(name: str, *, chosen: list[Option] | None, options: int, sets: int, column_generation, binding) -> None:
+    """Write entry ``name`` atomically (nothing when the cache is off)."""
+    where = folder()
+    if where is None:
+        return
+    entry = {
+        "format": FORMAT,
+        "key": name,
+        "chosen": None if chosen is None else [_option_json(o) for o in chosen],
+        "options": options,
+        "sets": sets,
+        "column_generation": column_generation,
+        "binding": binding,
+    }
+    try:
+        write_json(where / f"{name}.json", entry)
+    except OSError:
+        pass  # a cache that cannot be written only costs the next run its search
+
+
+def _option_json(o: Option) -> dict:
+    return {
+        "quota": [list(kq) for kq in o.quota],
+        "finished": o.finished,
+        "risk": o.risk,
+        "energy": o.energy,
+        "energy_per_run": o.energy_per_run,
+        "weights": o.weights,
+        "through": o.through,
+    }
+
+
+def _option(raw: dict) -> Option:
+    quota = tuple((int(k), int(q)) for k, q in raw["quota"])
+    values = [float(raw[f]) for f in ("finished", "risk", "energy", "energy_per_run")]
+    weights = {str(k): float(v) for k, v in raw["weights"].items()}
+    if not all(math.isfinite(v) for v in [*values, *weights.values()]) or not isinstance(raw["through"], bool):
+        raise ValueError("not an option")
+    return Option(quota, *values, weights=weights, through=raw["through"])
