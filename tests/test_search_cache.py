@@ -144,3 +144,26 @@ def test_the_cache_can_be_turned_off(monkeypatch, tmp_path):
     d = load_domain(DATA / "examples" / "two_robots_three_rooms.yaml")
     assert _compose(d).cached_search is None and _compose(d).cached_search is None
     assert search_cache.folder() is None
+
+
+def test_shipped_entries_are_read_and_exported_whole(small, cache_dir, tmp_path, monkeypatch):
+    """Notebook 05 keeps the searches behind its figures beside them; a fresh clone (an empty
+    build folder) takes them from there, and an export leaves only the entries it names, never
+    a file that is not an entry."""
+    d, fresh = small
+    first = _compose(d)
+    shipped = tmp_path / "figures" / "searches"
+    shipped.mkdir(parents=True)
+    stale = shipped / ("0" * 64 + ".json")
+    stale.write_text(json.dumps({"key": "0" * 64}))
+    notes = shipped / "notes.txt"
+    notes.write_text("mine")
+    assert search_cache.export([first.search_key, None], shipped) == [shipped / f"{first.search_key}.json"]
+    assert sorted(p.name for p in shipped.iterdir()) == sorted([f"{first.search_key}.json", "notes.txt"])
+    monkeypatch.setattr(search_cache, "SHIPPED", shipped)
+    shutil.rmtree(cache_dir)  # a fresh clone: nothing in build/
+    hit = _compose(d)
+    assert hit.cached_search == first.search_key
+    _same_team(fresh, hit)
+    monkeypatch.setenv(search_cache.ENV, "off")
+    assert search_cache.export([], shipped) == [] and len(list(shipped.iterdir())) == 2  # off: untouched

@@ -110,6 +110,8 @@ class Composition(Stage2Result):
     """``compose``'s ``freedom``: the fraction of each robot's C2 budget kept out of the assignment."""
     cached_search: str | None = None
     """The :mod:`.search_cache` entry that stood in for column generation (None: it ran)."""
+    search_key: str | None = None
+    """The :mod:`.search_cache` key of this search, when the cache was asked (hit or miss)."""
 
     @property
     def feasible(self) -> bool:
@@ -252,6 +254,7 @@ def compose(
                     t0=t0,
                     timings={},
                     cached_search=entry,
+                    search_key=entry,
                     options=found["options"],
                     sets=found["sets"],
                     column_generation=found["column_generation"],
@@ -317,6 +320,7 @@ def compose(
         column_generation=generated or None,
         binding=binding,
         battery_reserve=freedom,
+        search_key=entry,
     )
 
 

@@ -27,16 +27,20 @@ import hashlib
 import json
 import math
 import os
+import re
 from importlib import metadata
 from pathlib import Path
 
 from assured_marl.atomic import write_json
 from assured_marl.domain import Domain
-from assured_marl.paths import BUILD, ROOT
+from assured_marl.paths import BUILD, FIGURES, ROOT
 from assured_marl.synthesis.assignment import Option
 
 ENV = "ASSURED_MARL_STAGE2_CACHE"
 FORMAT = 1
+SHIPPED: Path = FIGURES / "searches"
+"""Entries committed with the figures drawn from them (notebook 05 writes them there when
+``make figures`` runs it): read after the build folder's, never written by a search."""
 
 
 def folder() -> Path | None:
@@ -84,12 +88,55 @@ def key(domain: Domain, settings: dict) -> str:
 
 
 def load(name: str) -> dict | None:
-    """The entry ``name`` if there is one that reads back whole; None otherwise."""
+    """The entry ``name`` from the build folder or, failing that, :data:`SHIPPED`, if one reads
+    back whole; None otherwise (and always when the cache is off)."""
     where = folder()
     if where is None:
         return None
+    for place in (where, SHIPPED):
+        entry = _read(place / f"{name}.json", name)
+        if entry is not None:
+            return entry
+    return None
+
+
+def export(names, into: str | Path) -> list[Path]:
+    """Make ``into`` hold exactly the entries ``names`` (notebook 05: the searches behind its
+    figures, beside them): each copied, atomically, from wherever :func:`load` finds it, and any
+    other entry file there (a search of older code or inputs) removed. Files that are not entries
+    are left alone; with the cache off, nothing is done."""
+    into = Path(into)
+    where = folder()
+    if where is None:
+        return []  # the cache is off: nothing was kept, and nothing there is touched
+    names = [n for n in dict.fromkeys(names) if n]
+    kept = []
+    for name in names:
+        target = into / f"{name}.json"
+        for place in (where, SHIPPED):
+            source = place / f"{name}.json"
+            if _read(source, name) is not None:
+                if source.resolve() != target.resolve():
+                    write_json(target, json.loads(source.read_text(encoding="utf-8")))
+                kept.append(target)
+                break
+    if into.is_dir():
+        for p in into.iterdir():
+            if re.fullmatch(r"[0-9a-f]{64}\.json", p.name) and p not in kept and _is_entry(p):
+                p.unlink()
+    return kept
+
+
+def _is_entry(path: Path) -> bool:
     try:
-        entry = json.loads((where / f"{name}.json").read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8")).get("key") == path.stem
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
+
+
+def _read(path: Path, name: str) -> dict | None:
+    try:
+        entry = json.loads(path.read_text(encoding="utf-8"))
         if entry.get("key") != name or entry.get("format") != FORMAT:
             return None
         entry["chosen"] = None if entry["chosen"] is None else [_option(o) for o in entry["chosen"]]
