@@ -126,16 +126,58 @@ def test_an_entry_storm_does_not_uphold_is_never_used(searched, cache_dir):
         _same_team(fresh, again)
 
 
-def test_what_is_reported_of_a_hit_is_storms_not_the_entrys(small, cache_dir):
-    """Where Storm's values are not compared with the entry's (a sub-model Storm builds from its
-    PRISM text only), the entry's values are never reported: every value is Storm's of this run."""
+@pytest.mark.parametrize(
+    "spoil",
+    [
+        lambda g: {**g, "chosen": [{**o, "energy": o["energy"] * 0.5} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "quota": [*o["quota"], [9, 1]]} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "quota": [[-1, 1], *o["quota"]]} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "quota": [o["quota"][0], *o["quota"]]} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "quota": [[0, 1_000_000], *o["quota"][1:]]} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "weights": {"bogus": 1.0}} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": [{**o, "through": False} for o in g["chosen"]]},
+        lambda g: {**g, "chosen": None},
+        lambda g: {**g, "binding": "junk"},
+        lambda g: {**g, "binding": {**g["binding"], "C1": {"objective_without": 1e9, "binds": False}}},
+        lambda g: {**g, "column_generation": {"lp_value": [1, 2]}},
+        lambda g: {**g, "options": "7"},
+        lambda g: {**g, "sets": 1e400},
+    ],
+    ids=[
+        "values",
+        "no such room",
+        "negative room",
+        "room twice",
+        "huge quota",
+        "weights",
+        "through",
+        "null team",
+        "binding junk",
+        "binding above objective",
+        "facts",
+        "options text",
+        "sets infinite",
+    ],
+)
+def test_an_entry_that_is_not_what_a_search_writes_is_never_used(small, cache_dir, spoil):
+    """Whatever an entry holds beyond what a search writes, the search runs instead: values Storm
+    does not reproduce, rooms that are not the domain's, repeated or beyond its visits, a share
+    too large to price, weights or ``through`` that are not the search's, no team, and facts or
+    counts that are not of the search's form."""
     d, fresh = small
     _compose(d)
     (entry,) = cache_dir.iterdir()
-    good = json.loads(entry.read_text())
-    entry.write_text(json.dumps({**good, "chosen": [{**o, "energy": o["energy"] * 0.5} for o in good["chosen"]]}))
+    entry.write_text(json.dumps(spoil(json.loads(entry.read_text()))))
     again = _compose(d)
-    assert again.mask_ok and again.values == fresh.values and again.worst == fresh.worst
+    assert again.cached_search is None
+    _same_team(fresh, again)
+
+
+def test_an_infeasible_answer_is_never_kept(cache_dir):
+    """An infeasible search (or one a solver's time limit cut short) is searched again next time."""
+    d = load_domain(DATA / "examples" / "two_hallways.yaml")
+    assert not _compose(d).feasible
+    assert not cache_dir.exists() or not list(cache_dir.iterdir())
 
 
 def test_the_cache_can_be_turned_off(monkeypatch, tmp_path):
@@ -155,15 +197,17 @@ def test_shipped_entries_are_read_and_exported_whole(small, cache_dir, tmp_path,
     shipped = tmp_path / "figures" / "searches"
     shipped.mkdir(parents=True)
     stale = shipped / ("0" * 64 + ".json")
-    stale.write_text(json.dumps({"key": "0" * 64}))
+    stale.write_text(json.dumps({"format": search_cache.FORMAT, "key": "0" * 64, "chosen": []}))
+    mine = shipped / ("1" * 64 + ".json")
+    mine.write_text(json.dumps({"key": "1" * 64}))  # named like an entry, but not one: the user's
     notes = shipped / "notes.txt"
     notes.write_text("mine")
     assert search_cache.export([first.search_key, None], shipped) == [shipped / f"{first.search_key}.json"]
-    assert sorted(p.name for p in shipped.iterdir()) == sorted([f"{first.search_key}.json", "notes.txt"])
+    assert sorted(p.name for p in shipped.iterdir()) == sorted([f"{first.search_key}.json", "notes.txt", mine.name])
     monkeypatch.setattr(search_cache, "SHIPPED", shipped)
     shutil.rmtree(cache_dir)  # a fresh clone: nothing in build/
     hit = _compose(d)
     assert hit.cached_search == first.search_key
     _same_team(fresh, hit)
     monkeypatch.setenv(search_cache.ENV, "off")
-    assert search_cache.export([], shipped) == [] and len(list(shipped.iterdir())) == 2  # off: untouched
+    assert search_cache.export([], shipped) == [] and len(list(shipped.iterdir())) == 3  # off: untouched

@@ -245,7 +245,7 @@ def compose(
         settings = {"makespan_weight": makespan_weight, "through": through, "freedom": freedom}
         entry = search_cache.key(domain, settings)
         found = search_cache.load(entry)
-        if found is not None:
+        if found is not None and _admissible(domain, assigned, found["chosen"], through):
             try:
                 out = _finish(
                     domain,
@@ -261,9 +261,9 @@ def compose(
                     binding=found["binding"],
                     battery_reserve=freedom,
                 )
-                if _upheld(assigned, found["chosen"], out):
+                if _upheld(assigned, out):
                     return out
-            except RuntimeError:  # Storm does not reproduce the entry's values: search again
+            except Exception:  # noqa: BLE001 -- whatever an entry does wrong, the search runs instead
                 pass
     generated = {}
     t = time.perf_counter()
@@ -324,17 +324,40 @@ def compose(
     )
 
 
-def _upheld(assigned: Domain, chosen: list | None, out: Composition) -> bool:
-    """Whether a cached team is one the assignment could have chosen, on Storm's values of this
-    run: at most one share per robot, the shares covering every room's visits exactly, each
-    robot's plan within the assignment's battery budget (``assigned``, with ``freedom`` kept out),
-    and the masks' composed worst case meeting C1 to C3. An infeasible entry stands as it is."""
-    if chosen is None:
-        return not out.feasible
-    covered = all(sum(o.visits(r) for o in chosen) == assigned.visits_of(r) for r in assigned.room_ids)
+def _admissible(domain: Domain, assigned: Domain, chosen: list[Option], through: bool) -> bool:
+    """Whether a cached team is one the assignment could have chosen, before Storm builds
+    anything: at most one share per robot, each of the domain's rooms only, within each room's
+    visits, on the search's ``through``, each small enough to price (``SHARE_MAX_STATES``), and
+    together covering every room's visits exactly."""
+    rooms = set(domain.room_ids)
+    if len(chosen) > assigned.robots:
+        return False
+    for o in chosen:
+        if o.through != through or any(k not in rooms or q > assigned.visits_of(k) for k, q in o.quota):
+            return False
+    if any(estimated_states(sub_domain(domain, o.quota, o.through)) > SHARE_MAX_STATES for o in chosen):
+        return False
+    return all(sum(o.visits(r) for o in chosen) == assigned.visits_of(r) for r in assigned.room_ids)
+
+
+def _upheld(assigned: Domain, out: Composition) -> bool:
+    """Whether Storm's values of this run uphold a cached team: each share's priced values are
+    Storm's (to :data:`AGREEMENT`), each robot's plan is within the assignment's battery budget
+    (``assigned``, with ``freedom`` kept out), and the masks' composed worst case meets C1 to C3."""
     budget = assigned.energy_budget * (1.0 + 1e-9)
-    within = all(p.values.energy_per_run[0] <= budget for p in out.parts)
-    return len(chosen) <= assigned.robots and covered and within and out.mask_ok is True
+    for p in out.parts:
+        o, v = p.option, p.values
+        for priced, storm in (
+            (o.finished, v.finished),
+            (o.risk, v.risk),
+            (o.energy, v.energy),
+            (o.energy_per_run, v.energy_per_run[0]),
+        ):
+            if abs(priced - storm) > AGREEMENT * max(1.0, abs(storm)):
+                return False
+        if v.energy_per_run[0] > budget:
+            return False
+    return out.feasible and out.mask_ok is True
 
 
 def _finish(domain: Domain, chosen: list | None, *, with_masks: bool, t0: float, timings: dict, **found) -> Composition:

@@ -31,6 +31,7 @@ import re
 from importlib import metadata
 from pathlib import Path
 
+from assured_marl import vocabulary as vocab
 from assured_marl.atomic import write_json
 from assured_marl.domain import Domain
 from assured_marl.paths import BUILD, FIGURES, ROOT
@@ -129,27 +130,74 @@ def export(names, into: str | Path) -> list[Path]:
 
 def _is_entry(path: Path) -> bool:
     try:
-        return json.loads(path.read_text(encoding="utf-8")).get("key") == path.stem
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return data.get("key") == path.stem and data.get("format") == FORMAT and "chosen" in data
     except (OSError, ValueError, AttributeError, RecursionError):
         return False
 
 
 def _read(path: Path, name: str) -> dict | None:
+    """The entry at ``path`` if it is one :func:`store` could have written for key ``name``:
+    a non-empty team of well-formed shares, counts that are whole numbers and the search's facts
+    of the right form; None otherwise. What the entry claims is checked against Storm by
+    ``compose`` (see :func:`assured_marl.synthesis.composition._upheld`)."""
     try:
-        entry = json.loads(path.read_text(encoding="utf-8"))
-        if entry.get("key") != name or entry.get("format") != FORMAT:
+        if path.stat().st_size > MAX_BYTES:
             return None
-        entry["chosen"] = None if entry["chosen"] is None else [_option(o) for o in entry["chosen"]]
-        int(entry["options"]), int(entry["sets"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
+        entry = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(entry, dict) or entry.get("key") != name or entry.get("format") != FORMAT:
+            return None
+        chosen = entry["chosen"]
+        if not isinstance(chosen, list) or not chosen or len(chosen) > 10_000:
+            return None
+        entry["chosen"] = [_option(o) for o in chosen]
+        if not all(_whole(entry[k]) for k in ("options", "sets")):
+            return None
+        if not _facts(entry["column_generation"], entry["binding"]):
+            return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, OverflowError):
         return None
     return entry
 
 
+MAX_BYTES = 10_000_000
+"""An entry is a few kilobytes; a larger file is not read."""
+
+
+def _whole(v) -> bool:
+    return type(v) is int and v >= 0
+
+
+def _facts(column_generation, binding) -> bool:
+    """The search's facts in the form :func:`store` keeps: ``column_generation`` None or a dict
+    of whole numbers and finite floats, ``binding`` the objective and, for C1 and C3, the
+    objective without it (at most the objective) and whether it binds."""
+    finite = lambda v: type(v) in (int, float) and math.isfinite(v)  # noqa: E731
+    if column_generation is not None:
+        if not isinstance(column_generation, dict) or not all(
+            isinstance(k, str) and finite(v) for k, v in column_generation.items()
+        ):
+            return False
+    if not isinstance(binding, dict) or not finite(binding.get("objective")):
+        return False
+    for b in ("C1", "C3"):
+        row = binding.get(b)
+        if not isinstance(row, dict) or not finite(row.get("objective_without")) or type(row.get("binds")) is not bool:
+            return False
+        if row["objective_without"] > binding["objective"] * (1 + 1e-9) + 1e-9:
+            return False
+    return True
+
+
 def store(name: str, *, chosen: list[Option] | None, options: int, sets: int, column_generation, binding) -> None:
-    """Write entry ``name`` atomically (nothing when the cache is off)."""
+    """Write entry ``name`` atomically. Only a team is kept, with every binding check answered:
+    an infeasible answer, or one a solver's time limit cut short, is searched for again next time.
+    Nothing is written when the cache is off."""
     where = folder()
-    if where is None:
+    complete = isinstance(binding, dict) and all(
+        isinstance(binding.get(b), dict) and binding[b].get("objective_without") is not None for b in ("C1", "C3")
+    )
+    if where is None or not chosen or not complete:
         return
     entry = {
         "format": FORMAT,
@@ -178,10 +226,27 @@ def _option_json(o: Option) -> dict:
     }
 
 
+WEIGHT_NAMES = frozenset({vocab.ENERGY, vocab.FAIL, vocab.RISK})
+
+
 def _option(raw: dict) -> Option:
-    quota = tuple((int(k), int(q)) for k, q in raw["quota"])
-    values = [float(raw[f]) for f in ("finished", "risk", "energy", "energy_per_run")]
-    weights = {str(k): float(v) for k, v in raw["weights"].items()}
-    if not all(math.isfinite(v) for v in [*values, *weights.values()]) or not isinstance(raw["through"], bool):
-        raise ValueError("not an option")
-    return Option(quota, *values, weights=weights, through=raw["through"])
+    """A share as :func:`_option_json` wrote it: whole-number (room, visits) pairs, each room
+    once, in order; finite values and weights over the pricing's reward names."""
+    pairs = raw["quota"]
+    if not isinstance(pairs, list) or not all(
+        isinstance(kq, list) and len(kq) == 2 and all(_whole(x) for x in kq) for kq in pairs
+    ):
+        raise ValueError("quota")
+    quota = tuple((k, q) for k, q in pairs)
+    if [k for k, _ in quota] != sorted({k for k, _ in quota}):
+        raise ValueError("quota: rooms repeated or out of order")
+    values = [raw[f] for f in ("finished", "risk", "energy", "energy_per_run")]
+    weights = raw["weights"]
+    if not isinstance(weights, dict) or not weights or not set(weights) <= WEIGHT_NAMES:
+        raise ValueError("weights")
+    numbers = [*values, *weights.values()]
+    if not all(type(v) in (int, float) and math.isfinite(v) and v >= 0 for v in numbers):
+        raise ValueError("values")
+    if type(raw["through"]) is not bool:
+        raise ValueError("through")
+    return Option(quota, *map(float, values), weights={k: float(v) for k, v in weights.items()}, through=raw["through"])
