@@ -275,7 +275,7 @@ def _team_freedom(name: str, freedom: float) -> dict:
 
     d = load_domain(DATA / name)
     t = time.perf_counter()
-    result = stage2_for(d, freedom=freedom)
+    result = stage2_for(d, freedom=freedom, cache=False)  # stage2_s times the search
     seconds = time.perf_counter() - t
     row = {"domain": name, "freedom": freedom, "stage2_s": seconds, "feasible": result.feasible}
     if not result.feasible:
