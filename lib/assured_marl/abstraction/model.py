@@ -194,8 +194,12 @@ class AMDP:
         return cache[label].copy()
 
     def reward_vector(self, name: str) -> np.ndarray:
-        """State-action reward of each choice (the models only carry action rewards)."""
-        return action_rewards(self.model, name)
+        """State-action reward of each choice (the models only carry action rewards); read from
+        Storm once (each check of a mask cuts every reward model), as rewards never change."""
+        cache = self.__dict__.setdefault("_reward_vectors", {})
+        if name not in cache:
+            cache[name] = action_rewards(self.model, name)
+        return cache[name].copy()
 
     @cached_property
     def variables(self) -> dict[str, np.ndarray]:

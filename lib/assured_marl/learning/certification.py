@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 from collections import deque
 from collections.abc import Iterator
+from functools import cached_property
 from itertools import product
 from pathlib import Path
 
@@ -74,12 +75,67 @@ def observations(domain: Domain, valuation: dict[str, int], i: int) -> list[tupl
     return out
 
 
-def _greedy_set(q: dict, obs: tuple, allowed: np.ndarray) -> set[int]:
+def _greedy_set(q: dict, obs: tuple, allowed: tuple[int, ...]) -> set[int]:
     values = q.get(obs)
     if values is None:
-        return set(int(a) for a in allowed)  # never seen: every allowed action ties at 0
-    v = values[allowed]
-    return set(int(a) for a in allowed[v == v.max()])
+        return set(allowed)  # never seen: every allowed action ties at 0
+    v = values.tolist()
+    top = max(v[a] for a in allowed)
+    return {a for a in allowed if v[a] == top}
+
+
+def _choice(
+    q: dict,
+    seen: tuple[tuple, ...],
+    candidates: tuple[int, ...],
+    physical: tuple[int, ...],
+    shield: bool,
+    moves,
+    i: int,
+) -> tuple[set[str], int]:
+    """The labels robot ``i`` may take where it can see any of ``seen``, and how many of those
+    observations its table holds."""
+    if shield:
+        physical_moves = np.array(physical, dtype=np.int64)
+        inside = np.array(candidates, dtype=np.int64)
+        chosen = set().union(*(shield_choice(q, o, inside, physical_moves) for o in seen))
+    else:
+        chosen = set().union(*(_greedy_set(q, o, candidates) for o in seen))
+    return {vocab.action_label(moves[a - 1].stem, i + 1) for a in chosen}, sum(o in q for o in seen)
+
+
+class _StateViews:
+    """What the walk reads of an AMDP state, kept across the policies certified on one AMDP:
+    its valuation, its PRISM valuation and each robot's possible observations. A policy's walk
+    only adds what its tables choose."""
+
+    def __init__(self, amdp: AMDP):
+        self.amdp = amdp
+        self._states: dict[int, tuple[dict, dict]] = {}
+        self._observations: dict[tuple[int, int], tuple[tuple, ...]] = {}
+
+    @cached_property
+    def graph(self) -> tuple[list[int], list[int], list[bool], list[bool]]:
+        """The AMDP's transitions as Python lists (each choice's successors are
+        ``successors[indptr[c]:indptr[c + 1]]``), and which states are done and failed."""
+        P = self.amdp.matrix.tocsr()
+        done, failed = (self.amdp.state_mask(x).tolist() for x in (vocab.DONE, vocab.FAILED))
+        return P.indptr.tolist(), P.indices.tolist(), done, failed
+
+    def valuations(self, s: int) -> tuple[dict, dict]:
+        """State ``s``'s valuation (with ``failed``, which Storm drops where no move can fail)
+        and its PRISM valuation."""
+        views = self._states.get(s)
+        if views is None:
+            views = self._states[s] = ({vocab.FAILED: 0, **self.amdp.valuation(s)}, self.amdp.prism_valuation(s))
+        return views
+
+    def observations(self, s: int, i: int) -> tuple[tuple, ...]:
+        """:func:`observations` of robot ``i`` in state ``s``."""
+        seen = self._observations.get((s, i))
+        if seen is None:
+            seen = self._observations[(s, i)] = tuple(observations(self.amdp.domain, self.valuations(s)[0], i))
+        return seen
 
 
 def greedy_mask(
@@ -97,59 +153,86 @@ def greedy_mask(
     return _walk(amdp, env, tables, shield=shield, coverage=coverage)
 
 
-def _walk(amdp: AMDP, env: PatrolEnv, tables: list[dict], *, shield: bool, coverage: dict | None) -> dict:
-    """:func:`greedy_mask` inside ``env``'s mask table (None: every physical move)."""
+def _walk(
+    amdp: AMDP,
+    env: PatrolEnv,
+    tables: list[dict],
+    *,
+    shield: bool,
+    coverage: dict | None,
+    views: _StateViews | None = None,
+    picked: list[tuple[int, list[int]]] | None = None,
+) -> dict:
+    """:func:`greedy_mask` inside ``env``'s mask table (None: every physical move); ``views``
+    may carry what earlier walks on the same AMDP read of its states, and ``picked``, if given,
+    gathers each listed state's index and allowed choices, the same mask without its JSON."""
     d = amdp.domain
+    views = views or _StateViews(amdp)
     table = env.mask
     labels = amdp.choice_labels
     groups = amdp.row_groups
-    P = amdp.matrix.tocsr()
-    done = amdp.state_mask(vocab.DONE)
-    failed = amdp.state_mask(vocab.FAILED)
+    indptr, successors, done, failed = views.graph
     s0 = amdp.initial_state
     seen, todo, rows = {s0}, deque([s0]), []
+    chosen_at: dict[tuple, tuple[set[str], int]] = {}
     while todo:
         s = todo.popleft()
         if done[s]:
             continue
-        val = {vocab.FAILED: 0, **amdp.valuation(s)}  # Storm drops ``failed`` where no move can fail
-        key = tuple(val[k] for k in env._order) if table is not None else None
+        val, prism_val = views.valuations(s)
+        row = table.table.get(tuple(val[k] for k in env._order)) if table is not None else None
         allowed_labels = set()
         for i in range(d.robots):
             physical = env._from[val[vocab.robot_var(i + 1)]]
-            if table is not None:
-                row = table.table.get(key)
-                candidates = np.array(row.get(i + 1, ()) if row is not None else physical, dtype=np.int64)
-            else:
-                candidates = np.array(physical, dtype=np.int64)
-            if candidates.size == 0:
+            candidates = row.get(i + 1, ()) if row is not None else physical
+            if not candidates:
                 continue
-            seen_here = observations(d, val, i)
+            seen_here = views.observations(s, i)
+            # many states show a robot the same observations: its choice there is worked out once
+            choice = chosen_at.get((i, candidates, seen_here))
+            if choice is None:
+                choice = chosen_at[(i, candidates, seen_here)] = _choice(
+                    tables[i], seen_here, candidates, physical, shield, env.moves, i
+                )
             if coverage is not None:
-                met = sum(o in tables[i] for o in seen_here)
+                met = choice[1]
                 coverage["decisions"] = coverage.get("decisions", 0) + 1
                 coverage["covered"] = coverage.get("covered", 0) + (met == len(seen_here))
                 coverage["observations"] = coverage.get("observations", 0) + len(seen_here)
                 coverage["seen"] = coverage.get("seen", 0) + met
-            if shield:
-                physical_moves = np.array(physical, dtype=np.int64)
-                chosen = set().union(*(shield_choice(tables[i], o, candidates, physical_moves) for o in seen_here))
-            else:
-                chosen = set().union(*(_greedy_set(tables[i], o, candidates) for o in seen_here))
-            allowed_labels.update(vocab.action_label(env.moves[a - 1].stem, i + 1) for a in chosen)
+            allowed_labels |= choice[0]
         here = [c for c in range(groups[s], groups[s + 1]) if labels[c] in allowed_labels]
-        rows.append({"state": amdp.prism_valuation(s), "allowed": [labels[c] for c in here]})
+        rows.append({"state": dict(prism_val), "allowed": [labels[c] for c in here]})
+        if picked is not None:
+            picked.append((s, here))
         for c in here:
-            for t in P.indices[P.indptr[c] : P.indptr[c + 1]]:
+            for t in successors[indptr[c] : indptr[c + 1]]:
                 if t not in seen and not failed[t]:
-                    seen.add(int(t))
-                    todo.append(int(t))
+                    seen.add(t)
+                    todo.append(t)
     return {"domain": d.name, "mode": "learned", "states": rows}
 
 
 def certify_mask(amdp: AMDP, data: dict, source: str = "<policy>") -> dict:
     """Storm's worst case of a learned policy's mask, and which of C1-C3 hold."""
-    worst = worst_case(amdp, mask_from_json(amdp, data, source).allowed)
+    return _certificate(amdp, mask_from_json(amdp, data, source).allowed)
+
+
+def _picked_choices(amdp: AMDP, picked: list[tuple[int, list[int]]], source: str) -> np.ndarray:
+    """The choices a walk's ``picked`` allows, as :func:`mask_from_json` reads its JSON: states
+    it does not list are unrestricted, and a listed state without a choice is refused alike."""
+    allowed = np.ones(amdp.model.nr_choices, dtype=bool)
+    groups = amdp.row_groups
+    for j, (s, here) in enumerate(picked):
+        if not here:
+            raise MaskError(f"{source}: states[{j}].allowed: empty (got [])")
+        allowed[groups[s] : groups[s + 1]] = False
+        allowed[here] = True
+    return allowed
+
+
+def _certificate(amdp: AMDP, allowed: np.ndarray) -> dict:
+    worst = worst_case(amdp, allowed)
     meets = worst.meets(amdp.domain)
     row = {"P(finished)": worst.finished, "risk": worst.risk}
     row.update({f"battery_robot_{i + 1}": e for i, e in enumerate(worst.energy_per_run)})
@@ -180,7 +263,7 @@ def monte_carlo(evaluation: pd.DataFrame, condition: str, seed: int) -> dict:
 
 _FORKED: dict = {}
 """What forked workers inherit instead of receiving it pickled: the AMDP (Storm's model cannot be
-pickled) and one simulator per mask, built once in the parent."""
+pickled), one simulator per mask, built once in the parent, and the walks' state views."""
 
 
 def _in_workers(fn, jobs: list, workers: int | None, amdp: AMDP, masks: list[dict | None]) -> Iterator:
@@ -189,7 +272,11 @@ def _in_workers(fn, jobs: list, workers: int | None, amdp: AMDP, masks: list[dic
     mask ``k`` in :data:`_FORKED`. An error or Ctrl-C ends the workers at once."""
     d = amdp.domain
     amdp.matrix  # noqa: B018 -- built once here, so that every forked worker inherits it
-    _FORKED.update(amdp=amdp, envs=[PatrolEnv(d, MaskTable(d, m) if m is not None else None) for m in masks])
+    _FORKED.update(
+        amdp=amdp,
+        envs=[PatrolEnv(d, MaskTable(d, m) if m is not None else None) for m in masks],
+        views=_StateViews(amdp),  # each worker fills its own copy
+    )
     try:
         workers = min(capped_workers(workers, "workers"), len(jobs))
         if workers > 1 and sys.platform.startswith("linux"):  # fork is not safe on macOS
@@ -208,7 +295,7 @@ def _in_workers(fn, jobs: list, workers: int | None, amdp: AMDP, masks: list[dic
 
 def _greedy_one(job: tuple) -> dict:
     q, k, shield = job
-    return _walk(_FORKED["amdp"], _FORKED["envs"][k], q, shield=shield, coverage=None)
+    return _walk(_FORKED["amdp"], _FORKED["envs"][k], q, shield=shield, coverage=None, views=_FORKED["views"])
 
 
 def greedy_masks(
@@ -230,13 +317,14 @@ def _certify_one(job: tuple) -> dict:
     name, seed, q, shield = job
     amdp = _FORKED["amdp"]
     counts: dict = {}
-    data = _walk(amdp, _FORKED["envs"][name != "unconstrained"], q, shield=shield, coverage=counts)
+    envs, views, picked = _FORKED["envs"], _FORKED["views"], []
+    data = _walk(amdp, envs[name != "unconstrained"], q, shield=shield, coverage=counts, views=views, picked=picked)
     return {
         "condition": name,
         "seed": seed,
         "states": len(data["states"]),
         **coverage_share(counts),
-        **certify_mask(amdp, data, f"{name}_seed{seed}"),
+        **_certificate(amdp, _picked_choices(amdp, picked, f"{name}_seed{seed}")),
     }
 
 

@@ -101,6 +101,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import operator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -189,6 +190,12 @@ class PatrolEnv(ParallelEnv):
         self._hall = {h: j + 1 for j, h in enumerate(domain.hallways)}
         self._exposure = {(e.room, self._hall[e.entry], e.exit): e for e in domain.exposures}
         self._order = vocab.state_variables(domain.robots, domain.room_ids, bool(domain.radioactive))
+        # the abstract state's values as the simulator holds them (destinations, counters,
+        # ``failed``, entries), permuted into Storm's variable order by one call
+        held = [vocab.robot_var(i + 1) for i in range(domain.robots)]
+        held += [vocab.visits_var(k) for k in domain.room_ids] + [vocab.FAILED]
+        held += [vocab.entry_var(i + 1) for i in range(domain.robots)] if domain.radioactive else []
+        self._to_storm_order = operator.itemgetter(*(held.index(v) for v in self._order))
         self._max_energy = max(m.energy for m in self.moves)
         drift = domain.simulator.fault_factor
         self._fault = {m: min(1.0, drift * float(domain.fault_probability(m))) for m in self.moves}
@@ -219,13 +226,21 @@ class PatrolEnv(ParallelEnv):
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode; every draw comes from ``seed``."""
+        self.begin(seed)
+        if seed is not None:
+            for i in range(len(self.possible_agents)):
+                self._act_space.seed(seed + i)
+        return self._observations(), self._infos()
+
+    def begin(self, seed: int | None = None) -> None:
+        """:meth:`reset` for a loop that reads :meth:`observe` and :meth:`allowed_actions`
+        (``run_episode``): the same episode, without the first observations and infos, and
+        without reseeding the action spaces, which only their ``sample()`` reads."""
         if seed is not None:
             # one stream per robot: a robot's draws depend on its own moves only, never on timing
             self._rngs = [
                 np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(self.possible_agents))
             ]
-            for i in range(len(self.possible_agents)):
-                self._act_space.seed(seed + i)
         d = self.domain
         n = d.robots
         self.agents = list(self.possible_agents)
@@ -254,7 +269,6 @@ class PatrolEnv(ParallelEnv):
         self._earned: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self._ready = [True] * n
         self._changed(abstract=True)
-        return self._observations(), self._infos()
 
     def step(self, actions: dict):
         """Commit the deciding robot's action and advance the simulation to the next decision."""
@@ -309,10 +323,11 @@ class PatrolEnv(ParallelEnv):
             else:
                 self._wait(decider)
             self.decisions += 1
-        while not self._done() and self._decider() is None and self._events:
+        while not (self.success or self.failure is not None) and self._decider() is None:
+            if not self._events:
+                self.failure = "deadlock"
+                break
             self._arrive()
-        if not self._done() and self._decider() is None and not self._events:
-            self.failure = "deadlock"
         truncated = False
         if not self._done() and self.time >= self.domain.simulator.time_limit:
             truncated = True
@@ -367,16 +382,14 @@ class PatrolEnv(ParallelEnv):
         return allowed
 
     def _allowed_uncached(self, i: int) -> tuple[int, ...]:
-        if not self._ready[i] or self.out[i] or self._done():
+        if not self._ready[i] or self.out[i] or self.success or self.failure is not None:
             return (0,)
         physical = self._from[self.room[i]]
         if self.mask is None:
             return physical
-        own = self.mask.allowed_for(i, self)
-        if own is not None:
-            return own or (0,)
-        key = self.abstract_key()
-        row = self.mask.table.get(key)
+        if self.mask.per_robot is not None:
+            return self.mask.allowed_for(i, self) or (0,)
+        row = self.mask.table.get(self._key if self._key is not None else self.abstract_key())
         if row is None:
             if self._abstract_finished():
                 return (0,)  # the committed moves finish the mission: wait for the others to arrive
@@ -480,7 +493,7 @@ class PatrolEnv(ParallelEnv):
         cfg = self.reward_config
         used = cfg.battery_bonus * energy / self._max_energy
         if self.visits[m.dst] < self.domain.visits:
-            most = max(t - self.last_visit[r] for r in self._rooms)
+            most = t - min(self.last_visit.values())  # subtraction is monotone: the largest t - last
             self._earn(
                 i,
                 (t - self.last_visit[m.dst]) / most + cfg.battery_bonus - used
@@ -493,7 +506,7 @@ class PatrolEnv(ParallelEnv):
         self.last_visit[m.dst] = t
         self.visit_times[m.dst].append(t)
         self._ready[i] = True
-        if all(v >= self.domain.visits for v in self.visits.values()) and not any(r in self._rad for r in self.room):
+        if min(self.visits.values()) >= self.domain.visits and not any(r in self._rad for r in self.room):
             self.success = True
 
     # ------------------------------------------------------------------ views
@@ -513,22 +526,27 @@ class PatrolEnv(ParallelEnv):
     def abstract_key(self) -> tuple:
         """The abstract state as a tuple in Storm's variable order (cached until the next commit)."""
         if self._key is None:
-            s = self.abstract_state()
-            self._key = tuple(s[k] for k in self._order)
+            held = [*self.dest, *self.abstract_visits.values(), 0]
+            if self._rad:
+                held += self.entry
+            self._key = self._to_storm_order(held)
         return self._key
 
     def observe(self, i: int) -> tuple:
         """The local features as a tuple: own room, entry hallway, and whether each room still
         needs visits (a robot that is out reports room 0)."""
         V = self.domain.visits
-        need = [r for r in self._rooms if self.visits[r] < V]
-        most = max(need, key=lambda r: (self.time - self.last_visit[r], -r)) + 1 if need else 0
-        return (
-            max(self.room[i], 0),
-            self.entry[i] if not self.travelling[i] else 0,
-            *(int(self.visits[r] < V) for r in self._rooms),
-            most,
-        )
+        now, last = self.time, self.last_visit
+        flags = []
+        most, longest = 0, 0.0
+        for r in self._rooms:
+            v = self.visits[r]
+            flags.append(int(v < V))
+            if v < V:
+                idle = now - last[r]
+                if not most or idle > longest or (idle == longest and r + 1 < most):  # ties: lowest id
+                    most, longest = r + 1, idle
+        return (max(self.room[i], 0), self.entry[i] if not self.travelling[i] else 0, *flags, most)
 
     def action_mask(self, i: int) -> np.ndarray:
         """Robot ``i``'s allowed actions now, as PettingZoo's int8 ``action_mask``."""

@@ -8,6 +8,8 @@ simulator looks a robot's allowed moves up here after every committed move.
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -63,6 +65,7 @@ class MaskTable:
     def _load_composition(self, domain: Domain, data: dict, source: str, by_label: dict) -> None:
         self.per_robot = {}
         self.quota: dict[int, dict[int, int]] = {}
+        self._keys: dict[int, tuple[list[tuple[int, int]], Callable[[list[int]], tuple]]] = {}
         for j, robot in enumerate(data.get("robots", [])):
             i = int(robot["robot"])
             self.quota[i] = {
@@ -86,22 +89,18 @@ class MaskTable:
                     moves.append(by_label[lab][1])
                 table[key] = tuple(moves)
             self.per_robot[i] = (order, table)
+            self._keys[i] = _key_reader(order, self.quota[i])
 
     def allowed_for(self, i: int, env: "PatrolEnv") -> tuple[int, ...] | None:
         """Robot ``i``'s allowed moves under a compositional mask (``None`` for a joint mask)."""
         if self.per_robot is None:
             return None
-        order, table = self.per_robot.get(i + 1, ([], {}))
+        _, table = self.per_robot.get(i + 1, ([], {}))
         if not table:
             return ()  # an idle robot: it owns no rooms
-        value = {vocab.robot_var(1): env.dest[i], vocab.entry_var(1): env.entry[i], vocab.FAILED: 0}
-        quota = self.quota.get(i + 1, {})
-        key = tuple(
-            value[v]
-            if v in value
-            else min(env.own_visits[i][vocab.room_of_visits_var(v)], quota.get(vocab.room_of_visits_var(v), 0))
-            for v in order
-        )
+        counters, reorder = self._keys[i + 1]
+        own = env.own_visits[i]
+        key = reorder([env.dest[i], env.entry[i], 0, *[min(own[k], cap) for k, cap in counters]])
         return table.get(key, ())  # off its mask only once its own rooms are done: it waits
 
     @classmethod
@@ -120,3 +119,21 @@ class MaskTable:
 
     def __len__(self) -> int:
         return len(self.table)
+
+
+_READ_FROM_ENV = (vocab.robot_var(1), vocab.entry_var(1), vocab.FAILED)
+"""A sub-model's variables the simulator holds as they are: the robot's destination, its entry
+hallway and ``failed`` (always 0 in a state that decides); the rest count its own rooms' visits."""
+
+
+def _key_reader(order: list[str], quota: dict[int, int]):
+    """How :meth:`MaskTable.allowed_for` makes a sub-model state's key: each counter's room with
+    its quota (the count is capped there), and the permutation from ``[destination, entry,
+    failed, *counters]`` to ``order``."""
+    counted = [v for v in order if v not in _READ_FROM_ENV]
+    counters = [(vocab.room_of_visits_var(v), quota.get(vocab.room_of_visits_var(v), 0)) for v in counted]
+    held = [*_READ_FROM_ENV, *counted]
+    picks = [held.index(v) for v in order]
+    if len(picks) < 2:  # itemgetter returns a bare value for one index (and needs one)
+        return counters, lambda values: tuple(values[j] for j in picks)
+    return counters, operator.itemgetter(*picks)

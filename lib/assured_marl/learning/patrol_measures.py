@@ -25,15 +25,33 @@ def idleness_samples(visit_times: dict[int, list[float]]) -> dict[int, np.ndarra
     return {r: np.diff(np.asarray(t, dtype=float)) for r, t in visit_times.items()}
 
 
+def numpy_sum(values: list[float]) -> float:
+    """``numpy.add.reduce`` of ``values``, bit for bit, without an array for a short list.
+
+    NumPy adds fewer than 8 values one after another from the first, and longer runs in pairwise
+    blocks; an episode's handful of gaps per room is summed here at Python's speed, with the
+    same rounding (a test checks it against NumPy)."""
+    if len(values) >= 8:
+        return float(np.add.reduce(np.asarray(values, dtype=float)))
+    total = 0.0
+    for v in values:
+        total += v
+    return total
+
+
+def _gaps(times: list[float]) -> list[float]:
+    return [b - a for a, b in zip(times, times[1:])]
+
+
 def average_idleness(visit_times: dict[int, list[float]]) -> float:
     """Mean over rooms of each room's mean idleness at its visits (NaN if a room has none)."""
-    per_room = [g.mean() if len(g) else math.nan for g in idleness_samples(visit_times).values()]
-    return float(np.mean(per_room)) if per_room else math.nan
+    per_room = [numpy_sum(g) / len(g) if g else math.nan for g in map(_gaps, visit_times.values())]
+    return numpy_sum(per_room) / len(per_room) if per_room else math.nan
 
 
 def worst_idleness(visit_times: dict[int, list[float]]) -> float:
     """The largest idleness any room had at any of its visits (NaN if no room was visited)."""
-    gaps = [g.max() for g in idleness_samples(visit_times).values() if len(g)]
+    gaps = [max(g) for g in map(_gaps, visit_times.values()) if g]
     return float(max(gaps)) if gaps else math.nan
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from assured_marl import vocabulary as vocab
 from assured_marl.learning.configs import QConfig
-from assured_marl.learning.patrol_measures import patrol_measures
+from assured_marl.learning.patrol_measures import numpy_sum, patrol_measures
 
 
 class QLearner:
@@ -81,7 +81,7 @@ class QLearner:
         choose the next action."""
         if self._last is not None and explore:
             s, a = self._last
-            target = self._reward + self.discount(now) * float(self.values(state)[allowed].max())
+            target = self._reward + self.discount(now) * max(self.values(state)[allowed].tolist())
             q = self.values(s)
             q[a] += self.cfg.alpha * (target - q[a])
         a = self.act(state, allowed, explore)
@@ -105,7 +105,7 @@ def run_episode(env, learners: list[QLearner], *, seed: int | None = None, learn
     agents = env.possible_agents
     if len(learners) != len(agents):
         raise ValueError(f"learners: one per robot ({len(agents)}), got {len(learners)}")
-    env.reset(seed=seed)
+    env.begin(seed=seed)
     steps = 0
     total = 0.0
     decisions = [0] * len(agents)
@@ -214,7 +214,7 @@ def episode_summary(env, steps: int) -> dict:
     row["steps"] = steps
     row["sim_time"] = env.time
     idle = [env.time - t for t in env.last_visit.values()]
-    row["idleness_mean"] = float(np.mean(idle))
-    row["idleness_max"] = float(np.max(idle))
+    row["idleness_mean"] = numpy_sum(idle) / len(idle)
+    row["idleness_max"] = float(max(idle))
     row.update(patrol_measures(env))
     return row
