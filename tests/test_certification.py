@@ -71,6 +71,36 @@ def test_constrained_learned_policies_are_certified(paper_amdp, paper_mask_json)
     assert {"simulated P(finished) 95% low", "simulated P(finished) 95% high"} <= set(certs.columns)
 
 
+def test_certifying_tables_equals_certifying_each_policy_file(paper_amdp, paper_mask_json):
+    """certify_tables walks every policy with shared state views and reads its choices without
+    JSON; each of its rows (constrained, unconstrained, shielded) equals what certifying that
+    policy's own mask file gives, and its coverage the file walk's."""
+    from assured_marl.learning.shield import coverage_share
+
+    cfg = ExperimentConfig(
+        conditions=("constrained", "unconstrained"),
+        seeds=2,
+        q=QConfig(episodes=8),
+        evaluation_episodes=0,
+        greedy_rollouts=0,
+    )
+    _, _, tables = run_experiment(PAPER_DOMAIN, cfg, paper_mask_json, workers=1, keep_tables=True)
+    rows = certify_tables(paper_amdp, tables, paper_mask_json, workers=1).set_index(["condition", "seed"])
+    assert len(rows) == 6
+    for (condition, seed), row in rows.iterrows():
+        q = tables[("unconstrained" if condition == "shielded" else condition, seed)]
+        counts = {}
+        data = greedy_mask(
+            paper_amdp,
+            q,
+            None if condition == "unconstrained" else paper_mask_json,
+            shield=condition == "shielded",
+            coverage=counts,
+        )
+        want = {"states": len(data["states"]), **coverage_share(counts), **certify_mask(paper_amdp, data)}
+        assert {k: row[k] for k in want} == want, (condition, seed)
+
+
 def test_cli_learn_with_baselines_then_certify(tmp_path):
     """One ``learn`` run (learners and every baseline) on the paper's plant, its outputs read,
     then ``certify`` and ``verify --mask`` on its policies: the real entry points, tiny budgets."""

@@ -505,3 +505,86 @@ def test_the_learning_loop_refuses_what_step_refuses(paper_domain):
     allowed = env.allowed_actions(env.deciding_robot())
     allowed[:] = allowed[::-1]  # the caller's own copy: the next call is unchanged
     assert list(env.allowed_actions(env.deciding_robot())) == sorted(allowed)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_a_robot_s_sub_model_key_is_its_own_state_with_counts_capped_at_its_quota(paper_domain, data):
+    """A compositional mask is looked up by the robot's destination, entry hallway and its own
+    rooms' committed visits capped at its quota, in the file's variable order: for random
+    sub-models (with and without an entry hallway) and random robot states, the row found is the
+    one whose state is that, and a state the file does not list allows nothing."""
+    from types import SimpleNamespace
+
+    from assured_marl.learning.mask_table import MaskTable
+
+    d = paper_domain
+    own_rooms = data.draw(st.lists(st.sampled_from(d.room_ids), min_size=1, max_size=4, unique=True))
+    quota = {r: data.draw(st.integers(1, d.visits)) for r in own_rooms}
+    with_entry = data.draw(st.booleans())
+    moves = list(enumerate(d.moves, start=1))
+
+    def sub_state(dest: int, entry: int, counts: dict[int, int]) -> dict:
+        return {
+            "r1": dest,
+            **({"e1": entry} if with_entry else {}),
+            "failed": False,
+            **{f"v{r}": counts[r] for r in own_rooms},
+        }
+
+    def draw_counts(top: dict[int, int]) -> dict[int, int]:
+        return {r: data.draw(st.integers(0, top[r])) for r in own_rooms}
+
+    listed = []
+    for _ in range(data.draw(st.integers(1, 6))):
+        state = sub_state(data.draw(st.sampled_from(d.room_ids)), data.draw(st.integers(0, 2)), draw_counts(quota))
+        picked = data.draw(st.lists(st.sampled_from(moves), max_size=3, unique=True))
+        listed.append((state, sorted(k for k, _ in picked), [f"visit{m.stem}_1" for _, m in picked]))
+    mask = {
+        "domain": d.name,
+        "mode": "composition",
+        "robots": [
+            {
+                "robot": 2,
+                "rooms": sorted(own_rooms),
+                "quota": {str(r): q for r, q in quota.items()},
+                "states": [{"state": s, "allowed": lab} for s, _, lab in listed],
+            }
+        ],
+    }
+    table = MaskTable(d, mask)
+    for _ in range(5):
+        dest, entry = data.draw(st.sampled_from(d.room_ids)), data.draw(st.integers(0, 2))
+        own = {r: 0 for r in d.room_ids} | draw_counts({r: d.visits + 2 for r in own_rooms})
+        env = SimpleNamespace(dest=[0, dest], entry=[0, entry], own_visits=[{}, own])
+        want = sub_state(dest, entry if with_entry else 0, {r: min(own[r], quota[r]) for r in own_rooms})
+        rows = [k for s, k, _ in listed if s == want]
+        got = table.allowed_for(1, env)
+        assert sorted(got) == (rows[-1] if rows else [])  # a state listed twice keeps its last row
+    assert (
+        table.allowed_for(0, SimpleNamespace(dest=[0, 0], entry=[0, 0], own_visits=[{}, {}])) == ()
+    )  # no rooms: waits
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_begin_starts_the_same_episode_as_reset(paper_mask_json, paper_domain, seed):
+    """``begin`` (what run_episode calls) is ``reset`` without its dictionaries: the same actions
+    from the same seed give the same decisions, observations, rewards and end."""
+    from assured_marl.learning.q_learning import episode_summary
+
+    runs = []
+    for start in ("reset", "begin"):
+        env = make_env(paper_domain, mask=paper_mask_json)
+        getattr(env, start)(seed=seed)
+        rng, trace, steps = np.random.default_rng(seed), [], 0
+        while env.agents:
+            i = env.deciding_robot()
+            allowed = env.allowed_actions(i) if i is not None else np.array([0])
+            trace.append((i, env.observe(i) if i is not None else None, allowed.tolist(), env.time))
+            env.advance(int(allowed[rng.integers(len(allowed))]))
+            trace.append((list(env.step_rewards), env.rewards_earned))
+            steps += 1
+        runs.append((trace, episode_summary(env, steps)))
+    assert runs[0][0] == runs[1][0]
+    assert repr(runs[0][1]) == repr(runs[1][1])  # NaN mission times compare by their text

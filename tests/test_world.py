@@ -13,7 +13,13 @@ from assured_marl.domain import DomainError
 from assured_marl.learning.baselines import HandRule, RandomAllowed
 from assured_marl.learning.env import PatrolEnv, make_env
 from assured_marl.learning.mask_table import MaskTable
-from assured_marl.learning.patrol_measures import average_idleness, patrol_measures, worst_idleness
+from assured_marl.learning.patrol_measures import (
+    average_idleness,
+    idleness_samples,
+    numpy_sum,
+    patrol_measures,
+    worst_idleness,
+)
 from assured_marl.learning.q_learning import run_episode
 from assured_marl.learning.shield import ShieldedPolicy, coverage_share, shield_choice
 from hypothesis import given, settings
@@ -132,6 +138,36 @@ def test_idleness_follows_portugal_and_rocha_by_hand():
     assert average_idleness(times) == pytest.approx((15.0 + 40.0) / 2)
     assert worst_idleness(times) == 40.0
     assert math.isnan(average_idleness({0: [0.0]}))
+
+
+@settings(max_examples=300, deadline=None)
+@given(values=st.lists(st.floats(-1e12, 1e12, allow_nan=False, allow_subnormal=False), max_size=20))
+def test_numpy_sum_is_numpys_own_sum_bit_for_bit(values):
+    """Short lists are summed in Python with NumPy's own rounding (it adds fewer than 8 values one
+    after another), so an episode's measures are the same numbers as NumPy gives."""
+    assert numpy_sum(values) == float(np.add.reduce(np.asarray(values, dtype=float)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    gaps=st.dictionaries(
+        st.integers(0, 30),
+        st.lists(st.floats(0.0, 5e3, allow_nan=False, allow_subnormal=False), max_size=12),
+        min_size=1,
+    )
+)
+def test_idleness_measures_are_numpys_to_the_last_bit(gaps):
+    """average and worst idleness equal NumPy's mean of means and max over the same gaps."""
+    times = {r: [0.0, *np.cumsum(g).tolist()] for r, g in gaps.items()}
+    samples = idleness_samples(times).values()
+    means = [g.mean() if len(g) else math.nan for g in samples]
+    want = float(np.mean(means))
+    assert average_idleness(times) == want or (math.isnan(want) and math.isnan(average_idleness(times)))
+    tops = [g.max() for g in samples if len(g)]
+    if tops:
+        assert worst_idleness(times) == float(max(tops))
+    else:
+        assert math.isnan(worst_idleness(times))
 
 
 def _fixed_routes(env, routes, seed):
