@@ -332,7 +332,8 @@ class PatrolEnv(ParallelEnv):
         if not self._done() and self.time >= self.domain.simulator.time_limit:
             truncated = True
             self.failure = "time"
-        self._changed()
+        if self._done():
+            self._changed()  # who decides was worked out before the end; otherwise it stands
         if self.failure and self.failure != "time":
             for i in range(n):
                 self._earn(i, self.reward_config.failure_penalty)
