@@ -497,7 +497,7 @@ def test_the_learning_loop_refuses_what_step_refuses(paper_domain):
 
     learners = [QLearner(env.n_actions, QConfig(), np.random.default_rng(i)) for i in range(2)]
     run_episode(env, learners, seed=3)
-    with pytest.raises(RuntimeError, match=r"advance\(\) called on a finished episode"):
+    with pytest.raises(RuntimeError, match=r"^advance\(\) called on a finished episode; call reset\(\)$"):
         env.advance(1)  # after it: no second failure penalty, no endless loop
     with pytest.raises(ValueError, match=r"learners: one per robot \(2\), got 1"):
         run_episode(env, learners[:1], seed=3)
@@ -588,3 +588,15 @@ def test_begin_starts_the_same_episode_as_reset(paper_mask_json, paper_domain, s
         runs.append((trace, episode_summary(env, steps)))
     assert runs[0][0] == runs[1][0]
     assert repr(runs[0][1]) == repr(runs[1][1])  # NaN mission times compare by their text
+
+
+@pytest.mark.parametrize("variable", ["battery", "v99", "v²", "r2"])
+def test_a_compositional_mask_with_a_variable_no_sub_model_has_is_refused_in_one_line(variable):
+    """A robot's rows may hold its room, its entry hallway, ``failed`` and its rooms' counters;
+    anything else is refused when the mask is loaded, naming the field and the value."""
+    rows = [({"r1": 0, "v1": 0, variable: 0}, ["visit0_1_1"])]
+    with pytest.raises(ValueError) as err:
+        make_env(example("two_robots_three_rooms"), mask=_composition_mask([({1: 1}, rows), ({0: 1, 2: 1}, [])]))
+    assert str(err.value) == (
+        f"<mask>: robots[0].states[0].state: not a variable of a robot's sub-model (got {variable!r})"
+    )

@@ -74,6 +74,11 @@ class MaskTable:
             }
             rows = robot.get("states", [])
             order = sorted(rows[0]["state"]) if rows else []
+            odd = [v for v in order if v not in _READ_FROM_ENV and not _counts_a_room(v, domain)]
+            if odd:
+                raise ValueError(
+                    f"{source}: robots[{j}].states[0].state: not a variable of a robot's sub-model (got {odd[0]!r})"
+                )
             table = {}
             for k, row in enumerate(rows):
                 try:
@@ -124,6 +129,12 @@ class MaskTable:
 _READ_FROM_ENV = (vocab.robot_var(1), vocab.entry_var(1), vocab.FAILED)
 """A sub-model's variables the simulator holds as they are: the robot's destination, its entry
 hallway and ``failed`` (always 0 in a state that decides); the rest count its own rooms' visits."""
+
+
+def _counts_a_room(name: str, domain: Domain) -> bool:
+    """Whether ``name`` is the visits counter of one of the domain's rooms (``"v3"``)."""
+    digits = name[1:]
+    return name.startswith("v") and digits.isascii() and digits.isdigit() and int(digits) in domain.room_ids
 
 
 def _key_reader(order: list[str], quota: dict[int, int]):
