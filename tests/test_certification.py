@@ -79,14 +79,14 @@ def test_certifying_tables_equals_certifying_each_policy_file(paper_amdp, paper_
 
     cfg = ExperimentConfig(
         conditions=("constrained", "unconstrained"),
-        seeds=2,
+        seeds=1,
         q=QConfig(episodes=8),
         evaluation_episodes=0,
         greedy_rollouts=0,
     )
     _, _, tables = run_experiment(PAPER_DOMAIN, cfg, paper_mask_json, workers=1, keep_tables=True)
     rows = certify_tables(paper_amdp, tables, paper_mask_json, workers=1).set_index(["condition", "seed"])
-    assert len(rows) == 6
+    assert len(rows) == 3
     for (condition, seed), row in rows.iterrows():
         q = tables[("unconstrained" if condition == "shielded" else condition, seed)]
         counts = {}

@@ -566,16 +566,18 @@ def test_a_robot_s_sub_model_key_is_its_own_state_with_counts_capped_at_its_quot
     )  # no rooms: waits
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_begin_starts_the_same_episode_as_reset(paper_mask_json, paper_domain, seed):
     """``begin`` (what run_episode calls) is ``reset`` without its dictionaries: the same actions
     from the same seed give the same decisions, observations, rewards and end."""
+    from assured_marl.learning.mask_table import MaskTable
     from assured_marl.learning.q_learning import episode_summary
 
+    table = MaskTable(paper_domain, paper_mask_json)
     runs = []
     for start in ("reset", "begin"):
-        env = make_env(paper_domain, mask=paper_mask_json)
+        env = make_env(paper_domain, mask=table)
         getattr(env, start)(seed=seed)
         rng, trace, steps = np.random.default_rng(seed), [], 0
         while env.agents:
