@@ -198,6 +198,8 @@ def test_the_12_room_plant_needs_and_uses_its_whole_team(plant_12):
     d, comp = plant_12
     assert team_bound(d)["robots_needed"] == d.robots == 4  # C2 alone rules out 3 robots
     assert comp.feasible and len(comp.parts) == 4
+    cg = comp.column_generation
+    assert cg["stalled_at"] == cg["rounds"] < 30  # its LP stalled, and the team came from the shares found by then
     visits = {k: sum(p.option.visits(k) for p in comp.parts) for k in d.room_ids}
     assert visits == {k: 3 for k in d.room_ids}  # the shares add up to every room's visits
     rep = comp.report()

@@ -211,3 +211,24 @@ def test_shipped_entries_are_read_and_exported_whole(small, cache_dir, tmp_path,
     _same_team(fresh, hit)
     monkeypatch.setenv(search_cache.ENV, "off")
     assert search_cache.export([], shipped) == [] and len(list(shipped.iterdir())) == 3  # off: untouched
+
+
+def test_column_generation_facts_are_kept_only_in_the_form_a_search_writes():
+    """Column generation's ``stalled_at`` is None when its LP never stalled (the small
+    example's search) or a round up to ``rounds``; every other fact is a finite number, and the
+    counts of rounds are whole."""
+    from assured_marl.synthesis.search_cache import _facts
+
+    binding = {"objective": 5.0, **{b: {"objective_without": 5.0, "binds": False} for b in ("C1", "C3")}}
+    assert _facts({"rounds": 2, "stalled_at": None, "resumed": 0, "lp_value": 5.0}, binding)
+    assert _facts({"rounds": 16, "stalled_at": 16, "resumed": 1, "lp_value": 5.0}, binding)
+    for bad in (
+        {"rounds": 2, "stalled_at": [3]},
+        {"rounds": 2, "stalled_at": 3},  # after the last round
+        {"rounds": 2, "stalled_at": 1.5},
+        {"rounds": None},
+        {"rounds": 2, "lp_value": None},  # only stalled_at may be None
+        {"rounds": 2, "resumed": -3},
+        {"rounds": 2.5},
+    ):
+        assert not _facts(bad, binding), bad

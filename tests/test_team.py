@@ -315,3 +315,182 @@ def test_fair_shares_use_the_whole_slack_and_beat_an_equal_split_where_it_is_nee
     assert sum(shares) == pytest.approx(sign * slack, abs=1e-9)
     for x, got in zip(need, shares):
         assert sign * got >= min(x, slack / len(need)) - 1e-12  # never less than an equal part of what it needs
+
+
+def _ring_and_its_prices():
+    """Eight rooms in a ring, three visits each; a share costs 1 for its robot plus, per visit,
+    1 and 5 % more for each room it serves: the LP falls fast from the single rooms, then slowly."""
+    d = parse_domain(generate_plant(3, 8, radioactive=0), "ring.yaml")
+
+    def price(quotas):
+        return [[_option(dict(q), 1.0 + sum(v for _, v in q) * (1 + 0.05 * len(q)))] for q in quotas]
+
+    return d, price
+
+
+def _recording_master(monkeypatch) -> list[float]:
+    from assured_marl.synthesis import team_columns
+
+    values, solve = [], team_columns.master
+
+    def master(*args, **kwargs):
+        m = solve(*args, **kwargs)
+        values.append(m.value)
+        return m
+
+    monkeypatch.setattr(team_columns, "master", master)
+    return values
+
+
+def test_column_generation_stops_where_the_lp_stalls(monkeypatch):
+    """The search stops at the first round whose LP covers every visit and is within ``stall``
+    of the LP ``patience`` rounds before, and not earlier; then the team is chosen and polished."""
+    from assured_marl.synthesis.team_columns import STALL, generate
+
+    d, price = _ring_and_its_prices()
+    lp = _recording_master(monkeypatch)
+    pool, stats = generate(d, price, choose=lambda pool: assign(d, pool))
+    k = stats["stalled_at"]
+    assert k is not None and stats["rounds"] == k  # the LP of round k + 1 was solved, and nothing priced for it
+    assert lp[k] > (1 - STALL) * lp[k - 3]
+    covered = [j for j in range(3, k) if lp[j] < 100]  # an uncovered visit costs 1,000 in the LP
+    assert covered and all(lp[j] <= (1 - STALL) * lp[j - 3] for j in covered)
+    lp.clear()
+    _, never = generate(d, price, choose=lambda pool: assign(d, pool), stall=0.0)
+    assert never["stalled_at"] is None and never["rounds"] > k
+
+
+def test_a_paused_search_goes_on_while_it_has_no_team_or_one_far_above_the_lp(monkeypatch):
+    """With ``stall=1`` every covered LP pauses the search, at round 3 here, and three rounds
+    after each time it goes on. A ``choose`` that finds no team at the first pause sends it on;
+    a team within ``gap`` of the LP ends it; with ``gap=-1`` no team does, and it runs to its end."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d, price = _ring_and_its_prices()
+    _recording_master(monkeypatch)
+    pools = []
+
+    def choose(pool):
+        pools.append(len(pool))
+        return None if len(pools) == 1 else assign(d, pool)
+
+    _, on = generate(d, price, choose=choose, stall=1.0, gap=math.inf)
+    assert on["stalled_at"] == 3 and on["resumed"] == 1 and on["rounds"] == 6
+    assert pools[0] < pools[1] and len(pools) == 2 + on["polish_rounds"]  # chose again on a larger pool, then polished
+    assert on["polish_rounds"] >= 1
+    _, done = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, gap=math.inf)
+    assert done["stalled_at"] == 3 and done["resumed"] == 0 and done["rounds"] == 3
+    _, never = generate(d, price, choose=lambda pool: assign(d, pool), stall=0.0)
+    _, far = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, gap=-1.0)
+    assert far["resumed"] >= 1 and far["rounds"] > 3 and never["stalled_at"] is None
+
+
+def test_an_lp_with_a_visit_uncovered_never_pauses():
+    """A room no priced share can serve keeps the LP paying for its visits: no pause, however
+    little the LP falls (``stall=1``)."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d, price = _ring_and_its_prices()
+    room = d.room_ids[-1]
+    fits = lambda q: all(r != room for r, _ in q)  # noqa: E731
+    _, stats = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, fits=fits, max_rounds=8)
+    assert stats["lp_uncovered"] > 0 and stats["stalled_at"] is None and stats["resumed"] == 0
+
+
+def test_after_a_pause_the_lp_is_over_every_share_priced_and_judged_after_the_polish():
+    """At the pause (round 3, ``stall=1``) the LP is 30.525; polishing prices shares that bring
+    it to 30.283 and the team to 30.3. The reported LP is the one over the final pool, and the
+    gap is judged on it: with a gap of -0.3 % the team (30.3) is above 0.997 x 30.283 = 30.19, so
+    the search goes on; judged on the LP at the pause (0.997 x 30.525 = 30.43) it would stop."""
+    from assured_marl.synthesis.team_columns import generate, master
+
+    d, price = _ring_and_its_prices()
+    pool, stats = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, gap=math.inf)
+    assert stats["stalled_at"] == 3 and stats["polish_rounds"] >= 1 and stats["resumed"] == 0
+    assert stats["lp_value"] == pytest.approx(master(d, pool).value, rel=1e-12) == pytest.approx(30.2833, abs=1e-4)
+    _, on = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, gap=-0.003)
+    assert on["stalled_at"] == 3 and on["resumed"] >= 1
+
+
+def test_a_makespan_weight_never_pauses():
+    """The LP leaves the makespan term out, so it bounds the MILP's objective only at weight 0:
+    with any other weight the search never pauses on it."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d, price = _ring_and_its_prices()
+    for w in (0.5, 1.0):
+        _, stats = generate(d, price, choose=lambda pool, w=w: assign(d, pool, w), stall=1.0, makespan_weight=w)
+        assert stats["stalled_at"] is None and stats["resumed"] == 0
+
+
+def test_polishing_keeps_its_budget_over_every_pause():
+    """``max_polish`` counts polish rounds in all: a search that pauses and goes on three times
+    (``gap=-1``: no team is ever close enough) still polishes at most once."""
+    from assured_marl.synthesis.team_columns import generate
+
+    d, price = _ring_and_its_prices()
+    _, stats = generate(d, price, choose=lambda pool: assign(d, pool), stall=1.0, gap=-1.0, patience=1, max_polish=1)
+    assert stats["resumed"] >= 2 and stats["polish_rounds"] == 1
+
+
+def test_each_search_for_a_team_gets_its_own_repair_rounds(monkeypatch):
+    """An exact team can be made only of a share that a repair round prices once the master has
+    been solved 6 times. The first pause (round 3, ``stall=1``) spends its 3 repair rounds in
+    vain; the search goes on and the repair on the larger pool, with 3 rounds of its own, finds it."""
+    from assured_marl.synthesis import team_columns
+    from assured_marl.synthesis.team_columns import generate, surplus_trimmed
+
+    d, price_ring = _ring_and_its_prices()
+    state = {"masters": 0, "repairing": False, "good": False}
+    solve = team_columns.master
+
+    def master(*args, **kwargs):
+        state["masters"] += 1
+        state["repairing"] = False
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(team_columns, "master", master)
+    priced: set = set()
+
+    def price(quotas):
+        quotas = list(quotas)
+        priced.update(quotas)
+        state["good"] |= state["repairing"] and state["masters"] >= 6
+        return price_ring(quotas)
+
+    def cover(pool):
+        state["repairing"] = True
+        for i, a in enumerate(pool):
+            for b in pool[i + 1 :]:
+                if set(dict(a.quota)) & set(dict(b.quota)) and surplus_trimmed(d, [a, b]) - priced:
+                    return [a, b]
+        return None
+
+    def choose(pool):
+        return assign(d, pool) if state["good"] else None
+
+    pool, stats = generate(d, price, choose=choose, cover=cover, max_repair=3, stall=1.0)
+    assert stats["stalled_at"] == 3 and stats["resumed"] >= 1 and stats["repair_rounds"] > 3
+    assert choose(pool) is not None
+
+
+def test_a_team_found_is_kept_when_a_later_milp_finds_none(monkeypatch):
+    """HiGHS may stop a MILP at its time limit without a team. On the paper's plant the search
+    pauses and goes on (its first team is more than 2 % above the LP); with every MILP after the
+    first team returning none, the composition still delivers that first team, checked whole."""
+    from assured_marl.synthesis import composition
+
+    d = load_domain(DATA / "nuclear_plant.yaml")
+    teams, solve = [], composition.assign
+
+    def assign_once(*args, **kwargs):
+        team = None if teams else solve(*args, **kwargs)
+        if team is not None:
+            teams.append(team)
+        return team
+
+    monkeypatch.setattr(composition, "assign", assign_once)
+    comp = composition.compose(d, columns="generate", through=True, workers=1)
+    assert comp.column_generation["resumed"] >= 1 and len(teams) == 1
+    assert comp.feasible and comp.mask_ok
+    assert sorted(p.option.quota for p in comp.parts) == sorted(o.quota for o in teams[0])

@@ -42,6 +42,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from assured_marl import vocabulary as vocab
 from assured_marl.abstraction.direct_build import build_share_amdp, plan_on, supports
 from assured_marl.abstraction.model import AMDP, build_amdp
 from assured_marl.abstraction.prism import estimated_states
@@ -61,6 +62,7 @@ from assured_marl.synthesis.result import Stage2Result
 from assured_marl.synthesis.robot_masks import derive_robot_masks
 from assured_marl.synthesis.sub_domains import candidate_sets, quota_variants, sub_domain
 from assured_marl.synthesis.team_columns import generate as generate_shares
+from assured_marl.synthesis.team_columns import team_objective
 from assured_marl.synthesis.verification import Values, verify_plan
 
 WORKERS = 2
@@ -270,8 +272,11 @@ def compose(
     last: dict = {}  # the search's last MILP, on its final pool: the team, without solving it again
 
     def choose(pool: list) -> list | None:
-        last.update(pool=(id(pool), len(pool)), team=assign(assigned, pool, makespan_weight))
-        return last["team"]
+        team = assign(assigned, pool, makespan_weight)
+        last.update(pool=(id(pool), len(pool)), team=team)
+        if team is not None and _cheaper(team, last.get("best"), makespan_weight):
+            last["best"] = team  # a later MILP may stop at its time limit without a team
+        return team
 
     if columns == "generate":
         with share_pricer(domain, through, workers) as price:
@@ -296,6 +301,8 @@ def compose(
     t = time.perf_counter()
     same_pool = last.get("pool") == (id(options), len(options))  # the pool only grows: its length tells
     chosen = last["team"] if same_pool else assign(assigned, options, makespan_weight)
+    if last.get("best") is not None and (chosen is None or _cheaper(last["best"], chosen, makespan_weight)):
+        chosen = last["best"]  # its shares are in the final pool too
     timings["assignment"] = time.perf_counter() - t
     t = time.perf_counter()
     binding = None if chosen is None else binding_bounds(assigned, options, chosen, makespan_weight)
@@ -322,6 +329,14 @@ def compose(
         battery_reserve=freedom,
         search_key=entry,
     )
+
+
+def _cheaper(team: list[Option], than: list[Option] | None, makespan_weight: float) -> bool:
+    """Whether ``team``'s objective is below ``than``'s (beyond rounding), or there is no ``than``."""
+    if than is None:
+        return True
+    a, b = team_objective(team, makespan_weight), team_objective(than, makespan_weight)
+    return a < b - vocab.TOLERANCE * max(1.0, b)
 
 
 def _admissible(domain: Domain, assigned: Domain, chosen: list[Option], through: bool) -> bool:

@@ -170,13 +170,20 @@ def _whole(v) -> bool:
 
 def _facts(column_generation, binding) -> bool:
     """The search's facts in the form :func:`store` keeps: ``column_generation`` None or a dict
-    of whole numbers and finite floats, ``binding`` the objective and, for C1 and C3, the
-    objective without it (at most the objective) and whether it binds."""
+    of whole numbers and finite floats (``stalled_at`` a round up to ``rounds``, or None: the LP
+    never stalled), ``binding`` the objective and, for C1 and C3, the objective without it (at
+    most the objective) and whether it binds."""
     finite = lambda v: type(v) in (int, float) and math.isfinite(v)  # noqa: E731
     if column_generation is not None:
-        if not isinstance(column_generation, dict) or not all(
-            isinstance(k, str) and finite(v) for k, v in column_generation.items()
-        ):
+        if not isinstance(column_generation, dict):
+            return False
+        facts = {k: v for k, v in column_generation.items() if k != "stalled_at"}
+        if not all(isinstance(k, str) and finite(v) for k, v in facts.items()):
+            return False
+        if not all(_whole(facts.get(k, 0)) for k in ("rounds", "resumed", "polish_rounds", "repair_rounds")):
+            return False
+        paused = column_generation.get("stalled_at")
+        if paused is not None and not (_whole(paused) and paused <= facts.get("rounds", 0)):
             return False
     if not isinstance(binding, dict) or not finite(binding.get("objective")):
         return False

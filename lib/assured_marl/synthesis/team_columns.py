@@ -5,11 +5,14 @@ relaxation (:func:`master`) is solved on the shares found so far, and its dual p
 visit to each room is worth. New shares are proposed next to the ones in use (a room's visits
 added, taken away or moved to a neighbouring room), Storm prices each on the robot's sub-model
 (:func:`assured_marl.synthesis.assignment.options_for`), and a share enters when its reduced
-cost is negative. When no proposal improves, the MILP of
+cost is negative. When no proposal improves, or the LP stalls (it falls by less than
+:data:`STALL` over a few rounds), the MILP of
 :func:`~assured_marl.synthesis.assignment.assign` picks the team from every share priced, and
 the team is polished: the shares one step from its own are priced and the MILP solved again,
 while the team's energy falls. When no team of the shares found covers the visits exactly, a
 repair step first finds one: a team that covers them at least, with its surplus visits trimmed.
+After a stall the search goes on while there is no team, or it is more than :data:`GAP` above
+the LP.
 
 The proposals are a neighbourhood, not an exact pricing problem (that would be one robot's MDP
 over every room's counter, as large as the problem composition avoids), so the result is the best
@@ -31,6 +34,15 @@ from assured_marl.domain import Domain
 REDUCED_COST_TOLERANCE = 1e-7
 """A share enters the pool when its reduced cost is below minus this (the joint path's
 ``SynthesisConfig.tolerance`` default)."""
+
+STALL = 0.02
+"""Column generation pauses once the LP has fallen by less than this fraction over its last
+``patience`` rounds, and the team is polished from there: on the 24-room plant the last dozen
+rounds of a 30-round search lowered the LP by 2 % and did not give a better team."""
+
+GAP = 0.02
+"""A paused search goes on unless its polished team is within this fraction of the LP over
+every share priced (the bound the report gives)."""
 
 UNCOVERED = 1e3
 """Cost of a visit that no share makes yet: keeps the first master LPs feasible."""
@@ -158,6 +170,8 @@ def generate(
     max_rounds: int = 30,
     per_round: int = 60,
     patience: int = 3,
+    stall: float = STALL,
+    gap: float = GAP,
     makespan_weight: float = 0.0,
     fits: Callable[[Quota], bool] = lambda quota: True,
     choose: Callable[[list], list | None] | None = None,
@@ -170,12 +184,17 @@ def generate(
     ``price`` maps a batch of shares to their options (a list per share; run in parallel by the
     caller). Options that break C2 on some run never enter the master. Each round prices the
     ``per_round`` likeliest new shares next to those in use; the search stops after ``patience``
-    rounds in a row with no improving share, or after ``max_rounds``. A share that does not
-    ``fit`` (its sub-model would be too large) is never priced.
+    rounds in a row with no improving share, or after ``max_rounds``. With ``choose`` and
+    ``makespan_weight = 0`` it also pauses once the LP covers every visit and has fallen by
+    less than ``stall`` (a fraction) over the last ``patience`` rounds: the team is chosen and
+    polished from the shares found, and column generation goes on (to its next pause or its end)
+    only while there is no such team, or it is more than ``gap`` above the LP over every share
+    priced. (The LP leaves the makespan term out, so it bounds nothing else.) A share that does
+    not ``fit`` (its sub-model would be too large) is never priced.
 
     With ``choose`` (the assignment MILP: options to the chosen ones, or None), the search then
     polishes the team it picks: every share one step from a chosen one is priced and the MILP
-    solved again, until the team's objective (:func:`team_objective`) stops falling or after ``max_polish`` rounds. The LP's
+    solved again, until the team's objective (:func:`team_objective`) stops falling or after ``max_polish`` rounds in all. The LP's
     duals lead to shares that mix well fractionally; the whole team needs shares that fit
     together exactly, and those are next to the ones it already has.
 
@@ -184,7 +203,8 @@ def generate(
     room visited at least as often as it needs) picks a team with surplus visits, and the repair
     step (:func:`surplus_trimmed`) prices its shares with the surplus taken away, until
     ``choose`` finds an exact team, ``cover`` finds no team, no trimmed share is new, or
-    ``max_repair`` rounds have passed. A covering team is never the result: only ``choose``'s is.
+    ``max_repair`` rounds have passed (each time an exact team is sought: at a pause and again
+    after it). A covering team is never the result: only ``choose``'s is.
     """
     seen: set[Quota] = set()
     pool: list = []
@@ -202,47 +222,98 @@ def generate(
 
     add(first_shares(domain))
     rounds, idle, m = 0, 0, None
-    while rounds < max_rounds and idle < patience:
-        rounds += 1
-        m = master(domain, pool, makespan_weight)
-        in_use = [o for o, w in zip(pool, m.weights) if w > vocab.TOLERANCE]
-        ranked = sorted(pool, key=lambda o: reduced_cost(m, o))[: max(4, len(in_use))]
-        proposals = {q for o in {id(o): o for o in in_use + ranked}.values() for q in neighbours(domain, o.quota)}
-        # the visits' worth at the duals, less their cheapest cost: the likeliest to improve first
-        cheapest = min(mv.energy for mv in domain.moves)
-        worth = {q: sum((m.room_price[r] - cheapest) * v for r, v in q) for q in proposals - seen}
-        proposals = sorted(worth, key=lambda q: (-worth[q], q))[:per_round]
-        if not proposals:
-            break
-        before = len(pool)
-        add(proposals)
-        # no improving share among the likeliest: price the next ones before giving up
-        idle = 0 if any(reduced_cost(m, o) < -REDUCED_COST_TOLERANCE for o in pool[before:]) else idle + 1
-    polish_rounds = repair_rounds = 0
+    lp: list[float] = []  # the master's value at the start of each round
+
+    # the LP leaves the makespan term out (:func:`master`): it bounds the MILP's objective only
+    # at ``makespan_weight = 0``, so only then is a pause judged against it
+    pauses = choose is not None and stall > 0 and makespan_weight == 0
+
+    def lp_stalled() -> bool:
+        if not pauses or len(lp) <= patience or m.uncovered > vocab.TOLERANCE:
+            return False
+        return lp[-1] > (1.0 - stall) * lp[-1 - patience]
+
+    def column_rounds() -> bool:
+        """Rounds until the search ends (then False) or its LP stalls (True)."""
+        nonlocal rounds, idle, m
+        while rounds < max_rounds and idle < patience:
+            m = master(domain, pool, makespan_weight)
+            lp.append(m.value)
+            if lp_stalled():
+                return True
+            rounds += 1
+            in_use = [o for o, w in zip(pool, m.weights) if w > vocab.TOLERANCE]
+            ranked = sorted(pool, key=lambda o: reduced_cost(m, o))[: max(4, len(in_use))]
+            proposals = {q for o in {id(o): o for o in in_use + ranked}.values() for q in neighbours(domain, o.quota)}
+            # the visits' worth at the duals, less their cheapest cost: the likeliest to improve first
+            cheapest = min(mv.energy for mv in domain.moves)
+            worth = {q: sum((m.room_price[r] - cheapest) * v for r, v in q) for q in proposals - seen}
+            proposals = sorted(worth, key=lambda q: (-worth[q], q))[:per_round]
+            if not proposals:
+                return False
+            before = len(pool)
+            add(proposals)
+            # no improving share among the likeliest: price the next ones before giving up
+            idle = 0 if any(reduced_cost(m, o) < -REDUCED_COST_TOLERANCE for o in pool[before:]) else idle + 1
+        return False
+
+    paused = column_rounds()
+    stalled_at = rounds if paused else None
+    polish_rounds = repair_rounds = resumed = 0
     if choose is not None:
-        chosen = choose(pool)
-        while chosen is None and cover is not None and repair_rounds < max_repair:
-            covering = cover(pool)
-            trimmed = set() if covering is None else surplus_trimmed(domain, covering) - seen
-            if not trimmed:
-                break
-            repair_rounds += 1
-            add(sorted(trimmed))
+
+        def exact_team() -> list | None:
+            # ``max_repair`` rounds each time: a pause's small pool may need them all in vain,
+            # and the larger pool the search goes on to gets its own
+            nonlocal repair_rounds
             chosen = choose(pool)
-        while chosen is not None and polish_rounds < max_polish:
-            before = team_objective(chosen, makespan_weight)
-            near = {q for o in chosen for q in neighbours(domain, o.quota)} - seen
-            if not near:
-                break
-            polish_rounds += 1
-            add(sorted(near))
-            chosen = choose(pool)
-            if chosen is None or team_objective(chosen, makespan_weight) >= before - vocab.TOLERANCE * max(1.0, before):
-                break
+            for _ in range(max_repair):
+                if chosen is not None or cover is None:
+                    break
+                covering = cover(pool)
+                trimmed = set() if covering is None else surplus_trimmed(domain, covering) - seen
+                if not trimmed:
+                    break
+                repair_rounds += 1
+                add(sorted(trimmed))
+                chosen = choose(pool)
+            return chosen
+
+        def polished(chosen: list | None) -> list | None:
+            nonlocal polish_rounds  # ``max_polish`` rounds in all, over every pause
+            while polish_rounds < max_polish:
+                if chosen is None:
+                    break
+                before = team_objective(chosen, makespan_weight)
+                near = {q for o in chosen for q in neighbours(domain, o.quota)} - seen
+                if not near:
+                    break
+                polish_rounds += 1
+                add(sorted(near))
+                chosen = choose(pool)
+                if chosen is None or team_objective(chosen, makespan_weight) >= before - vocab.TOLERANCE * max(
+                    1.0, before
+                ):
+                    break
+            return chosen
+
+        chosen = polished(exact_team())
+        # a stalled search goes on while its shares make no team, or none within ``gap`` of the
+        # LP over every share priced: the LP's duals now include the polished team's neighbours
+        while paused and (
+            chosen is None
+            or team_objective(chosen, makespan_weight) > (1 + gap) * master(domain, pool, makespan_weight).value
+        ):
+            lp.clear()  # a fresh window: the next pause is judged on the rounds from here
+            resumed += 1
+            paused = column_rounds()
+            chosen = polished(exact_team())
     if pool and (m is None or len(pool) > len(m.weights)):
         m = master(domain, pool, makespan_weight)  # the bound over every share priced, polish and repair included
     stats = {
         "rounds": rounds,
+        "stalled_at": stalled_at,
+        "resumed": resumed,
         "polish_rounds": polish_rounds,
         "repair_rounds": repair_rounds,
         "shares_priced": len(seen) - too_large,
