@@ -3,6 +3,8 @@
 # Why the team is needed: every visit enters its room by a move of at least 1.552 battery,
 # and C2 on every run leaves each robot 18.59 (= (1 - 0.35) x 28.6), so a robot makes at most 11 of the 36 visits:
 # at least 4 robots are needed, whatever the partition or the sharing of rooms.
+# The simulator adds 20 s inspections and a 120 s airlock on hallway R5: time only (learning/env.py, "Time only"),
+# so the AMDP and every bound Storm verifies are the same without them.
 name: plant_4robots_12rooms
 rooms:
 - {id: 0, name: room0, x: 12.0, y: 0.0}
@@ -60,6 +62,5 @@ mission: {visits: 3}
 faults: {navigation_per_metre: 0.0002, damage_per_risk: 0.5}
 constraints: {c1_finished: 0.8, c2_battery: 0.35, c3_risk: 0.15}
 simulator:
-  # choice: every room that is not radioactive takes 20 s to inspect on a visit that counts
-  # (time only: learning/env.py, "Time only")
-  inspection: {0: 20, 1: 20, 2: 20, 3: 20, 4: 20, 5: 20, 7: 20, 8: 20, 9: 20, 10: 20, 11: 20}
+  hallway_delay: {R5: 120.0}
+  inspection: {0: 20.0, 1: 20.0, 2: 20.0, 3: 20.0, 4: 20.0, 5: 20.0, 7: 20.0, 8: 20.0, 9: 20.0, 10: 20.0, 11: 20.0}

@@ -3,6 +3,8 @@
 # Why the team is needed: every visit enters its room by a move of at least 0.522 battery,
 # and C2 on every run leaves each robot 13 (= (1 - 0.35) x 20), so a robot makes at most 24 of the 144 visits:
 # at least 6 robots are needed, whatever the partition or the sharing of rooms.
+# The simulator adds 20 s inspections and a 120 s airlock on hallway R23: time only (learning/env.py, "Time only"),
+# so the AMDP and every bound Storm verifies are the same without them.
 name: plant_16robots_48rooms
 rooms:
 - {id: 0, name: room0, x: 16.0, y: 0.0}
@@ -144,6 +146,7 @@ mission: {visits: 3}
 faults: {navigation_per_metre: 0.0002, damage_per_risk: 0.5}
 constraints: {c1_finished: 0.8, c2_battery: 0.35, c3_risk: 0.2}
 simulator:
+  hallway_delay: {R23: 120.0}
   inspection: {0: 20.0, 1: 20.0, 2: 20.0, 3: 20.0, 4: 20.0, 5: 20.0, 6: 20.0, 7: 20.0, 8: 20.0, 9: 20.0, 10: 20.0, 11: 20.0,
     12: 20.0, 13: 20.0, 14: 20.0, 15: 20.0, 16: 20.0, 17: 20.0, 18: 20.0, 19: 20.0, 20: 20.0, 21: 20.0, 22: 20.0, 23: 20.0,
     25: 20.0, 26: 20.0, 27: 20.0, 28: 20.0, 29: 20.0, 30: 20.0, 31: 20.0, 32: 20.0, 33: 20.0, 34: 20.0, 35: 20.0, 36: 20.0,

@@ -602,3 +602,26 @@ def test_a_compositional_mask_with_a_variable_no_sub_model_has_is_refused_in_one
     assert str(err.value) == (
         f"<mask>: robots[0].states[0].state: not a variable of a robot's sub-model (got {variable!r})"
     )
+
+
+def test_under_a_compositional_mask_a_robot_observes_its_own_work_order():
+    """Under per-robot masks the flags say which rooms still need visits *from this robot*: its
+    share's rooms below its quota, counted from its own committed moves; the most idle room is
+    among those. With no mask (or a joint one) they are the team's. By hand on the triangle
+    (1 visit a room): robot 1 owns room 1, robot 2 rooms 0 and 2; at the start every room was
+    last visited at 0 s, so the most idle is the lowest id that needs visits."""
+    d = _noiseless("two_robots_three_rooms")
+    team = make_env(d)
+    team.reset(seed=0)
+    assert team.observe(0) == team.observe(1) == (0, 0, 1, 1, 1, 1)
+    env = make_env(d, mask=_composition_mask(SPLIT))
+    env.reset(seed=0)
+    assert env.observe(0) == (0, 0, 0, 1, 0, 2)  # room 1 only: most idle 1 + 1
+    assert env.observe(1) == (0, 0, 1, 0, 1, 1)  # rooms 0 and 2, tied at 0 s: room 0
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    env.step({"robot_1": k["0_1"]})  # committed: its own order is done, the team's is not
+    assert env.observe(0) == (0, 0, 0, 0, 0, 0)
+    assert env.observe(1) == (0, 0, 1, 0, 1, 1)
+    alone = make_env(d, mask=_composition_mask(ALONE))
+    alone.reset(seed=0)
+    assert alone.observe(0) == (0, 0, 1, 1, 1, 1) and alone.observe(1) == (0, 0, 0, 0, 0, 0)  # robot 2 owns nothing

@@ -222,6 +222,46 @@ def test_team_bound_by_hand():
     assert b["total_visits"] == 36 and b["robots_needed"] == 4  # ceil(36 / 11)
 
 
+@pytest.mark.parametrize(
+    "rooms, radioactive, doors", [(12, 1, {"R5": 120.0}), (10, 2, {"R2": 120.0, "R6": 120.0}), (8, 0, {})]
+)
+def test_the_generator_puts_an_airlock_on_the_ring_hallway_into_each_radioactive_room(rooms, radioactive, doors):
+    """Room ``k`` radioactive: its ring hallway in, ``R{k-1}``, takes 120 s more in the simulator,
+    its longer hallway ``L{k}`` none. Time only: the AMDP, and so every bound Storm verifies,
+    is the same with the airlock, without it, and at any delay."""
+    from assured_marl.abstraction.prism import to_prism
+
+    made = parse_domain(generate_plant(3, rooms, radioactive=radioactive), "gen.yaml")
+    assert dict(made.simulator.hallway_delay) == doors
+    assert {f"R{k - 1}" for k in made.radioactive} == set(doors)
+    closed = parse_domain(generate_plant(3, rooms, radioactive=radioactive, airlock=0.0), "gen.yaml")
+    slow = parse_domain(generate_plant(3, rooms, radioactive=radioactive, airlock=600.0), "gen.yaml")
+    assert closed.simulator.hallway_delay == ()
+    assert to_prism(made) == to_prism(closed) == to_prism(slow)
+
+
+@pytest.mark.parametrize(
+    "name", ["plant_10rooms", "plant_12rooms_4robots", "plant_24rooms_8robots", "plant_48rooms_16robots"]
+)
+def test_the_shipped_plants_are_the_generators(name):
+    """Each shipped plant is what its header's `assured-marl generate` command writes, simulator
+    included: the command line is read back from the file's first line."""
+    import shlex
+
+    from assured_marl.cli import parser
+
+    path = DATA / f"{name}.yaml"
+    command = path.read_text().splitlines()[0].split("`")[1]
+    args = parser().parse_args(shlex.split(command)[1:] + ["-o", "unused.yaml"])
+    kwargs = {
+        k: getattr(args, k) for k in ("battery", "radius", "airlock", "c1", "c2", "c3") if getattr(args, k) is not None
+    }
+    made = parse_domain(generate_plant(args.robots, args.rooms, radioactive=args.radioactive, **kwargs), "made.yaml")
+    d = load_domain(path)
+    assert (made.rooms, made.moves, made.battery, made.robots) == (d.rooms, d.moves, d.battery, d.robots)
+    assert (made.constraints, made.simulator) == (d.constraints, d.simulator)
+
+
 def test_the_48_room_plant_team_bound_by_hand():
     # a 48-room ring of radius 16: neighbours are 2 x 16 x sin(3.75 deg) = 2.09 m apart, 0.522
     # battery; C2 leaves 0.65 x 20 = 13, so at most floor(13 / 0.522) = 24 visits a robot

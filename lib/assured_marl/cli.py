@@ -725,6 +725,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     _at_least("--radioactive", args.radioactive, 0)
     _finite("--battery", args.battery, above=0.0)
     _finite("--radius", args.radius, above=0.0)
+    _finite("--airlock", args.airlock, minimum=0.0)
     bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
     for k, v in bounds.items():
         _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
@@ -740,6 +741,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
             battery=args.battery,
             force=args.force,
             **({"radius": args.radius} if args.radius is not None else {}),
+            **({"airlock": args.airlock} if args.airlock is not None else {}),
             **bounds,
         )
     except ValueError as exc:
@@ -979,6 +981,12 @@ def parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="ring radius in metres (default 12); a larger ring keeps the hallways long on a plant with more rooms",
+    )
+    p.add_argument(
+        "--airlock",
+        type=float,
+        default=None,
+        help="seconds the airlock on the ring hallway into each radioactive room adds in the simulator (default 120; 0: none)",
     )
     p.add_argument(
         "--c1", type=float, help="lower bound on P(F finished) (default: the paper's, data/nuclear_plant.yaml)"

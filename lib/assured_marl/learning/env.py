@@ -72,13 +72,16 @@ field                        where a real patrol robot gets it
                              it entered the radioactive room it is in by; 0 outside one or
                              while travelling
 ``needs visits of room k``   the team's shared inspection log: 1 while room ``k`` has had
-                             fewer than ``mission.visits`` inspections
+                             fewer than ``mission.visits`` inspections. Under a compositional
+                             mask, its own work order instead: 1 while room ``k`` is in its
+                             share and it has made fewer than its quota of visits there
 ``most idle room``           the same log's visit times: 1 + the id of the room that needs
                              visits and was visited longest ago (ties: lowest id); 0 if none
 ============================ =================================================================
 
 Nothing in it names the answer: not the mask, the plan, the AMDP state, the other robots'
-positions or batteries, nor any time or cost; the ``action_mask`` is the verified mask's row
+positions or batteries, nor any time or cost (a compositional mask's share, which the flags
+then follow, is the set of rooms its ``action_mask`` already confines the robot to); the ``action_mask`` is the verified mask's row
 (or every physically possible move). The full visit counts, idleness, battery and the
 abstract state are in ``infos``, for measurement only; the flags keep a learner's table small.
 
@@ -535,15 +538,19 @@ class PatrolEnv(ParallelEnv):
 
     def observe(self, i: int) -> tuple:
         """The local features as a tuple: own room, entry hallway, and whether each room still
-        needs visits (a robot that is out reports room 0)."""
-        V = self.domain.visits
+        needs visits (a robot that is out reports room 0). Under a compositional mask a room
+        needs visits *from robot i*: it is in the robot's share and the robot has made fewer
+        than its quota of them."""
         now, last = self.time, self.last_visit
+        share = self.mask.quota.get(i + 1, {}) if self.mask is not None and self.mask.per_robot is not None else None
+        counts = self.visits if share is None else self.own_visits[i]
+        V = self.domain.visits
         flags = []
         most, longest = 0, 0.0
         for r in self._rooms:
-            v = self.visits[r]
-            flags.append(int(v < V))
-            if v < V:
+            needed = counts[r] < (V if share is None else share.get(r, 0))
+            flags.append(int(needed))
+            if needed:
                 idle = now - last[r]
                 if not most or idle > longest or (idle == longest and r + 1 < most):  # ties: lowest id
                     most, longest = r + 1, idle
