@@ -141,6 +141,14 @@ def test_generate_writes_the_bounds_it_is_given_and_says_so_in_the_header(tmp_pa
     )
 
 
+def test_generate_writes_an_airlock_it_is_given_exactly_and_its_header_says_so(tmp_path):
+    f = tmp_path / "plant.yaml"
+    r = _cli("generate", "--robots", 2, "--rooms", 5, "--airlock", 123.4567891, "-o", f)
+    assert r.returncode == 0, r.stderr
+    assert dict(load_domain(f).simulator.hallway_delay) == {"R1": 123.4567891}  # into room 2, the radioactive one
+    assert "--airlock 123.4567891`" in f.read_text().splitlines()[0]
+
+
 # ------------------------------------------------------------------------- learn's arguments
 
 
@@ -526,6 +534,9 @@ def test_more_bad_domain_files_are_one_line(tmp_path, text, words):
         (["--rooms", "1"], ["--rooms"]),
         (["--c1", "1.5"], ["--c1", "1.5"]),
         (["--c3", "nan"], ["--c3", "nan"]),
+        (["--airlock", "-1"], ["--airlock", "-1"]),
+        (["--airlock", "inf"], ["--airlock", "inf"]),
+        (["--radioactive", "0", "--airlock", "5"], ["--airlock", "no radioactive room"]),
     ],
 )
 def test_generate_refuses_bad_sizes(tmp_path, args, words):

@@ -201,3 +201,28 @@ def test_the_mask_not_the_domain_size_says_whether_joint_policies_are_saved(tmp_
         "unconstrained_seed0.json",
         "unconstrained_seed1.json",
     ]
+
+
+def test_learners_inside_per_robot_masks_are_not_certified_on_the_joint_walk():
+    """A compositional mask is refused in one line: the walk is over the joint AMDP's states, and
+    a learner inside per-robot masks observes its own work order, which the walk does not model."""
+    from assured_marl.learning.certification import greedy_mask
+
+    d = example("two_robots_three_rooms")
+    amdp = build_amdp(d)
+    mask = {"domain": d.name, "mode": "composition", "robots": []}
+    for call in (lambda: greedy_mask(amdp, [{}, {}], mask), lambda: certify_tables(amdp, {}, mask)):
+        with pytest.raises(
+            ValueError, match=r"^mask: certifying learned tables needs a joint mask; .*\(got mode 'composition'\)$"
+        ):
+            call()
+
+
+def test_adapting_from_a_compositional_mask_is_refused():
+    from assured_marl.learning.calibration import CalibrationConfig
+
+    d = example("two_robots_three_rooms")
+    mask = {"domain": d.name, "mode": "composition", "robots": []}
+    cfg = ExperimentConfig(conditions=("constrained",), q=QConfig(episodes=1), seeds=1, adapt=CalibrationConfig())
+    with pytest.raises(ValueError, match=r"^adapt: adapting swaps in a joint robust mask"):
+        run_experiment(d, cfg, mask)

@@ -625,3 +625,47 @@ def test_under_a_compositional_mask_a_robot_observes_its_own_work_order():
     alone = make_env(d, mask=_composition_mask(ALONE))
     alone.reset(seed=0)
     assert alone.observe(0) == (0, 0, 1, 1, 1, 1) and alone.observe(1) == (0, 0, 0, 0, 0, 0)  # robot 2 owns nothing
+
+
+@pytest.mark.parametrize(
+    "credit, want", [("team", {"robot_1": -10.0, "robot_2": -10.0}), ("robot", {"robot_1": -10.0, "robot_2": 0.0})]
+)
+def test_the_mission_failure_penalty_goes_to_the_team_or_to_the_robot_that_failed(credit, want):
+    # the triangle with 0.3 faults a metre: every move fails. Robot 1 commits 0 -> 1 (4 m, 8 s),
+    # robot 2 then 0 -> 2 (16 m, 32 s); robot 1 arrives first and its fault ends the mission
+    d = _noiseless("two_robots_three_rooms").with_(navigation_fault_per_metre=0.3)
+    env = make_env(d, reward=RewardConfig(failure_credit=credit))
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    env.reset(seed=0)
+    env.step({"robot_1": k["0_1"]})
+    _, r, term, _, infos = env.step({"robot_2": k["0_2"]})
+    assert infos["robot_1"]["failure"] == "fault" and env.time == 8.0 and all(term.values())
+    assert r == want
+
+
+def test_a_failure_no_move_caused_is_the_teams_under_either_credit():
+    mask = _composition_mask(
+        [({1: 1}, [({"r1": 0, "v1": 0}, ["visit0_1_1"])]), ({2: 1}, [({"r1": 0, "v2": 0}, ["visit0_2_1"])])]
+    )
+    env = make_env(_noiseless("two_robots_three_rooms"), mask=mask, reward=RewardConfig(failure_credit="robot"))
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    env.reset(seed=0)
+    env.step({"robot_1": k["0_1"]})
+    _, r, *_, infos = env.step({"robot_2": k["0_2"]})
+    assert infos["robot_1"]["failure"] == "deadlock"  # nobody serves room 0
+    assert r == {"robot_1": pytest.approx(1.375 - 10.0), "robot_2": pytest.approx(1.0 - 10.0)}
+
+
+def test_a_reward_credit_that_does_not_exist_is_refused_in_one_line():
+    with pytest.raises(ValueError, match=r"^RewardConfig.failure_credit: must be one of team, robot \(got 'robots'\)$"):
+        RewardConfig(failure_credit="robots")
+
+
+def test_a_table_learned_on_the_teams_flags_is_looked_up_on_them_under_a_compositional_mask():
+    """``work_order=False`` (the shield's, for unconstrained tables) keeps the team's flags."""
+    d = _noiseless("two_robots_three_rooms")
+    env = make_env(d, mask=_composition_mask(SPLIT), work_order=False)
+    env.reset(seed=0)
+    assert env.observe(0) == env.observe(1) == (0, 0, 1, 1, 1, 1)
+    with pytest.raises(TypeError, match=r"^make_env: unknown option 'work_orders'"):
+        make_env(d, work_orders=False)

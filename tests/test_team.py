@@ -245,7 +245,9 @@ def test_the_generator_puts_an_airlock_on_the_ring_hallway_into_each_radioactive
 )
 def test_the_shipped_plants_are_the_generators(name):
     """Each shipped plant is what its header's `assured-marl generate` command writes, simulator
-    included: the command line is read back from the file's first line."""
+    included: the command line is read back from the file's first line. Names and comments are
+    not compared: ``plant_10rooms`` keeps its older name (``generate`` would name it
+    ``plant_2robots_10rooms``) and has no team comment, as one robot could make every visit."""
     import shlex
 
     from assured_marl.cli import parser

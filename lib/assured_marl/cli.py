@@ -300,6 +300,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
     """``learn`` under its output lock: its outputs are written as one set (:func:`_save_learn_outputs`)."""
+    from assured_marl.learning.env import RewardConfig
     from assured_marl.learning.experiments import config_dict, quiet_by_default, run_experiment
     from assured_marl.output_set import policies_folder
 
@@ -356,6 +357,7 @@ def _learn(args: argparse.Namespace, d, conditions: tuple[str, ...]) -> int:
         greedy_rollouts=args.greedy_rollouts,
         greedy_every=args.greedy_every,
         adapt=CalibrationConfig(seed=args.seed) if args.adapt else None,
+        reward=RewardConfig(failure_credit=args.failure_credit),
     )
     try:
         learning, evaluation, tables = run_experiment(
@@ -726,6 +728,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
     _finite("--battery", args.battery, above=0.0)
     _finite("--radius", args.radius, above=0.0)
     _finite("--airlock", args.airlock, minimum=0.0)
+    if args.airlock and args.radioactive == 0:
+        raise UsageError(
+            f"--airlock: a plant with no radioactive room has no airlock (got {_quote(args.airlock)} with --radioactive 0)"
+        )
     bounds = {k: getattr(args, k) for k in ("c1", "c2", "c3") if getattr(args, k) is not None}
     for k, v in bounds.items():
         _finite(f"--{k}", v, minimum=0.0, maximum=1.0)
@@ -919,6 +925,12 @@ def parser() -> argparse.ArgumentParser:
         help="also run the policies that do not learn (random, the synthesised plan, a hand rule) on the same seeds",
     )
     p.add_argument("--mask", help="mask.json from `assured-marl synthesise` (default: derive it now)")
+    p.add_argument(
+        "--failure-credit",
+        choices=("team", "robot"),
+        default="team",
+        help="who the mission-failure penalty goes to: every robot, or the robot whose move failed (default team)",
+    )
     add_arguments(
         p,
         QConfig,

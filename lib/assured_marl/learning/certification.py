@@ -148,9 +148,21 @@ def greedy_mask(
     With ``shield``, the tables are an unconstrained learner's and ``mask`` is the post-shield
     (:func:`~assured_marl.learning.shield.shield_choice`). ``coverage``, if given, gathers the
     counts of :func:`~assured_marl.learning.shield.coverage_share`."""
+    _joint_only(mask)
     d = amdp.domain
     env = PatrolEnv(d, MaskTable(d, mask) if mask is not None else None)
     return _walk(amdp, env, tables, shield=shield, coverage=coverage)
+
+
+def _joint_only(mask: dict | None) -> None:
+    """Refuse a compositional mask: the walk looks rows up by the joint AMDP's state, and a
+    learner inside per-robot masks observes its own work order, which the walk does not model,
+    so no certificate here would be of the policy that ran."""
+    if mask is not None and mask.get("mode") == "composition":
+        raise ValueError(
+            "mask: certifying learned tables needs a joint mask; learners inside per-robot "
+            "(compositional) masks are not certified here (got mode 'composition')"
+        )
 
 
 def _walk(
@@ -306,6 +318,7 @@ def greedy_masks(
     is ready, so that a caller writing them holds few at once."""
     masks: list[dict | None] = []
     for _, m, _ in jobs:
+        _joint_only(m)
         if not any(m is x for x in masks):
             masks.append(m)
     index = [next(k for k, x in enumerate(masks) if x is m) for _, m, _ in jobs]
@@ -338,6 +351,7 @@ def certify_tables(
 
     ``workers`` > 1 (None: one per CPU) certifies that many policies at a time in forked
     processes (Linux), which inherit the AMDP; the rows are the same as with one."""
+    _joint_only(mask)
     jobs = []
     for (condition, seed), q in sorted(tables.items(), key=lambda kv: (kv[0][0] != "constrained", kv[0][1])):
         jobs.append((condition, seed, q, False))

@@ -79,9 +79,13 @@ field                        where a real patrol robot gets it
                              visits and was visited longest ago (ties: lowest id); 0 if none
 ============================ =================================================================
 
-Nothing in it names the answer: not the mask, the plan, the AMDP state, the other robots'
-positions or batteries, nor any time or cost (a compositional mask's share, which the flags
-then follow, is the set of rooms its ``action_mask`` already confines the robot to); the ``action_mask`` is the verified mask's row
+Nothing in it names the answer: not the mask, the plan's moves, the AMDP state, the other
+robots' positions or batteries, nor any time or cost. Under a compositional mask the flags do
+carry the assignment stage 2 made (which rooms the robot serves, and how often), as a
+dispatcher's work order would; its moves, and the rooms it may pass through on the way, are
+left to the mask and the learner. A learner without a share (unconstrained) sees the team's
+flags, and ``work_order=False`` keeps them under a compositional mask too (the shield does so
+for tables learned without one); the ``action_mask`` is the verified mask's row
 (or every physically possible move). The full visit counts, idleness, battery and the
 abstract state are in ``infos``, for measurement only; the flags keep a learner's table small.
 
@@ -97,7 +101,7 @@ most neglected room; relative, so that wasting time never raises it) plus
 A move that serves no visit earns only the battery part without the bonus,
 ``-battery_bonus x used / worst_case_energy_of_the_dearest_move``, so wandering never pays. A
 robot whose battery runs out gets ``failure_penalty``, and so does every robot when the mission
-fails.
+fails (``RewardConfig.failure_credit`` can give that penalty to the failing robot alone).
 """
 
 from __future__ import annotations
@@ -128,10 +132,25 @@ class RewardConfig:
             ``battery_bonus x used / dearest move``.
         failure_penalty: Reward to every robot when the mission fails, and to a robot whose
             battery runs out.
+        failure_credit: Who gets ``failure_penalty`` when the mission fails: ``"team"``, every
+            robot; ``"robot"``, only the robot whose own move failed (a navigation fault or
+            radiation damage), and every robot for a failure no one move caused (a deadlock).
+            With many independent learners a penalty for another robot's fault is noise in a
+            robot's Q-values (README, "Scale": the 12-room team learns only with ``"robot"``).
     """
 
     battery_bonus: float = 0.5
     failure_penalty: float = -10.0
+    failure_credit: str = "team"
+
+    def __post_init__(self):
+        if self.failure_credit not in FAILURE_CREDITS:
+            raise ValueError(
+                f"RewardConfig.failure_credit: must be one of {', '.join(FAILURE_CREDITS)} (got {self.failure_credit!r})"
+            )
+
+
+FAILURE_CREDITS = ("team", "robot")
 
 
 _STALE = object()
@@ -178,9 +197,16 @@ class PatrolEnv(ParallelEnv):
 
     metadata = {"name": "patrol_v0", "render_modes": []}
 
-    def __init__(self, domain: Domain, mask: MaskTable | None = None, reward: RewardConfig | None = None):
+    def __init__(
+        self,
+        domain: Domain,
+        mask: MaskTable | None = None,
+        reward: RewardConfig | None = None,
+        work_order: bool | None = None,
+    ):
         self.domain = domain
         self.mask = mask
+        self.work_order = work_order
         self.reward_config = reward or RewardConfig()
         self.possible_agents = [f"robot_{i}" for i in range(1, domain.robots + 1)]
         self.agents: list[str] = []
@@ -266,6 +292,7 @@ class PatrolEnv(ParallelEnv):
         self._hall_free = {h: 0.0 for h in self._single_file}
         self.decisions = 0
         self.failure: str | None = None
+        self._failed_by: int | None = None  # the robot whose own move failed the mission
         self.success = False
         self._events: list[tuple[float, int]] = []
         self._pending = [0.0] * n
@@ -338,7 +365,8 @@ class PatrolEnv(ParallelEnv):
         if self._done():
             self._changed()  # who decides was worked out before the end; otherwise it stands
         if self.failure and self.failure != "time":
-            for i in range(n):
+            alone = self._failed_by is not None and self.reward_config.failure_credit == "robot"
+            for i in [self._failed_by] if alone else range(n):
                 self._earn(i, self.reward_config.failure_penalty)
         if self._done() or truncated:
             self.agents = []
@@ -467,6 +495,7 @@ class PatrolEnv(ParallelEnv):
         cfg = self.reward_config
         if failure is not None:
             self.failure = failure
+            self._failed_by = i
             return
         if self.battery[i] <= 0.0:
             # it stops short of the room, in the hallway (so never inside a radioactive room)
@@ -542,7 +571,7 @@ class PatrolEnv(ParallelEnv):
         needs visits *from robot i*: it is in the robot's share and the robot has made fewer
         than its quota of them."""
         now, last = self.time, self.last_visit
-        share = self.mask.quota.get(i + 1, {}) if self.mask is not None and self.mask.per_robot is not None else None
+        share = self.mask.quota.get(i + 1, {}) if self._observes_work_order() else None
         counts = self.visits if share is None else self.own_visits[i]
         V = self.domain.visits
         flags = []
@@ -555,6 +584,12 @@ class PatrolEnv(ParallelEnv):
                 if not most or idle > longest or (idle == longest and r + 1 < most):  # ties: lowest id
                     most, longest = r + 1, idle
         return (max(self.room[i], 0), self.entry[i] if not self.travelling[i] else 0, *flags, most)
+
+    def _observes_work_order(self) -> bool:
+        """Whether the flags are each robot's own work order: under a compositional mask, unless
+        ``work_order`` says otherwise (a table learned on the team's flags is looked up on them)."""
+        composed = self.mask is not None and self.mask.per_robot is not None
+        return composed if self.work_order is None else self.work_order and composed
 
     def action_mask(self, i: int) -> np.ndarray:
         """Robot ``i``'s allowed actions now, as PettingZoo's int8 ``action_mask``."""
@@ -611,7 +646,11 @@ def make_env(domain_path: str | Path | Domain, mask=None, **options) -> PatrolEn
     Args:
         domain_path: A domain YAML path (or a loaded :class:`Domain`).
         mask: A ``mask.json`` path, its loaded dict, or a :class:`MaskTable`; None for no mask.
-        **options: ``reward`` (a :class:`RewardConfig`).
+        **options: ``reward`` (a :class:`RewardConfig`) and ``work_order`` (see
+            :class:`PatrolEnv`: None follows the mask).
     """
+    unknown = sorted(set(options) - {"reward", "work_order"})
+    if unknown:
+        raise TypeError(f"make_env: unknown option {unknown[0]!r} (use reward, work_order)")
     domain = domain_path if isinstance(domain_path, Domain) else load_domain(domain_path)
-    return PatrolEnv(domain, MaskTable.load(domain, mask), options.get("reward"))
+    return PatrolEnv(domain, MaskTable.load(domain, mask), options.get("reward"), options.get("work_order"))

@@ -82,7 +82,8 @@ def _run_one(
         for r in evals:
             r["adaptations"] = adaptations  # the evaluation runs inside the run's last mask
     if condition == "unconstrained" and mask is not None and cfg.shield:
-        shielded_env = PatrolEnv(domain, MaskTable(domain, mask), cfg.reward)
+        # the tables were learned on the team's flags, so they are looked up on them
+        shielded_env = PatrolEnv(domain, MaskTable(domain, mask), cfg.reward, work_order=False)
         shield_rng = np.random.default_rng(eval_seq.spawn(1)[0])
         shields = [ShieldedPolicy(lr, shielded_env, shield_rng) for lr in learners]
         evals += _evaluate(shielded_env, shields, "shielded", seed_index, cfg, eval_seq)
@@ -188,6 +189,11 @@ def run_experiment(
         raise ValueError("mask: the constrained condition needs a stage-2 mask (got None)")
     if mask is not None:
         MaskTable(d, mask)  # validate once, in this process, for a clear error
+    if cfg.adapt is not None and mask is not None and mask.get("mode") == "composition":
+        raise ValueError(
+            "adapt: adapting swaps in a joint robust mask, which would change what a learner's flags mean "
+            "mid-run; give a joint mask (got a compositional one)"
+        )
     if cfg.adapt is not None and cfg.calibration is None:
         raise ValueError(
             "adapt: a run adapts to what its conformance monitor sees, so it needs a calibration (got None)"
