@@ -143,10 +143,14 @@ def test_generate_writes_the_bounds_it_is_given_and_says_so_in_the_header(tmp_pa
 
 def test_generate_writes_an_airlock_it_is_given_exactly_and_its_header_says_so(tmp_path):
     f = tmp_path / "plant.yaml"
-    r = _cli("generate", "--robots", 2, "--rooms", 5, "--airlock", 123.4567891, "-o", f)
+    r = _cli("generate", "--robots", 2, "--rooms", 5, "--airlock", "0.12345678901234567", "-o", f)
     assert r.returncode == 0, r.stderr
-    assert dict(load_domain(f).simulator.hallway_delay) == {"R1": 123.4567891}  # into room 2, the radioactive one
-    assert "--airlock 123.4567891`" in f.read_text().splitlines()[0]
+    assert dict(load_domain(f).simulator.hallway_delay) == {
+        "R1": 0.12345678901234567
+    }  # into room 2, the radioactive one
+    header = f.read_text().splitlines()[0]
+    assert "--airlock 0.12345678901234566`" in header  # repr: the same float, which 15 digits are not
+    assert float("0.12345678901234566") == 0.12345678901234567 != float(f"{0.12345678901234567:.15g}")
 
 
 # ------------------------------------------------------------------------- learn's arguments

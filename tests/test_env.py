@@ -628,19 +628,47 @@ def test_under_a_compositional_mask_a_robot_observes_its_own_work_order():
 
 
 @pytest.mark.parametrize(
-    "credit, want", [("team", {"robot_1": -10.0, "robot_2": -10.0}), ("robot", {"robot_1": -10.0, "robot_2": 0.0})]
+    "credit, first, want",
+    [
+        ("team", "robot_1", {"robot_1": -10.0, "robot_2": -10.0}),
+        ("robot", "robot_1", {"robot_1": -10.0, "robot_2": 0.0}),
+        ("team", "robot_2", {"robot_1": -10.0, "robot_2": -10.0}),
+        ("robot", "robot_2", {"robot_1": 0.0, "robot_2": -10.0}),
+    ],
 )
-def test_the_mission_failure_penalty_goes_to_the_team_or_to_the_robot_that_failed(credit, want):
-    # the triangle with 0.3 faults a metre: every move fails. Robot 1 commits 0 -> 1 (4 m, 8 s),
-    # robot 2 then 0 -> 2 (16 m, 32 s); robot 1 arrives first and its fault ends the mission
+def test_the_mission_failure_penalty_goes_to_the_team_or_to_the_robot_that_failed(credit, first, want):
+    # the triangle with 0.3 faults a metre: every move fails. Robot 1 commits first, robot 2
+    # second; whichever takes 0 -> 1 (4 m, 8 s) rather than 0 -> 2 (16 m, 32 s) arrives first,
+    # and its fault ends the mission
     d = _noiseless("two_robots_three_rooms").with_(navigation_fault_per_metre=0.3)
     env = make_env(d, reward=RewardConfig(failure_credit=credit))
     k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
     env.reset(seed=0)
-    env.step({"robot_1": k["0_1"]})
-    _, r, term, _, infos = env.step({"robot_2": k["0_2"]})
+    one, two = (k["0_1"], k["0_2"]) if first == "robot_1" else (k["0_2"], k["0_1"])
+    env.step({"robot_1": one})
+    _, r, term, _, infos = env.step({"robot_2": two})
     assert infos["robot_1"]["failure"] == "fault" and env.time == 8.0 and all(term.values())
     assert r == want
+
+
+@pytest.mark.parametrize("credit, mission", [("team", -10.0), ("robot", 0.0)])
+def test_a_deadlock_after_a_battery_ran_out_is_charged_to_that_robot(credit, mission):
+    # robot 1 serves room 1 (0 -> 1, battery 1), robot 2 room 2 (0 -> 2, battery 4) with 3 of
+    # battery: it runs out on the way (its own -10) and room 2 can never be served; robot 1 then
+    # has nothing left to do, a deadlock charged to robot 2 alone under "robot"
+    mask = _composition_mask(
+        [({1: 1}, [({"r1": 0, "v1": 0}, ["visit0_1_1"])]), ({2: 1}, [({"r1": 0, "v2": 0}, ["visit0_2_1"])])]
+    )
+    d = _noiseless("two_robots_three_rooms").with_(battery=3.0)
+    env = make_env(d, mask=mask, reward=RewardConfig(failure_credit=credit))
+    k = {m.stem: i + 1 for i, m in enumerate(env.moves)}
+    env.reset(seed=0)
+    env.step({"robot_1": k["0_1"]})
+    _, r, *_, infos = env.step({"robot_2": k["0_2"]})
+    assert infos["robot_1"]["failure"] == "deadlock" and env.out == [False, True]
+    # robot 1: its visit, 8 / 8 + 0.5 x (1 - 1/4), and the mission's penalty or none; robot 2:
+    # its own -10 and the mission's
+    assert r == {"robot_1": pytest.approx(1.375 + mission), "robot_2": pytest.approx(-20.0)}
 
 
 def test_a_failure_no_move_caused_is_the_teams_under_either_credit():

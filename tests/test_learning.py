@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -288,3 +290,18 @@ def test_triangles_mark_only_what_they_distinguish():
     assert [t.get_text() for t in greedy.texts] == ["constrained: meets C1-C3 at every rolled-out episode"]
     assert [list(ln.get_xdata()) for ln in greedy.lines if ln.get_label() == "constrained"] == [[0, 5, 10]]
     plots.plt.close(axes[0].figure)
+
+
+def test_cli_learn_records_the_failure_credit_it_was_given(tmp_path):
+    """``learn --failure-credit robot`` learns with it and says so in the run's config.json."""
+    out = tmp_path / "r.csv"
+    r = run_cli(
+        "learn", "data/examples/two_robots_three_rooms.yaml", "--conditions", "unconstrained",
+        "--episodes", 2, "--seeds", 1, "--quiet", "--failure-credit", "robot", "-o", out,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(out.with_suffix(".config.json").read_text())["reward"]["failure_credit"] == "robot"
+    bad = run_cli(
+        "learn", "data/examples/two_robots_three_rooms.yaml", "--failure-credit", "robots", "-o", tmp_path / "b.csv"
+    )
+    assert bad.returncode == 2 and "--failure-credit: invalid choice: 'robots'" in bad.stderr

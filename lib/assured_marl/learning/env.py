@@ -134,7 +134,9 @@ class RewardConfig:
             battery runs out.
         failure_credit: Who gets ``failure_penalty`` when the mission fails: ``"team"``, every
             robot; ``"robot"``, only the robot whose own move failed (a navigation fault or
-            radiation damage), and every robot for a failure no one move caused (a deadlock).
+            radiation damage), or for a deadlock or every battery empty, the first robot whose
+            battery ran out (which has had its own penalty too); every robot for a failure no
+            robot caused (a deadlock with every battery left).
             With many independent learners a penalty for another robot's fault is noise in a
             robot's Q-values (README, "Scale": the 12-room team learns only with ``"robot"``).
     """
@@ -206,6 +208,8 @@ class PatrolEnv(ParallelEnv):
     ):
         self.domain = domain
         self.mask = mask
+        if work_order not in (None, True, False):
+            raise TypeError(f"PatrolEnv: work_order must be None, True or False (got {work_order!r})")
         self.work_order = work_order
         self.reward_config = reward or RewardConfig()
         self.possible_agents = [f"robot_{i}" for i in range(1, domain.robots + 1)]
@@ -293,6 +297,7 @@ class PatrolEnv(ParallelEnv):
         self.decisions = 0
         self.failure: str | None = None
         self._failed_by: int | None = None  # the robot whose own move failed the mission
+        self._first_out: int | None = None  # the first robot whose battery ran empty
         self.success = False
         self._events: list[tuple[float, int]] = []
         self._pending = [0.0] * n
@@ -365,12 +370,20 @@ class PatrolEnv(ParallelEnv):
         if self._done():
             self._changed()  # who decides was worked out before the end; otherwise it stands
         if self.failure and self.failure != "time":
-            alone = self._failed_by is not None and self.reward_config.failure_credit == "robot"
-            for i in [self._failed_by] if alone else range(n):
+            culprit = self._culprit()
+            for i in [culprit] if culprit is not None else range(n):
                 self._earn(i, self.reward_config.failure_penalty)
         if self._done() or truncated:
             self.agents = []
         return truncated
+
+    def _culprit(self) -> int | None:
+        """Under ``failure_credit="robot"``, the robot the failed mission is charged to: the one
+        whose move faulted or was damaged, else, for a deadlock or every battery empty, the first
+        robot whose battery ran out (its rooms could no longer be served); None: every robot."""
+        if self.reward_config.failure_credit != "robot":
+            return None
+        return self._failed_by if self._failed_by is not None else self._first_out
 
     @property
     def rewards_earned(self) -> list[list[tuple[float, float]]]:
@@ -502,6 +515,8 @@ class PatrolEnv(ParallelEnv):
             self.out[i] = True
             self.room[i] = -1
             self._earn(i, cfg.failure_penalty)
+            if self._first_out is None:
+                self._first_out = i
             if all(self.out):
                 self.failure = "battery"
             return
